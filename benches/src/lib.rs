@@ -1,0 +1,1 @@
+//! Criterion benchmarks and side-by-side comparison scripts for Traffic-Net (see `benches/`).

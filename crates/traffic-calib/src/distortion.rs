@@ -1,0 +1,158 @@
+use nalgebra::Point2;
+use serde::{Deserialize, Serialize};
+
+use crate::CalibError;
+
+/// Radial lens distortion as SPEC.md states it (paper eq. Radial1–Radial4, with the centre added
+/// back): a distorted (observed) pixel `p` is corrected to
+/// `c + (p − c)(1 + k1 r² + k2 r⁴)`, where `r = |p − c| / diagonal`.
+///
+/// Correcting is closed form; producing the distorted pixel of a corrected one (what a camera with
+/// this lens records) is iterative.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RadialDistortion {
+    /// Centre of distortion in pixels (usually the image centre).
+    pub centre: [f64; 2],
+    /// Quadratic coefficient.
+    pub k1: f64,
+    /// Quartic coefficient.
+    pub k2: f64,
+    /// The length (pixels) that normalises the radius: the image diagonal.
+    pub diagonal: f64,
+}
+
+impl RadialDistortion {
+    /// No distortion, for an image of the given size.
+    pub fn none(width: u32, height: u32) -> Self {
+        Self::centred(width, height, 0.0, 0.0)
+    }
+
+    /// Distortion about the centre of a `width`×`height` image, radius normalised by its diagonal.
+    pub fn centred(width: u32, height: u32, k1: f64, k2: f64) -> Self {
+        let (w, h) = (f64::from(width), f64::from(height));
+        Self {
+            centre: [w / 2.0, h / 2.0],
+            k1,
+            k2,
+            diagonal: w.hypot(h),
+        }
+    }
+
+    /// Checks that all parameters are finite and the diagonal positive.
+    pub fn validate(&self) -> Result<(), CalibError> {
+        let finite = self.centre.iter().all(|v| v.is_finite())
+            && self.k1.is_finite()
+            && self.k2.is_finite()
+            && self.diagonal.is_finite();
+        if !finite {
+            return Err(CalibError::InvalidDistortion(format!(
+                "non-finite parameter in {self:?}"
+            )));
+        }
+        if self.diagonal <= 0.0 {
+            return Err(CalibError::InvalidDistortion(format!(
+                "normalising diagonal must be positive, got {}",
+                self.diagonal
+            )));
+        }
+        Ok(())
+    }
+
+    /// True when `k1 = k2 = 0`.
+    pub fn is_identity(&self) -> bool {
+        self.k1 == 0.0 && self.k2 == 0.0
+    }
+
+    fn factor(&self, r2: f64) -> f64 {
+        1.0 + self.k1 * r2 + self.k2 * r2 * r2
+    }
+
+    /// Corrects an observed (distorted) pixel: the closed-form model.
+    pub fn undistort(&self, p: Point2<f64>) -> Point2<f64> {
+        let (dx, dy) = (p.x - self.centre[0], p.y - self.centre[1]);
+        let r2 = (dx * dx + dy * dy) / (self.diagonal * self.diagonal);
+        let f = self.factor(r2);
+        Point2::new(self.centre[0] + dx * f, self.centre[1] + dy * f)
+    }
+
+    /// The observed (distorted) pixel whose correction is `q`: Newton's method on the radius.
+    pub fn distort(&self, q: Point2<f64>) -> Result<Point2<f64>, CalibError> {
+        if self.is_identity() {
+            return Ok(q);
+        }
+        let (qx, qy) = (q.x - self.centre[0], q.y - self.centre[1]);
+        // Work in normalised radius: find s ≥ 0 with s·(1 + k1 s² + k2 s⁴) = ρ.
+        let rho = qx.hypot(qy) / self.diagonal;
+        if rho == 0.0 {
+            return Ok(q);
+        }
+        let mut s = rho;
+        for _ in 0..50 {
+            let s2 = s * s;
+            let g = s * self.factor(s2) - rho;
+            let dg = 1.0 + 3.0 * self.k1 * s2 + 5.0 * self.k2 * s2 * s2;
+            if dg <= 1e-9 || !dg.is_finite() {
+                break;
+            }
+            let step = g / dg;
+            s -= step;
+            if s < 0.0 || !s.is_finite() {
+                break;
+            }
+            if step.abs() < 1e-15 * rho.max(1.0) {
+                let f = self.factor(s * s);
+                return Ok(Point2::new(
+                    self.centre[0] + qx / f,
+                    self.centre[1] + qy / f,
+                ));
+            }
+        }
+        // Accept a converged-enough iterate, reject anything else.
+        let s2 = s * s;
+        let f = self.factor(s2);
+        if s >= 0.0 && f > 0.0 && ((s * f - rho).abs() <= 1e-12 * rho.max(1.0)) {
+            return Ok(Point2::new(
+                self.centre[0] + qx / f,
+                self.centre[1] + qy / f,
+            ));
+        }
+        Err(CalibError::DistortionNotInvertible { x: q.x, y: q.y })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn distort_undistort_round_trip(
+            x in 0.0..1280.0f64, y in 0.0..720.0f64,
+            k1 in -0.3..0.3f64, k2 in -0.05..0.05f64,
+        ) {
+            let d = RadialDistortion::centred(1280, 720, k1, k2);
+            let p = Point2::new(x, y);
+            let back = d.distort(d.undistort(p)).unwrap();
+            prop_assert!((back - p).norm() < 1e-6, "{p:?} -> {back:?}");
+        }
+    }
+
+    #[test]
+    fn undistort_moves_points_radially_by_the_model() {
+        let d = RadialDistortion::centred(1000, 0, -0.25, 0.0);
+        // r = 500 / 1000 = 0.5 → factor 1 − 0.25·0.25 = 0.9375.
+        let q = d.undistort(Point2::new(1000.0, 0.0));
+        assert!((q.x - (500.0 + 500.0 * 0.9375)).abs() < 1e-9 && q.y.abs() < 1e-12);
+    }
+
+    #[test]
+    fn invalid_parameters_are_rejected() {
+        let mut d = RadialDistortion::centred(640, 480, 0.1, 0.0);
+        d.diagonal = 0.0;
+        assert!(d.validate().is_err());
+        d.diagonal = 800.0;
+        d.k1 = f64::NAN;
+        assert!(d.validate().is_err());
+    }
+}

@@ -1,0 +1,1 @@
+//! Synthetic traffic scenes with exact ground truth: camera, satellite texture and moving road users.

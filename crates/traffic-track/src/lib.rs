@@ -1,0 +1,1 @@
+//! MOMCT multi-class multi-object tracking, MOTChallenge I/O and MOT metrics.
