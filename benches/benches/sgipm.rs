@@ -1,0 +1,2 @@
+//! Placeholder until this topic's issue adds its benchmarks.
+fn main() {}
