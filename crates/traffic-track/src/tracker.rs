@@ -1,0 +1,577 @@
+//! The MOMCT tracker: SORT with the class vector in the Kalman state.
+
+use traffic_detect::{BBox, Detection, RoadUserClass};
+
+use crate::assignment;
+use crate::error::{Result, TrackError};
+use crate::kalman::{BoxKalman, ClassFilter};
+use crate::trajectory::{Trajectory, TrajectoryPoint};
+
+/// A tracked road user as reported for one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Track {
+    /// Track id, unique within one [`Tracker`], starting at 1 (MOTChallenge ids are positive).
+    pub id: u64,
+    /// The filtered box after this frame's update, pixels.
+    pub bbox: BBox,
+    /// The track's class: the argmax of `class_probabilities` (MOMCT), or the class of its
+    /// latest detection when the class vector is off.
+    pub class: RoadUserClass,
+    /// The filtered class vector, indexed by [`RoadUserClass::index`]; entries in `[0, 1]`
+    /// summing to 1 (one-hot when the class vector is off).
+    pub class_probabilities: [f64; RoadUserClass::COUNT],
+    /// Detections absorbed so far, including the one that started the track.
+    pub hits: u32,
+    /// Frames since the track was started (0 on its first frame).
+    pub age: u32,
+    /// Frames since the last detection (0 when this frame's detection updated it).
+    pub time_since_update: u32,
+}
+
+impl Track {
+    /// The ground reference point `[x, y]` (bottom centre of the box), pixels.
+    pub fn ground_point(&self) -> [f64; 2] {
+        self.bbox.ground_point()
+    }
+}
+
+/// Configuration of a [`Tracker`]; obtain one with [`Tracker::builder`].
+///
+/// The defaults are MOMCT's: class vector on, association across classes, `max_age` 3,
+/// `min_hits` 3, IoU threshold 0.3, confirmed tracks stay confirmed through short gaps.
+#[derive(Debug, Clone)]
+pub struct TrackerBuilder {
+    max_age: u32,
+    min_hits: u32,
+    iou_threshold: f64,
+    class_vector: bool,
+    class_gated: bool,
+    keep_confirmed: bool,
+    class_initial_variance: f64,
+    class_process_noise: f64,
+    class_measurement_noise: f64,
+    record_trajectories: bool,
+}
+
+impl Default for TrackerBuilder {
+    fn default() -> Self {
+        Self {
+            max_age: 3,
+            min_hits: 3,
+            iou_threshold: 0.3,
+            class_vector: true,
+            class_gated: false,
+            keep_confirmed: true,
+            class_initial_variance: 0.1,
+            class_process_noise: 0.01,
+            class_measurement_noise: 1.0,
+            record_trajectories: true,
+        }
+    }
+}
+
+impl TrackerBuilder {
+    /// Frames a track survives without a detection (predicted through short occlusions) before
+    /// it is deleted. SORT uses 1.
+    pub fn max_age(mut self, frames: u32) -> Self {
+        self.max_age = frames;
+        self
+    }
+
+    /// Consecutive detections (after the first) a track needs before it is reported. Every
+    /// track is reported during the first `min_hits` frames of a sequence, as in SORT.
+    pub fn min_hits(mut self, hits: u32) -> Self {
+        self.min_hits = hits;
+        self
+    }
+
+    /// Minimum IoU for a detection to continue a track, in `[0, 1]`.
+    pub fn iou_threshold(mut self, iou: f64) -> Self {
+        self.iou_threshold = iou;
+        self
+    }
+
+    /// Whether the one-hot class vector is part of the Kalman state (MOMCT, default) so the
+    /// track's class is the argmax of the filtered vector; off, a track takes the class of its
+    /// latest detection.
+    pub fn class_vector(mut self, on: bool) -> Self {
+        self.class_vector = on;
+        self
+    }
+
+    /// Whether detections may only continue tracks of their own class (plain per-class SORT,
+    /// the behaviour MOMCT was designed to replace). Off by default: MOMCT associates across
+    /// classes.
+    pub fn class_gated(mut self, on: bool) -> Self {
+        self.class_gated = on;
+        self
+    }
+
+    /// Whether a track, once reported, keeps being reported when it is detected again after a
+    /// gap (default). Off gives SORT's rule: after any missed frame a track must collect
+    /// `min_hits` consecutive detections again.
+    pub fn keep_confirmed(mut self, on: bool) -> Self {
+        self.keep_confirmed = on;
+        self
+    }
+
+    /// Class-vector Kalman noise: initial variance, per-frame process noise and measurement
+    /// noise (all > 0; defaults 0.1, 0.01, 1). The steady-state gain is about
+    /// `√(process / measurement)` ≈ 0.1 with the defaults (the initial variance is close to its
+    /// steady state), so a newly seen class needs about 7 consecutive frames to take over.
+    pub fn class_noise(mut self, initial_variance: f64, process: f64, measurement: f64) -> Self {
+        self.class_initial_variance = initial_variance;
+        self.class_process_noise = process;
+        self.class_measurement_noise = measurement;
+        self
+    }
+
+    /// Whether to record each track's trajectory (default on); see [`Tracker::drain_trajectories`].
+    pub fn record_trajectories(mut self, on: bool) -> Self {
+        self.record_trajectories = on;
+        self
+    }
+
+    /// Builds the tracker.
+    ///
+    /// # Errors
+    /// [`TrackError::InvalidParameter`] for an IoU threshold outside `[0, 1]` or a class noise
+    /// that is not a positive finite number.
+    pub fn build(self) -> Result<Tracker> {
+        if !(0.0..=1.0).contains(&self.iou_threshold) {
+            return Err(TrackError::InvalidParameter {
+                name: "iou_threshold",
+                value: self.iou_threshold.to_string(),
+                expected: "a number in [0, 1]",
+            });
+        }
+        for (name, v) in [
+            ("class_noise.initial_variance", self.class_initial_variance),
+            ("class_noise.process", self.class_process_noise),
+            ("class_noise.measurement", self.class_measurement_noise),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(TrackError::InvalidParameter {
+                    name,
+                    value: v.to_string(),
+                    expected: "a positive finite number",
+                });
+            }
+        }
+        Ok(Tracker {
+            config: self,
+            tracks: Vec::new(),
+            finished: Vec::new(),
+            frame_count: 0,
+            next_id: 1,
+            iou: Vec::new(),
+        })
+    }
+}
+
+#[derive(Debug, Clone)]
+struct TrackState {
+    id: u64,
+    kalman: BoxKalman,
+    class_filter: ClassFilter,
+    class: RoadUserClass,
+    /// Updates after the first detection (SORT's `hits`).
+    updates: u32,
+    hit_streak: u32,
+    age: u32,
+    time_since_update: u32,
+    confirmed: bool,
+    trajectory: Vec<TrajectoryPoint>,
+}
+
+impl TrackState {
+    fn probabilities(&self, class_vector: bool) -> [f64; RoadUserClass::COUNT] {
+        if class_vector {
+            self.class_filter.probabilities()
+        } else {
+            let mut p = [0.0; RoadUserClass::COUNT];
+            p[self.class.index()] = 1.0;
+            p
+        }
+    }
+}
+
+/// The MOMCT multi-object multi-class tracker [§Object Tracking and Moving Trajectory].
+///
+/// Feed it each frame's detections with [`Tracker::update`]; it returns the tracks reported
+/// for that frame. See the crate documentation for examples.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    config: TrackerBuilder,
+    tracks: Vec<TrackState>,
+    finished: Vec<Trajectory>,
+    frame_count: u64,
+    next_id: u64,
+    /// IoU matrix buffer (detections × tracks), reused across frames.
+    iou: Vec<f64>,
+}
+
+impl Default for Tracker {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Tracker {
+    /// Configuration builder with MOMCT defaults.
+    pub fn builder() -> TrackerBuilder {
+        TrackerBuilder::default()
+    }
+
+    /// A tracker with the MOMCT defaults of [`TrackerBuilder`].
+    pub fn new() -> Self {
+        Self::from_valid(TrackerBuilder::default())
+    }
+
+    /// The configuration of the reference SORT (Bewley et al. 2016): one class (the class
+    /// vector off, association across classes), `max_age` 1, `min_hits` 3, IoU 0.3, SORT's
+    /// re-confirmation rule. It reproduces the reference `sort.py` box for box.
+    pub fn sort_compatible() -> Self {
+        Self::from_valid(
+            TrackerBuilder::default()
+                .class_vector(false)
+                .max_age(1)
+                .min_hits(3)
+                .iou_threshold(0.3)
+                .keep_confirmed(false),
+        )
+    }
+
+    fn from_valid(config: TrackerBuilder) -> Self {
+        Self {
+            config,
+            tracks: Vec::new(),
+            finished: Vec::new(),
+            frame_count: 0,
+            next_id: 1,
+            iou: Vec::new(),
+        }
+    }
+
+    /// Frames processed so far; the frame just passed to [`Tracker::update`] is number
+    /// `frame_count()` (1-based, as MOTChallenge frames).
+    pub fn frame_count(&self) -> u64 {
+        self.frame_count
+    }
+
+    /// Number of tracks alive (reported or not yet).
+    pub fn live_tracks(&self) -> usize {
+        self.tracks.len()
+    }
+
+    /// Processes one frame's detections and returns the tracks reported for it: those updated
+    /// by a detection in this frame and confirmed (see [`TrackerBuilder::min_hits`]).
+    ///
+    /// Call it once per frame, also with an empty slice for frames without detections, so
+    /// that tracks age correctly.
+    pub fn update(&mut self, detections: &[Detection]) -> Vec<Track> {
+        self.frame_count += 1;
+        let class_vector = self.config.class_vector;
+
+        // Predict; a track whose predicted box is not a number is dropped (as SORT does).
+        let mut i = 0;
+        while i < self.tracks.len() {
+            let t = &mut self.tracks[i];
+            t.kalman.predict();
+            if class_vector {
+                t.class_filter.predict();
+            }
+            t.age += 1;
+            if t.time_since_update > 0 {
+                t.hit_streak = 0;
+            }
+            t.time_since_update += 1;
+            let b = t.kalman.bbox();
+            if [b.x1, b.y1, b.x2, b.y2].iter().any(|v| v.is_nan()) {
+                let dead = self.tracks.remove(i);
+                self.retire(dead);
+            } else {
+                i += 1;
+            }
+        }
+
+        let (matches, unmatched) = self.associate(detections);
+        for &(d, t) in &matches {
+            let det = &detections[d];
+            let frame = self.frame_count;
+            let record = self.config.record_trajectories;
+            let tr = &mut self.tracks[t];
+            tr.kalman.update(&det.bbox);
+            if class_vector {
+                tr.class_filter.update(det.class);
+                tr.class = tr.class_filter.class(tr.class);
+            } else {
+                tr.class = det.class;
+            }
+            tr.time_since_update = 0;
+            tr.updates += 1;
+            tr.hit_streak += 1;
+            if record {
+                let bbox = tr.kalman.bbox();
+                tr.trajectory.push(TrajectoryPoint::new(frame, bbox));
+            }
+        }
+        for d in unmatched {
+            let det = &detections[d];
+            let c = &self.config;
+            let kalman = BoxKalman::new(&det.bbox);
+            let mut trajectory = Vec::new();
+            if c.record_trajectories {
+                trajectory.push(TrajectoryPoint::new(self.frame_count, kalman.bbox()));
+            }
+            self.tracks.push(TrackState {
+                id: self.next_id,
+                kalman,
+                class_filter: ClassFilter::new(
+                    det.class,
+                    c.class_initial_variance,
+                    c.class_process_noise,
+                    c.class_measurement_noise,
+                ),
+                class: det.class,
+                updates: 0,
+                hit_streak: 0,
+                age: 0,
+                time_since_update: 0,
+                confirmed: false,
+                trajectory,
+            });
+            self.next_id += 1;
+        }
+
+        let mut out = Vec::new();
+        let early = self.frame_count <= u64::from(self.config.min_hits);
+        let mut i = 0;
+        while i < self.tracks.len() {
+            let keep_confirmed = self.config.keep_confirmed;
+            let t = &mut self.tracks[i];
+            let reportable = t.time_since_update == 0
+                && (t.hit_streak >= self.config.min_hits
+                    || early
+                    || (keep_confirmed && t.confirmed));
+            if reportable {
+                t.confirmed = true;
+                out.push(Track {
+                    id: t.id,
+                    bbox: t.kalman.bbox(),
+                    class: t.class,
+                    class_probabilities: t.probabilities(class_vector),
+                    hits: t.updates + 1,
+                    age: t.age,
+                    time_since_update: t.time_since_update,
+                });
+            }
+            if t.time_since_update > self.config.max_age {
+                let dead = self.tracks.remove(i);
+                self.retire(dead);
+            } else {
+                i += 1;
+            }
+        }
+        out
+    }
+
+    /// SORT's association: IoU between detections and predicted tracks; when every detection
+    /// and every track has at most one candidate above the threshold those pairs are taken
+    /// directly, otherwise the assignment maximising total IoU; pairs below the threshold are
+    /// then undone. Returns matched `(detection, track)` pairs and the unmatched detections in
+    /// the order SORT creates their tracks.
+    fn associate(&mut self, detections: &[Detection]) -> (Vec<(usize, usize)>, Vec<usize>) {
+        let (nd, nt) = (detections.len(), self.tracks.len());
+        if nd == 0 || nt == 0 {
+            return (Vec::new(), (0..nd).collect());
+        }
+        let threshold = self.config.iou_threshold;
+        self.iou.clear();
+        self.iou.reserve(nd * nt);
+        let predicted: Vec<BBox> = self.tracks.iter().map(|t| t.kalman.bbox()).collect();
+        for det in detections {
+            for (t, p) in predicted.iter().enumerate() {
+                let gated = self.config.class_gated && self.tracks[t].class != det.class;
+                let v = if gated { 0.0 } else { sort_iou(&det.bbox, p) };
+                // A degenerate box gives NaN; treat it as no overlap rather than fail.
+                self.iou.push(if v.is_finite() { v } else { 0.0 });
+            }
+        }
+
+        let mut row_count = vec![0u32; nd];
+        let mut col_count = vec![0u32; nt];
+        for (d, row) in self.iou.chunks_exact(nt).enumerate() {
+            for (t, &v) in row.iter().enumerate() {
+                if v > threshold {
+                    row_count[d] += 1;
+                    col_count[t] += 1;
+                }
+            }
+        }
+        let unique = row_count.iter().all(|&c| c <= 1)
+            && col_count.iter().all(|&c| c <= 1)
+            && row_count.contains(&1);
+        let pairs: Vec<(usize, usize)> = if unique {
+            (0..nd)
+                .flat_map(|d| (0..nt).map(move |t| (d, t)))
+                .filter(|&(d, t)| self.iou[d * nt + t] > threshold)
+                .collect()
+        } else {
+            let costs: Vec<f64> = self.iou.iter().map(|v| -v).collect();
+            // The matrix is finite and non-empty, so the solver cannot fail; fall back to no
+            // matches rather than panic if it ever did.
+            assignment::solve(costs, nd, nt).unwrap_or_default()
+        };
+
+        let mut det_matched = vec![false; nd];
+        for &(d, _) in &pairs {
+            det_matched[d] = true;
+        }
+        let mut unmatched: Vec<usize> = (0..nd).filter(|&d| !det_matched[d]).collect();
+        let mut matches = Vec::with_capacity(pairs.len());
+        for (d, t) in pairs {
+            if self.iou[d * nt + t] < threshold {
+                unmatched.push(d);
+            } else {
+                matches.push((d, t));
+            }
+        }
+        (matches, unmatched)
+    }
+
+    fn retire(&mut self, dead: TrackState) {
+        if self.config.record_trajectories && dead.confirmed && !dead.trajectory.is_empty() {
+            self.finished.push(Trajectory {
+                id: dead.id,
+                class: dead.class,
+                points: dead.trajectory,
+                finished: true,
+            });
+        }
+    }
+
+    /// The trajectory points recorded (and not yet drained) for live track `id`.
+    pub fn trajectory(&self, id: u64) -> Option<&[TrajectoryPoint]> {
+        self.tracks
+            .iter()
+            .find(|t| t.id == id)
+            .map(|t| t.trajectory.as_slice())
+    }
+
+    /// Takes every trajectory recorded since the last drain: finished tracks (deleted after
+    /// being reported at least once) with all their remaining points, and live reported tracks
+    /// with the points gathered so far (their later points go to the next drain). Drain
+    /// periodically on long runs to keep memory bounded.
+    ///
+    /// A point is recorded for every frame in which a detection updated the track (its filtered
+    /// box and ground point), the paper's `M_v` / `M_p` sets [eq. traj].
+    pub fn drain_trajectories(&mut self) -> Vec<Trajectory> {
+        let mut out = std::mem::take(&mut self.finished);
+        for t in &mut self.tracks {
+            if t.confirmed && !t.trajectory.is_empty() {
+                out.push(Trajectory {
+                    id: t.id,
+                    class: t.class,
+                    points: std::mem::take(&mut t.trajectory),
+                    finished: false,
+                });
+            }
+        }
+        out
+    }
+
+    /// Takes only the trajectories of finished tracks, leaving live ones in place.
+    pub fn take_finished_trajectories(&mut self) -> Vec<Trajectory> {
+        std::mem::take(&mut self.finished)
+    }
+}
+
+/// IoU exactly as the reference SORT computes it (`iou_batch`): widths and heights of the
+/// overlap clamped at 0, box areas not, no special case for an empty union.
+fn sort_iou(a: &BBox, b: &BBox) -> f64 {
+    let w = (a.x2.min(b.x2) - a.x1.max(b.x1)).max(0.0);
+    let h = (a.y2.min(b.y2) - a.y1.max(b.y1)).max(0.0);
+    let inter = w * h;
+    inter / ((a.x2 - a.x1) * (a.y2 - a.y1) + (b.x2 - b.x1) * (b.y2 - b.y1) - inter)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn det(x: f64, y: f64, class: RoadUserClass) -> Detection {
+        Detection::new(BBox::new(x, y, x + 40.0, y + 80.0), 0.9, class)
+    }
+
+    #[test]
+    fn builder_rejects_bad_parameters() {
+        assert!(Tracker::builder().iou_threshold(1.5).build().is_err());
+        assert!(Tracker::builder().iou_threshold(f64::NAN).build().is_err());
+        assert!(
+            Tracker::builder()
+                .class_noise(1.0, 0.0, 1.0)
+                .build()
+                .is_err()
+        );
+        assert!(Tracker::builder().build().is_ok());
+    }
+
+    #[test]
+    fn sort_reports_early_frames_then_needs_min_hits() {
+        let mut t = Tracker::sort_compatible();
+        // Frames 1–3: everything reported (frame_count ≤ min_hits).
+        for f in 0..3 {
+            let out = t.update(&[det(10.0 + f as f64, 10.0, RoadUserClass::Pedestrian)]);
+            assert_eq!(out.len(), 1);
+            assert_eq!(out[0].id, 1);
+        }
+        // A new object at frame 4 is not reported until it has 3 updates after its first hit.
+        for f in 3..8 {
+            let out = t.update(&[
+                det(10.0 + f as f64, 10.0, RoadUserClass::Pedestrian),
+                det(300.0, 10.0, RoadUserClass::Pedestrian),
+            ]);
+            let ids: Vec<u64> = out.iter().map(|tr| tr.id).collect();
+            if f < 6 {
+                assert_eq!(ids, vec![1], "frame {}", f + 1);
+            } else {
+                assert_eq!(ids, vec![1, 2], "frame {}", f + 1);
+            }
+        }
+    }
+
+    #[test]
+    fn max_age_deletes_unseen_tracks() {
+        let mut t = Tracker::sort_compatible();
+        t.update(&[det(10.0, 10.0, RoadUserClass::Car)]);
+        t.update(&[]);
+        assert_eq!(t.live_tracks(), 1);
+        t.update(&[]);
+        assert_eq!(t.live_tracks(), 0);
+    }
+
+    #[test]
+    fn trajectories_drain_and_finish() {
+        let mut t = Tracker::builder().max_age(1).build().unwrap();
+        for f in 0..5 {
+            t.update(&[det(10.0 + 5.0 * f as f64, 10.0, RoadUserClass::Car)]);
+        }
+        let live = t.drain_trajectories();
+        assert_eq!(live.len(), 1);
+        assert_eq!(live[0].points.len(), 5);
+        assert!(!live[0].finished);
+        assert_eq!(live[0].points[4].frame, 5);
+        // Ground point of the filtered box: bottom centre.
+        let gp = live[0].points[0].ground_point;
+        assert!((gp[0] - 30.0).abs() < 1e-9 && (gp[1] - 90.0).abs() < 1e-9);
+        t.update(&[det(35.0, 10.0, RoadUserClass::Car)]);
+        t.update(&[]);
+        t.update(&[]);
+        let done = t.drain_trajectories();
+        assert_eq!(done.len(), 1);
+        assert!(done[0].finished);
+        assert_eq!(done[0].points.len(), 1);
+        assert!(t.drain_trajectories().is_empty());
+    }
+}
