@@ -1,4 +1,4 @@
-use nalgebra::Point2;
+use nalgebra::{Matrix2, Point2};
 use serde::{Deserialize, Serialize};
 
 use crate::CalibError;
@@ -73,6 +73,17 @@ impl RadialDistortion {
         let r2 = (dx * dx + dy * dy) / (self.diagonal * self.diagonal);
         let f = self.factor(r2);
         Point2::new(self.centre[0] + dx * f, self.centre[1] + dy * f)
+    }
+
+    /// ∂undistort/∂p at an observed pixel (2×2).
+    pub fn undistort_jacobian(&self, p: Point2<f64>) -> Matrix2<f64> {
+        let (dx, dy) = (p.x - self.centre[0], p.y - self.centre[1]);
+        let d2 = self.diagonal * self.diagonal;
+        let r2 = (dx * dx + dy * dy) / d2;
+        let f = self.factor(r2);
+        // d f / d(dx) = (k1 + 2 k2 r²) · 2 dx / D².
+        let g = (self.k1 + 2.0 * self.k2 * r2) * 2.0 / d2;
+        Matrix2::new(f + dx * g * dx, dx * g * dy, dy * g * dx, f + dy * g * dy)
     }
 
     /// The observed (distorted) pixel whose correction is `q`: Newton's method on the radius.

@@ -69,7 +69,7 @@ impl Homography {
     /// The inverse map.
     pub fn inverse(&self) -> Self {
         // Swapping keeps both matrices exact instead of re-inverting.
-        Self::from_matrix(self.inverse).unwrap_or_else(|_| Self {
+        Self::from_matrix(self.inverse).unwrap_or(Self {
             forward: self.inverse,
             inverse: self.forward,
         })

@@ -1,21 +1,47 @@
 //! Camera calibration against a satellite image: the homography `G` that maps undistorted camera
-//! pixels onto the ground plane as seen from above, the radial distortion model, and (as they land)
-//! RANSAC, manual/GPS calibration and the automatic SG-IPM method.
+//! pixels onto the ground plane as seen from above, plus the radial distortion of the lens, fitted
+//! from hand-picked points, GPS points or automatically (RANSAC over feature matches).
+//!
+//! Fit a homography from four camera ↔ satellite pixel pairs and map a point:
 //!
 //! ```
 //! use traffic_calib::{Homography, Point2};
+//! let camera = [Point2::new(100.0, 400.0), Point2::new(540.0, 400.0),
+//!               Point2::new(420.0, 250.0), Point2::new(220.0, 250.0)];
+//! let satellite = [Point2::new(10.0, 90.0), Point2::new(60.0, 90.0),
+//!                  Point2::new(60.0, 10.0), Point2::new(10.0, 10.0)];
+//! let g = Homography::fit(&camera, &satellite)?;
+//! let p = g.apply(Point2::new(540.0, 400.0))?;
+//! assert!((p.x - 60.0).abs() < 1e-9 && (p.y - 90.0).abs() < 1e-9);
+//! // Perspective: the image's halfway line is nearer than halfway along the ground.
+//! let mid = g.apply(Point2::new(320.0, 325.0))?;
+//! assert!(mid.y > 50.0);
+//! # Ok::<(), traffic_calib::CalibError>(())
+//! ```
+//!
+//! A [`Calibration`] adds the distortion and the scale ι and is what the rest of the pipeline
+//! loads: it maps an observed camera pixel to metres and back.
+//!
+//! ```
+//! use traffic_calib::{Calibration, CalibrationMethod, Homography, Point2, RadialDistortion};
 //! let g = Homography::from_matrix(nalgebra::Matrix3::new(2.0, 0.0, 10.0, 0.0, 2.0, 5.0, 0.0, 0.0, 1.0))?;
-//! let p = g.apply(Point2::new(1.0, 1.0))?;
-//! assert!((p.x - 12.0).abs() < 1e-12 && (p.y - 7.0).abs() < 1e-12);
-//! let back = g.apply_inverse(p)?;
-//! assert!((back.x - 1.0).abs() < 1e-12);
+//! let calib = Calibration::new(g, RadialDistortion::none(640, 480), 0.1, [640, 480], [1300, 980],
+//!                              CalibrationMethod::Given)?;
+//! let m = calib.camera_to_metres(Point2::new(100.0, 50.0))?;
+//! assert!((m.x - 21.0).abs() < 1e-9 && (m.y - 10.5).abs() < 1e-9);
+//! let json = calib.to_json_string()?;
+//! let back = Calibration::from_json_str(&json)?;
+//! assert_eq!(back.metres_per_pixel, 0.1);
 //! # Ok::<(), traffic_calib::CalibError>(())
 //! ```
 
+mod calibration;
 mod distortion;
 mod error;
+mod fit;
 mod homography;
 
+pub use calibration::{CALIBRATION_VERSION, Calibration, CalibrationMethod, CalibrationQuality};
 pub use distortion::RadialDistortion;
 pub use error::CalibError;
 pub use homography::Homography;
