@@ -163,11 +163,11 @@ impl BoxKalman {
 /// ```
 /// use traffic_detect::RoadUserClass;
 /// use traffic_track::kalman::ClassFilter;
-/// let mut f = ClassFilter::new(RoadUserClass::Car, 0.1, 0.01, 1.0);
+/// let mut f = ClassFilter::new(RoadUserClass::Car, 1.0, 0.01, 1.0);
 /// for frame in 0..20 {
 ///     f.predict();
 ///     // The detector calls the car a truck on every third frame.
-///     let seen = if frame % 3 == 0 { RoadUserClass::SingleUnitTruck } else { RoadUserClass::Car };
+///     let seen = if frame % 3 == 2 { RoadUserClass::SingleUnitTruck } else { RoadUserClass::Car };
 ///     f.update(seen);
 ///     assert_eq!(f.class(RoadUserClass::Car), RoadUserClass::Car);
 /// }

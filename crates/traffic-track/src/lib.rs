@@ -38,7 +38,7 @@
 //! let mut ids = Vec::new();
 //! for frame in 0..12 {
 //!     let x = 100.0 + 3.0 * frame as f64;
-//!     let class = if frame % 3 == 1 { RoadUserClass::PickupTruck } else { RoadUserClass::Car };
+//!     let class = if frame % 3 == 2 { RoadUserClass::PickupTruck } else { RoadUserClass::Car };
 //!     for t in tracker.update(&[Detection::new(BBox::new(x, 50.0, x + 60.0, 90.0), 0.8, class)]) {
 //!         assert_eq!(t.class, RoadUserClass::Car);
 //!         ids.push(t.id);

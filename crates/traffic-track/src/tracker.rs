@@ -62,8 +62,8 @@ impl Default for TrackerBuilder {
             class_vector: true,
             class_gated: false,
             keep_confirmed: true,
-            class_initial_variance: 0.1,
-            class_process_noise: 0.01,
+            class_initial_variance: 1.0,
+            class_process_noise: 0.001,
             class_measurement_noise: 1.0,
             record_trajectories: true,
         }
@@ -116,9 +116,11 @@ impl TrackerBuilder {
     }
 
     /// Class-vector Kalman noise: initial variance, per-frame process noise and measurement
-    /// noise (all > 0; defaults 0.1, 0.01, 1). The steady-state gain is about
-    /// `√(process / measurement)` ≈ 0.1 with the defaults (the initial variance is close to its
-    /// steady state), so a newly seen class needs about 7 consecutive frames to take over.
+    /// noise (all > 0; defaults 1, 0.001, 1). An initial variance equal to the measurement noise
+    /// weighs the first detections equally (a running mean of the first classes seen); the gain
+    /// then settles at about `√(process / measurement)` ≈ 0.03, so an established track needs
+    /// about 20 consecutive detections of a new class to change class, and 30 % label flicker
+    /// never flips it.
     pub fn class_noise(mut self, initial_variance: f64, process: f64, measurement: f64) -> Self {
         self.class_initial_variance = initial_variance;
         self.class_process_noise = process;
