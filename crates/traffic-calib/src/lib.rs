@@ -37,13 +37,19 @@
 
 mod calibration;
 mod distortion;
+mod distortion_fit;
 mod error;
 mod fit;
+mod geo;
 mod homography;
+mod ransac;
 
 pub use calibration::{CALIBRATION_VERSION, Calibration, CalibrationMethod, CalibrationQuality};
 pub use distortion::RadialDistortion;
+pub use distortion_fit::{DistortionFit, DistortionFitConfig, fit_radial_distortion};
 pub use error::CalibError;
+pub use geo::{GeoReference, LatLon, LocalFrame, Scale, WorldUnits};
 pub use homography::Homography;
+pub use ransac::{Estimator, HomographyEstimator, RansacConfig, RansacResult, ransac, ransac_homography};
 /// A 2D point in pixels (camera or satellite image, `f64`).
 pub use nalgebra::Point2;
