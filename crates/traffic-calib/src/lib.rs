@@ -42,6 +42,7 @@ mod error;
 mod fit;
 mod geo;
 mod homography;
+mod manual;
 mod ransac;
 
 pub use calibration::{CALIBRATION_VERSION, Calibration, CalibrationMethod, CalibrationQuality};
@@ -50,6 +51,7 @@ pub use distortion_fit::{DistortionFit, DistortionFitConfig, fit_radial_distorti
 pub use error::CalibError;
 pub use geo::{GeoReference, LatLon, LocalFrame, Scale, WorldUnits};
 pub use homography::Homography;
+pub use manual::{GpsTarget, ManualCalibration, ManualFit, leave_one_out_errors};
 pub use ransac::{Estimator, HomographyEstimator, RansacConfig, RansacResult, ransac, ransac_homography};
 /// A 2D point in pixels (camera or satellite image, `f64`).
 pub use nalgebra::Point2;
