@@ -40,3 +40,17 @@ pub use class::RoadUserClass;
 pub use detection::{Detection, ModelDetection};
 pub use error::DetectError;
 pub use label_map::{COCO_NAMES, LabelMap};
+
+pub mod decode;
+#[cfg(feature = "onnx")]
+mod detector;
+#[cfg(feature = "onnx")]
+pub mod letterbox;
+#[cfg(feature = "onnx")]
+mod runtime;
+
+pub use decode::OutputLayout;
+#[cfg(feature = "onnx")]
+pub use detector::{Device, OnnxDetector, OnnxDetectorBuilder};
+#[cfg(feature = "onnx")]
+pub use image::RgbImage;
