@@ -1,0 +1,189 @@
+//! Output files of a run, each written under a temporary name in the output folder and renamed into
+//! place when complete, so a reader (or a crashed run) never leaves half a file under the final name.
+
+mod records;
+
+pub use records::{EventsWriter, MotWriter, TrackRow, TracksCsvWriter};
+
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// Errors while writing outputs. Each names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum OutputError {
+    /// The output folder cannot be created or written to.
+    #[error("output folder {path}: not writable ({source}); choose another --out folder")]
+    Folder {
+        /// The folder.
+        path: PathBuf,
+        /// The operating-system error.
+        source: std::io::Error,
+    },
+    /// Writing a file failed.
+    #[error("output file {path}: {source}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The operating-system error.
+        source: std::io::Error,
+    },
+    /// Encoding a PNG or a JSON record failed.
+    #[error("output file {path}: {reason}")]
+    Encode {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
+}
+
+/// Creates `folder` if needed and proves it writable by creating and deleting a probe file, so a
+/// run fails before any work rather than after it.
+pub fn prepare_folder(folder: &Path) -> Result<(), OutputError> {
+    let err = |source| OutputError::Folder {
+        path: folder.into(),
+        source,
+    };
+    std::fs::create_dir_all(folder).map_err(err)?;
+    let probe = tempfile::Builder::new()
+        .prefix(".traffic-net-write-test")
+        .tempfile_in(folder)
+        .map_err(err)?;
+    probe.close().map_err(err)?;
+    Ok(())
+}
+
+/// A file being written under a temporary name beside its final path; [`AtomicFile::commit`]
+/// renames it into place, dropping it uncommitted deletes it.
+pub struct AtomicFile {
+    path: PathBuf,
+    writer: BufWriter<tempfile::NamedTempFile>,
+}
+
+impl AtomicFile {
+    /// Starts writing the file that will become `path`.
+    pub fn create(path: &Path) -> Result<Self, OutputError> {
+        let dir = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
+        let temp = tempfile::Builder::new()
+            .prefix(&format!(".{name}."))
+            .suffix(".partial")
+            .tempfile_in(dir)
+            .map_err(|source| OutputError::Write {
+                path: path.into(),
+                source,
+            })?;
+        Ok(Self {
+            path: path.into(),
+            writer: BufWriter::new(temp),
+        })
+    }
+
+    /// The final path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Appends bytes.
+    pub fn write_all(&mut self, bytes: &[u8]) -> Result<(), OutputError> {
+        self.writer
+            .write_all(bytes)
+            .map_err(|source| OutputError::Write {
+                path: self.path.clone(),
+                source,
+            })
+    }
+
+    /// The buffered writer, for `write!`.
+    pub fn writer(&mut self) -> &mut impl Write {
+        &mut self.writer
+    }
+
+    /// Flushes and renames the file into place.
+    pub fn commit(self) -> Result<PathBuf, OutputError> {
+        let path = self.path;
+        let werr = |source| OutputError::Write {
+            path: path.clone(),
+            source,
+        };
+        let temp = self.writer.into_inner().map_err(|e| werr(e.into_error()))?;
+        temp.as_file().sync_all().map_err(werr)?;
+        temp.persist(&path).map_err(|e| werr(e.error))?;
+        Ok(path)
+    }
+}
+
+/// Writes `bytes` to `path` atomically.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), OutputError> {
+    let mut f = AtomicFile::create(path)?;
+    f.write_all(bytes)?;
+    f.commit().map(|_| ())
+}
+
+/// Encodes `image` as PNG bytes.
+pub fn png_bytes(image: &image::RgbImage) -> Result<Vec<u8>, String> {
+    let mut bytes = Vec::new();
+    image
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
+        .map_err(|e| e.to_string())?;
+    Ok(bytes)
+}
+
+/// Writes `image` as a PNG file atomically; returns the PNG bytes (for inlining in the report).
+pub fn save_png(path: &Path, image: &image::RgbImage) -> Result<Vec<u8>, OutputError> {
+    let bytes = png_bytes(image).map_err(|reason| OutputError::Encode {
+        path: path.into(),
+        reason,
+    })?;
+    write_atomic(path, &bytes)?;
+    Ok(bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn atomic_file_appears_only_on_commit() -> Result<(), Box<dyn std::error::Error>> {
+        let dir = tempfile::tempdir()?;
+        let path = dir.path().join("a.txt");
+        let mut f = AtomicFile::create(&path)?;
+        f.write_all(b"hello")?;
+        assert!(!path.exists());
+        f.commit()?;
+        assert_eq!(std::fs::read_to_string(&path)?, "hello");
+        {
+            let mut g = AtomicFile::create(&dir.path().join("b.txt"))?;
+            g.write_all(b"lost")?;
+        }
+        let names: Vec<String> = std::fs::read_dir(dir.path())?
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().to_string())
+            .collect();
+        assert_eq!(names, vec!["a.txt".to_string()]);
+        Ok(())
+    }
+
+    #[test]
+    fn unwritable_folder_is_refused() {
+        // A path below a regular file can never be a folder.
+        let file = tempfile::NamedTempFile::new().ok();
+        if let Some(file) = file {
+            let bad = file.path().join("out");
+            let err = prepare_folder(&bad).err().map(|e| e.to_string());
+            assert!(
+                err.as_deref().is_some_and(|e| e.contains("not writable")),
+                "{err:?}"
+            );
+        }
+    }
+}

@@ -1,0 +1,313 @@
+//! Video in and out: files and streams through the `ffmpeg` program, folders of numbered images,
+//! and an MP4 encoder for the annotated and BEV videos.
+//!
+//! Decoding runs `ffmpeg` as a child process that writes raw `rgb24` frames to a pipe. Measured on
+//! `street_pole_640x352.mp4` (2 cores) against the `ffmpeg-next` 7.1 binding on the same Debian
+//! FFmpeg 5.1 libraries, the two decode at the same rate within noise (the pipe copy is ~0.2 ms per
+//! 640×352 frame), while the subprocess needs no C headers, bindgen or libclang at build time and
+//! survives a crashing decoder (see the crate README for the numbers).
+
+mod ffmpeg;
+mod images;
+mod writer;
+
+pub use ffmpeg::{FfmpegSource, probe};
+pub use images::ImageFolderSource;
+pub use writer::VideoWriter;
+
+use image::RgbImage;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Errors of video input and output. Each message names the input and what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum VideoError {
+    /// The video file or folder does not exist.
+    #[error("video input {path}: no such file or folder (check the path)")]
+    NotFound {
+        /// The path given.
+        path: PathBuf,
+    },
+    /// The `ffmpeg`/`ffprobe` programs could not be started.
+    #[error("cannot start `{program}`: {source} (install FFmpeg, e.g. `apt-get install ffmpeg`)")]
+    ProgramMissing {
+        /// `ffmpeg` or `ffprobe`.
+        program: String,
+        /// The operating-system error.
+        source: std::io::Error,
+    },
+    /// `ffprobe` could not read the input as a video.
+    #[error("video input {input}: not a readable video ({reason})")]
+    Unreadable {
+        /// The input (path or URL).
+        input: String,
+        /// What ffprobe/ffmpeg said.
+        reason: String,
+    },
+    /// The input holds no frames to process (empty video, `--start` past the end, empty folder).
+    #[error("video input {input}: no frames to process{hint}")]
+    NoFrames {
+        /// The input.
+        input: String,
+        /// A hint on why (may be empty).
+        hint: String,
+    },
+    /// An image of a numbered-image folder could not be read or has another size.
+    #[error("image {path}: {reason}")]
+    BadImage {
+        /// The image file.
+        path: PathBuf,
+        /// What was wrong.
+        reason: String,
+    },
+    /// An option is out of range.
+    #[error("video option {name}: {reason}")]
+    BadOption {
+        /// The option.
+        name: &'static str,
+        /// What was wrong.
+        reason: String,
+    },
+    /// A stream dropped and did not come back within the retry budget.
+    #[error("stream {input}: lost after {attempts} reconnect attempts ({reason})")]
+    StreamLost {
+        /// The URL.
+        input: String,
+        /// Reconnect attempts made.
+        attempts: u32,
+        /// The last failure.
+        reason: String,
+    },
+    /// Writing a video failed.
+    #[error("video output {path}: {reason}")]
+    Write {
+        /// The output file.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
+    /// Plain I/O error while reading a pipe.
+    #[error("video input {input}: {source}")]
+    Io {
+        /// The input.
+        input: String,
+        /// The error.
+        source: std::io::Error,
+    },
+}
+
+/// What is known about a video before decoding it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VideoInfo {
+    /// Frame width in pixels.
+    pub width: u32,
+    /// Frame height in pixels.
+    pub height: u32,
+    /// Frames per second (from the container, or the override).
+    pub fps: f64,
+    /// Frame count the container states, if it states one.
+    pub frame_count: Option<u64>,
+    /// Duration in seconds the container states, if it states one.
+    pub duration_s: Option<f64>,
+}
+
+/// One decoded frame.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// Index of the frame in the source (counting every source frame, also skipped ones).
+    pub index: u64,
+    /// Time of the frame in seconds from the start of the source.
+    pub time_s: f64,
+    /// The picture, RGB 8 bit. Shared, so stages can hold it without copying.
+    pub image: Arc<RgbImage>,
+}
+
+/// How to read a video: where to start, how many frames, which to skip, the frame rate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VideoOptions {
+    /// Start this many seconds into the source (files only; 0 = beginning).
+    pub start_s: f64,
+    /// Stop after this many delivered frames.
+    pub max_frames: Option<u64>,
+    /// Deliver every `step`-th frame (1 = all frames).
+    pub step: u64,
+    /// Frame rate to use instead of the container's (required for odd containers and streams
+    /// that do not state one).
+    pub fps_override: Option<f64>,
+    /// Reconnect attempts after a stream drops (streams only).
+    pub max_reconnects: u32,
+    /// First back-off delay after a drop; doubled on each failed attempt up to `max_backoff`.
+    pub initial_backoff: Duration,
+    /// Longest back-off delay.
+    pub max_backoff: Duration,
+}
+
+impl Default for VideoOptions {
+    fn default() -> Self {
+        Self {
+            start_s: 0.0,
+            max_frames: None,
+            step: 1,
+            fps_override: None,
+            max_reconnects: 10,
+            initial_backoff: Duration::from_millis(500),
+            max_backoff: Duration::from_secs(30),
+        }
+    }
+}
+
+impl VideoOptions {
+    /// Checks the options for values that make no sense.
+    pub fn validate(&self) -> Result<(), VideoError> {
+        if !(self.start_s.is_finite() && self.start_s >= 0.0) {
+            return Err(VideoError::BadOption {
+                name: "start",
+                reason: format!("{} is not a time ≥ 0 s", self.start_s),
+            });
+        }
+        if self.step == 0 {
+            return Err(VideoError::BadOption {
+                name: "step",
+                reason: "must be ≥ 1 (1 = every frame)".into(),
+            });
+        }
+        if let Some(fps) = self.fps_override
+            && !(fps.is_finite() && fps > 0.0)
+        {
+            return Err(VideoError::BadOption {
+                name: "fps",
+                reason: format!("{fps} is not a frame rate > 0"),
+            });
+        }
+        if self.max_frames == Some(0) {
+            return Err(VideoError::BadOption {
+                name: "max-frames",
+                reason: "must be ≥ 1".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// A source of decoded frames.
+pub trait FrameSource: Send {
+    /// Size, frame rate and length of the source.
+    fn info(&self) -> &VideoInfo;
+    /// The next frame, `Ok(None)` at the end.
+    fn next_frame(&mut self) -> Result<Option<Frame>, VideoError>;
+    /// A name for messages (path or URL).
+    fn name(&self) -> String;
+}
+
+/// Whether `input` is a network stream URL (RTSP, RTMP, HTTP(S), UDP, TCP, SRT) rather than a path.
+pub fn is_stream_url(input: &str) -> bool {
+    let lower = input.to_ascii_lowercase();
+    [
+        "rtsp://", "rtsps://", "rtmp://", "http://", "https://", "udp://", "tcp://", "srt://",
+    ]
+    .iter()
+    .any(|scheme| lower.starts_with(scheme))
+}
+
+/// Opens a video: a folder of numbered images, a stream URL or a file `ffmpeg` reads.
+pub fn open(input: &str, options: &VideoOptions) -> Result<Box<dyn FrameSource>, VideoError> {
+    options.validate()?;
+    if is_stream_url(input) {
+        return Ok(Box::new(FfmpegSource::open(input, options)?));
+    }
+    let path = Path::new(input);
+    if !path.exists() {
+        return Err(VideoError::NotFound { path: path.into() });
+    }
+    if path.is_dir() {
+        Ok(Box::new(ImageFolderSource::open(path, options)?))
+    } else {
+        Ok(Box::new(FfmpegSource::open(input, options)?))
+    }
+}
+
+/// Frame-selection arithmetic shared by the sources: which source frames are delivered.
+#[derive(Debug, Clone)]
+pub(crate) struct FrameSelector {
+    step: u64,
+    max_frames: Option<u64>,
+    delivered: u64,
+}
+
+impl FrameSelector {
+    pub(crate) fn new(options: &VideoOptions) -> Self {
+        Self {
+            step: options.step.max(1),
+            max_frames: options.max_frames,
+            delivered: 0,
+        }
+    }
+    /// Whether the limit of delivered frames is reached.
+    pub(crate) fn done(&self) -> bool {
+        self.max_frames.is_some_and(|m| self.delivered >= m)
+    }
+    /// Whether source frame `k` (counted from the start position) is delivered; counts it if so.
+    pub(crate) fn take(&mut self, k: u64) -> bool {
+        if self.done() || !k.is_multiple_of(self.step) {
+            return false;
+        }
+        self.delivered += 1;
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stream_urls_are_recognised() {
+        assert!(is_stream_url("rtsp://10.0.0.1/cam"));
+        assert!(is_stream_url("HTTPS://example.org/live.m3u8"));
+        assert!(!is_stream_url("/data/video.mp4"));
+        assert!(!is_stream_url("video.mp4"));
+    }
+
+    #[test]
+    fn selector_steps_and_limits() {
+        let options = VideoOptions {
+            step: 3,
+            max_frames: Some(2),
+            ..Default::default()
+        };
+        let mut s = FrameSelector::new(&options);
+        let taken: Vec<u64> = (0..20).filter(|&k| s.take(k)).collect();
+        assert_eq!(taken, vec![0, 3]);
+        assert!(s.done());
+    }
+
+    #[test]
+    fn bad_options_are_refused() {
+        for options in [
+            VideoOptions {
+                step: 0,
+                ..Default::default()
+            },
+            VideoOptions {
+                start_s: -1.0,
+                ..Default::default()
+            },
+            VideoOptions {
+                fps_override: Some(0.0),
+                ..Default::default()
+            },
+        ] {
+            assert!(options.validate().is_err(), "{options:?}");
+        }
+    }
+
+    #[test]
+    fn missing_file_is_not_found() {
+        let err = open("/nonexistent/video.mp4", &VideoOptions::default())
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(err.contains("no such file"), "{err}");
+    }
+}
