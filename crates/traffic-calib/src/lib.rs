@@ -34,7 +34,26 @@
 //! assert_eq!(back.metres_per_pixel, 0.1);
 //! # Ok::<(), traffic_calib::CalibError>(())
 //! ```
+//!
+//! Robust fitting: RANSAC over noisy matches with outliers (deterministic for a seed), then
+//! quality figures for the calibration file.
+//!
+//! ```
+//! use traffic_calib::{Homography, Point2, RansacConfig, ransac_homography};
+//! let g = Homography::from_matrix(nalgebra::Matrix3::new(1.1, 0.2, 30.0, -0.1, 0.9, 12.0, 1e-4, 5e-4, 1.0))?;
+//! let src: Vec<Point2<f64>> = (0..60).map(|i| Point2::new((i % 10) as f64 * 60.0, (i / 10) as f64 * 70.0)).collect();
+//! let mut dst: Vec<Point2<f64>> = src.iter().map(|p| g.apply(*p)).collect::<Result<_, _>>()?;
+//! for i in (0..60).step_by(5) {
+//!     dst[i] = Point2::new(500.0 - dst[i].y, dst[i].x); // 12 gross mismatches
+//! }
+//! let result = ransac_homography(&src, &dst, &RansacConfig::new().threshold(2.0).seed(7))?;
+//! assert_eq!(result.inlier_count, 48);
+//! assert!(result.rms_error < 1e-6);
+//! assert_eq!(result.quality().inliers, 48);
+//! # Ok::<(), traffic_calib::CalibError>(())
+//! ```
 
+pub mod auto;
 mod calibration;
 mod distortion;
 mod distortion_fit;

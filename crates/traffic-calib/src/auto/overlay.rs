@@ -1,0 +1,114 @@
+//! The calibration overlay: the camera background warped into the satellite frame and blended
+//! with it, inlier matches drawn, so a person can judge `G` at a glance.
+
+use image::{Rgb, RgbImage};
+use imageproc::drawing::{draw_hollow_circle_mut, draw_line_segment_mut};
+use rayon::prelude::*;
+
+use super::calibrate::PointMatch;
+use crate::{Calibration, Point2};
+
+fn bilinear(img: &RgbImage, x: f64, y: f64) -> Option<[f64; 3]> {
+    let (w, h) = (f64::from(img.width()), f64::from(img.height()));
+    if !(x >= 0.0 && y >= 0.0 && x <= w - 1.0 && y <= h - 1.0)
+        || img.width() < 2
+        || img.height() < 2
+    {
+        return None;
+    }
+    let x0 = (x.floor() as u32).min(img.width() - 2);
+    let y0 = (y.floor() as u32).min(img.height() - 2);
+    let (fx, fy) = (x - f64::from(x0), y - f64::from(y0));
+    let p = |i: u32, j: u32| img.get_pixel(i, j).0;
+    let mut out = [0.0; 3];
+    for (c, o) in out.iter_mut().enumerate() {
+        let a = f64::from(p(x0, y0)[c]) * (1.0 - fx) + f64::from(p(x0 + 1, y0)[c]) * fx;
+        let b = f64::from(p(x0, y0 + 1)[c]) * (1.0 - fx) + f64::from(p(x0 + 1, y0 + 1)[c]) * fx;
+        *o = a * (1.0 - fy) + b * fy;
+    }
+    Some(out)
+}
+
+/// Draws the calibration over the satellite image: where the camera sees the ground its
+/// background (distortion included) is blended 50/50 over the satellite image, elsewhere the
+/// satellite image is dimmed; each inlier is a green circle at its satellite point with a
+/// yellow line to where `G` maps its camera point, each outlier a small red circle.
+///
+/// `matches` may be empty (e.g. for a manual calibration). The output has the satellite's size.
+pub fn calibration_overlay(
+    background: &RgbImage,
+    satellite: &RgbImage,
+    calibration: &Calibration,
+    matches: &[PointMatch],
+) -> RgbImage {
+    let g = &calibration.camera_to_satellite;
+    let d = &calibration.distortion;
+    // The side of the horizon the camera sees the ground on: that of the image's bottom centre.
+    let bottom = Point2::new(
+        f64::from(background.width()) / 2.0,
+        f64::from(background.height()) - 1.0,
+    );
+    let ground_side = g.depth_sign(d.undistort(bottom));
+    let inv = g.inverse();
+    let (sw, sh) = satellite.dimensions();
+    let mut out = satellite.clone();
+    out.par_chunks_mut(sw as usize * 3)
+        .enumerate()
+        .for_each(|(y, row)| {
+            for x in 0..sw as usize {
+                let s = Point2::new(x as f64, y as f64);
+                let seen = inv.apply(s).ok().and_then(|q| {
+                    if g.depth_sign(q) != ground_side {
+                        return None;
+                    }
+                    let p = if d.is_identity() {
+                        Some(q)
+                    } else {
+                        d.distort(q).ok()
+                    };
+                    p.and_then(|p| bilinear(background, p.x, p.y))
+                });
+                let px = &mut row[3 * x..3 * x + 3];
+                match seen {
+                    Some(c) => {
+                        for k in 0..3 {
+                            px[k] = (0.5 * f64::from(px[k]) + 0.5 * c[k]).round() as u8;
+                        }
+                    }
+                    None => {
+                        for v in px.iter_mut() {
+                            *v = (f64::from(*v) * 0.55) as u8;
+                        }
+                    }
+                }
+            }
+        });
+    let _ = sh;
+    for m in matches {
+        let (sx, sy) = (m.satellite.x as f32, m.satellite.y as f32);
+        if m.inlier {
+            if let Ok(p) = g.apply(m.camera_undistorted) {
+                draw_line_segment_mut(
+                    &mut out,
+                    (sx, sy),
+                    (p.x as f32, p.y as f32),
+                    Rgb([255, 230, 0]),
+                );
+            }
+            draw_hollow_circle_mut(
+                &mut out,
+                (sx.round() as i32, sy.round() as i32),
+                3,
+                Rgb([0, 255, 0]),
+            );
+        } else {
+            draw_hollow_circle_mut(
+                &mut out,
+                (sx.round() as i32, sy.round() as i32),
+                1,
+                Rgb([255, 40, 40]),
+            );
+        }
+    }
+    out
+}
