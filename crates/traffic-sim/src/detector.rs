@@ -48,6 +48,11 @@ impl SimulatedDetectorBuilder {
         self.false_positives_per_frame = mean.max(0.0);
         self
     }
+    /// Same as [`SimulatedDetectorBuilder::false_positives_per_frame`] (the name the workspace
+    /// contract uses): mean false positives per frame.
+    pub fn false_positive_rate(self, mean_per_frame: f64) -> Self {
+        self.false_positives_per_frame(mean_per_frame)
+    }
     /// Standard deviation of the noise on each box edge, pixels (1.5).
     pub fn jitter_px(mut self, sigma: f64) -> Self {
         self.jitter_px = sigma.max(0.0);
@@ -242,6 +247,7 @@ mod tests {
                 visible_pixels: 1200,
                 position_m: [0.0, 0.0],
                 speed_mps: 10.0,
+                bbox_ground_point_m: None,
                 acceleration_mps2: 0.0,
                 heading_deg: 0.0,
                 dimensions_m: [4.5, 1.8, 1.5],

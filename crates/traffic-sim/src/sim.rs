@@ -301,6 +301,9 @@ impl Simulation {
                     visible_pixels: c.visible,
                     position_m: o.centre,
                     speed_mps: speed,
+                    bbox_ground_point_m: self
+                        .camera
+                        .ground_point_m(nalgebra::Point2::new((bbox.x1 + bbox.x2) / 2.0, bbox.y2)),
                     acceleration_mps2: accel,
                     heading_deg: heading_deg(dir),
                     dimensions_m: o.dims,
@@ -354,6 +357,11 @@ impl Simulation {
             camera_image,
             truth,
         })
+    }
+
+    /// All frames in order, rendered one by one.
+    pub fn frames(&self) -> impl Iterator<Item = Result<Frame, SimError>> + '_ {
+        (0..self.frame_count()).map(|i| self.frame(i))
     }
 
     /// The truth of frame `frame` without producing the image (visibility is still ray-cast).

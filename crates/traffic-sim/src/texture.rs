@@ -361,7 +361,8 @@ pub(crate) fn ground_colour(w: &World, p: [f64; 2], px: f64) -> Rgb {
                 }
             }
         }
-        if road_hits == 1 || !r.zebras.is_empty() {
+        // Junction boxes (on two carriageways at once) carry no markings.
+        if road_hits == 1 {
             let paint = markings(r, s, d, px);
             if paint > 0.0 {
                 let wear = fbm(w.seed ^ 0xe3, p[0], p[1], 0.7, 3);

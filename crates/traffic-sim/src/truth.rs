@@ -28,6 +28,10 @@ pub struct ObjectTruth {
     pub position_m: [f64; 2],
     /// Speed, m/s.
     pub speed_mps: f64,
+    /// Where the bottom centre of `bbox` (the pipeline's reference point) meets the ground
+    /// through the exact calibration, satellite metres; it lies on the footprint's near edge
+    /// rather than at `position_m`. `None` if that pixel sees no ground.
+    pub bbox_ground_point_m: Option<[f64; 2]>,
     /// Signed acceleration along the path, m/s².
     pub acceleration_mps2: f64,
     /// Heading in degrees: 0° = +x, counter-clockwise positive on the satellite image, (−180, 180].

@@ -167,6 +167,16 @@ fn lone_vehicle_box_is_its_projected_cuboid() {
                 && (o.position_m[0] - x).abs() < 1e-9
                 && (o.position_m[1] - y).abs() < 1e-9
         );
+        // The box's bottom centre sees the ground on the camera's side of the footprint.
+        let g = o.bbox_ground_point_m.unwrap();
+        let cam = sim.camera().centre_m();
+        let to_cam = |p: [f64; 2]| (p[0] - cam[0]).hypot(p[1] - cam[1]);
+        assert!(
+            to_cam(g) < to_cam(o.position_m),
+            "{g:?} vs {:?}",
+            o.position_m
+        );
+        assert!((g[0] - x).hypot(g[1] - y) < l / 2.0 + 1.0, "{g:?}");
     }
 }
 
