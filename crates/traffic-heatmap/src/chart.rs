@@ -110,10 +110,13 @@ impl LineChart {
         if y1 == y0 {
             y1 = y0 + 1.0;
         }
+        // Headroom so a line at the maximum does not run along the frame.
+        y1 += 0.05 * (y1 - y0);
         let xs = nice_step(x1 - x0, 8);
         let ys = nice_step(y1 - y0, 6);
+        // Both axes end on ticks, so the last value has a label to read against.
         (
-            [x0, x1, xs],
+            [(x0 / xs).floor() * xs, (x1 / xs).ceil() * xs, xs],
             [(y0 / ys).floor() * ys, (y1 / ys).ceil() * ys, ys],
         )
     }

@@ -115,6 +115,13 @@ pub(crate) fn atomic_write(
     };
     let tmp = tempfile::NamedTempFile::new_in(dir)
         .map_err(|e| io_err("cannot create a temporary file beside", e))?;
+    // Temporary files are private (0600); outputs are ordinary files a user shares.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(0o644))
+            .map_err(|e| io_err("cannot set permissions of the temporary file for", e))?;
+    }
     {
         let mut w = BufWriter::new(tmp.as_file());
         write(&mut w).map_err(|e| io_err("cannot write", e))?;

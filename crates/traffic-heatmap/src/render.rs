@@ -366,7 +366,8 @@ pub fn draw_legend(
     opts.validate()?;
     let ticks = legend_ticks(opts, max_value);
     let labels: Vec<String> = ticks.iter().map(|(v, _)| format_value(*v)).collect();
-    let scale = if image.height() >= 400 { 2 } else { 1 };
+    // Glyphs grow with the image so the legend stays readable on large frames.
+    let scale = image.height().div_ceil(400).clamp(1, 4);
     let glyph_w = 4 * scale;
     let label_w = labels.iter().map(|l| l.len() as u32).max().unwrap_or(1) * glyph_w;
     let bar_h = (image.height() / 3).clamp(40, 256);
@@ -467,21 +468,23 @@ fn draw_text(image: &mut RgbImage, x: u32, y: u32, text: &str, scale: u32, colou
 /// A standalone SVG legend: title, colour bar and labelled ticks (`unit` follows the title,
 /// e.g. `"stamps per cell"`).
 pub fn legend_svg(opts: &RenderOptions, max_value: f32, title: &str, unit: &str) -> String {
-    let (w, h, bar_x, bar_y, bar_w, bar_h) = (220.0, 300.0, 20.0, 40.0, 24.0, 240.0);
+    let (w, h, bar_x, bar_y, bar_w, bar_h) = (220.0, 310.0, 20.0, 52.0, 24.0, 240.0);
     let mut s = format!(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" viewBox=\"0 0 {w} {h}\" \
-         font-family=\"sans-serif\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\
-         <defs><linearGradient id=\"bar\" x1=\"0\" y1=\"1\" x2=\"0\" y2=\"0\">\n"
+         font-family=\"sans-serif\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
     );
-    for i in 0..=16 {
-        let t = f64::from(i) / 16.0;
+    // Stripes rather than a gradient: every SVG renderer draws them the same.
+    const STRIPES: usize = 64;
+    let stripe_h = bar_h / STRIPES as f64;
+    for i in 0..STRIPES {
+        let t = (i as f64 + 0.5) / STRIPES as f64;
         let [r, g, b] = opts.colour_map.colour(t);
         s += &format!(
-            "<stop offset=\"{:.4}\" stop-color=\"#{r:02x}{g:02x}{b:02x}\"/>\n",
-            t
+            "<rect x=\"{bar_x}\" y=\"{:.2}\" width=\"{bar_w}\" height=\"{:.2}\" fill=\"#{r:02x}{g:02x}{b:02x}\"/>\n",
+            bar_y + bar_h - (i + 1) as f64 * stripe_h,
+            stripe_h + 0.6
         );
     }
-    s += "</linearGradient></defs>\n";
     s += &format!(
         "<text x=\"{bar_x}\" y=\"18\" font-size=\"14\" font-weight=\"bold\">{}</text>\n\
          <text x=\"{bar_x}\" y=\"33\" font-size=\"11\" fill=\"#444\">{}{}</text>\n",
@@ -494,7 +497,7 @@ pub fn legend_svg(opts: &RenderOptions, max_value: f32, title: &str, unit: &str)
         }
     );
     s += &format!(
-        "<rect x=\"{bar_x}\" y=\"{bar_y}\" width=\"{bar_w}\" height=\"{bar_h}\" fill=\"url(#bar)\" stroke=\"#333\"/>\n"
+        "<rect x=\"{bar_x}\" y=\"{bar_y}\" width=\"{bar_w}\" height=\"{bar_h}\" fill=\"none\" stroke=\"#333\"/>\n"
     );
     for (v, t) in legend_ticks(opts, max_value) {
         let y = bar_y + (1.0 - f64::from(t)) * bar_h;
@@ -639,7 +642,9 @@ mod tests {
         assert!(draw_legend(&mut tiny, &opts, 1.0, Corner::TopLeft).is_err());
         let svg = legend_svg(&opts, 40.0, "Pedestrians", "stamps per cell");
         assert!(
-            svg.contains(">Pedestrians<") && svg.contains(">40<") && svg.contains("linearGradient")
+            svg.contains(">Pedestrians<")
+                && svg.contains(">40<")
+                && svg.matches("<rect").count() == 66
         );
     }
 
