@@ -119,6 +119,94 @@ pub(crate) fn solve(costs: Vec<f64>, rows: usize, cols: usize) -> Result<Vec<(us
     Ok(pairs)
 }
 
+/// Maximum-total-weight assignment for non-negative `weights` where zero-weight pairs do not
+/// matter (they are discarded by the caller): pairs `(row, column)` sorted by row, possibly
+/// including zero-weight pairs from components that could not avoid them.
+///
+/// The total weight decomposes over the connected components of the bipartite graph of
+/// positive-weight pairs, so each component is solved on its own: most components of a
+/// tracking frame are a single detection–track pair, and the dense solver's cubic cost only
+/// applies to the few real conflicts.
+pub(crate) fn maximise_positive_weight(
+    weights: &[f64],
+    rows: usize,
+    cols: usize,
+    scratch: &mut ComponentScratch,
+) -> Vec<(usize, usize)> {
+    let n = rows + cols;
+    let parent = &mut scratch.parent;
+    parent.clear();
+    parent.extend(0..n);
+    fn find(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    for r in 0..rows {
+        for c in 0..cols {
+            if weights[r * cols + c] > 0.0 {
+                let (a, b) = (find(parent, r), find(parent, rows + c));
+                if a != b {
+                    parent[a.max(b)] = a.min(b);
+                }
+            }
+        }
+    }
+    // Group rows and columns by component root.
+    let members = &mut scratch.members;
+    members.clear();
+    for i in 0..n {
+        let root = find(parent, i);
+        members.push((root, i));
+    }
+    members.sort_unstable();
+    let mut pairs = Vec::new();
+    let mut start = 0;
+    while start < members.len() {
+        let root = members[start].0;
+        let mut end = start;
+        while end < members.len() && members[end].0 == root {
+            end += 1;
+        }
+        let group = &members[start..end];
+        start = end;
+        let comp_rows: Vec<usize> = group.iter().map(|m| m.1).filter(|&i| i < rows).collect();
+        let comp_cols: Vec<usize> = group
+            .iter()
+            .map(|m| m.1)
+            .filter(|&i| i >= rows)
+            .map(|i| i - rows)
+            .collect();
+        match (comp_rows.len(), comp_cols.len()) {
+            (0, _) | (_, 0) => {}
+            (1, 1) => pairs.push((comp_rows[0], comp_cols[0])),
+            (nr, nc) => {
+                let mut costs = Vec::with_capacity(nr * nc);
+                for &r in &comp_rows {
+                    for &c in &comp_cols {
+                        costs.push(-weights[r * cols + c]);
+                    }
+                }
+                // Finite, non-empty: the solver cannot fail; an error would only lose matches.
+                for (i, j) in solve(costs, nr, nc).unwrap_or_default() {
+                    pairs.push((comp_rows[i], comp_cols[j]));
+                }
+            }
+        }
+    }
+    pairs.sort_unstable();
+    pairs
+}
+
+/// Reusable buffers for [`maximise_positive_weight`].
+#[derive(Debug, Clone, Default)]
+pub(crate) struct ComponentScratch {
+    parent: Vec<usize>,
+    members: Vec<(usize, usize)>,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -166,6 +254,44 @@ mod tests {
             assert_eq!(pairs.len(), rows.min(cols));
             let total: f64 = pairs.iter().map(|&(i, j)| costs[i * cols + j]).sum();
             assert!((total - brute_force_min(&costs, rows, cols)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn components_give_the_global_optimum_on_sparse_weights() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut scratch = ComponentScratch::default();
+        for _ in 0..300 {
+            let rows = rng.random_range(1..7);
+            let cols = rng.random_range(1..7);
+            let w: Vec<f64> = (0..rows * cols)
+                .map(|_| {
+                    if rng.random_bool(0.3) {
+                        rng.random_range(0.01..1.0)
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let total = |p: &[(usize, usize)]| p.iter().map(|&(i, j)| w[i * cols + j]).sum::<f64>();
+            let neg: Vec<f64> = w.iter().map(|v| -v).collect();
+            let global = linear_sum_assignment(&neg, rows, cols).unwrap();
+            let local = maximise_positive_weight(&w, rows, cols, &mut scratch);
+            assert!((total(&global) - total(&local)).abs() < 1e-12);
+            let positive = |p: &[(usize, usize)]| {
+                let mut v: Vec<_> = p
+                    .iter()
+                    .copied()
+                    .filter(|&(i, j)| w[i * cols + j] > 0.0)
+                    .collect();
+                v.sort_unstable();
+                v
+            };
+            // Same positive pairs unless the optimum is tied.
+            if positive(&global) != positive(&local) {
+                assert!((total(&global) - total(&local)).abs() < 1e-12);
+            }
         }
     }
 

@@ -15,7 +15,6 @@ type Vector7 = SVector<f64, 7>;
 type Matrix7 = SMatrix<f64, 7, 7>;
 type Matrix4 = SMatrix<f64, 4, 4>;
 type Matrix7x4 = SMatrix<f64, 7, 4>;
-type Matrix4x7 = SMatrix<f64, 4, 7>;
 
 /// SORT's observation noise `R = diag(1, 1, 10, 10)` on `(x̂, ŷ, s, r)`.
 const MEASUREMENT_NOISE: [f64; 4] = [1.0, 1.0, 10.0, 10.0];
@@ -109,16 +108,12 @@ impl BoxKalman {
         }
     }
 
-    /// Corrects the state with an observed box (Joseph-form covariance update, as filterpy).
+    /// Corrects the state with an observed box.
     ///
     /// A numerically singular innovation covariance (impossible with the positive `R`) leaves
     /// the filter unchanged.
     pub fn update(&mut self, bbox: &BBox) {
         let z = box_to_observation(bbox);
-        let mut h = Matrix4x7::zeros();
-        for i in 0..4 {
-            h[(i, i)] = 1.0;
-        }
         let r = Matrix4::from_diagonal(&SVector::<f64, 4>::from_row_slice(&MEASUREMENT_NOISE));
         let y = SVector::<f64, 4>::from_row_slice(&z) - self.x.fixed_rows::<4>(0);
         let pht: Matrix7x4 = self.p.fixed_columns::<4>(0).into_owned();
@@ -128,8 +123,11 @@ impl BoxKalman {
         };
         let k: Matrix7x4 = pht * s_inv;
         self.x += k * y;
-        let i_kh = Matrix7::identity() - k * h;
-        self.p = i_kh * self.p * i_kh.transpose() + k * r * k.transpose();
+        // For the optimal gain the Joseph form (I − KH)P(I − KH)ᵀ + KRKᵀ (filterpy's) equals
+        // P − K S Kᵀ; this costs a fifth of it, and explicit symmetrisation keeps P symmetric.
+        let ks: Matrix7x4 = k * s;
+        self.p -= ks * k.transpose();
+        self.p = (self.p + self.p.transpose()) * 0.5;
     }
 
     /// The state `[x̂, ŷ, s, r, ẋ, ẏ, ṡ]`.

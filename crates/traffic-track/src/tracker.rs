@@ -167,6 +167,7 @@ impl TrackerBuilder {
             frame_count: 0,
             next_id: 1,
             iou: Vec::new(),
+            scratch: Default::default(),
         })
     }
 }
@@ -183,6 +184,8 @@ struct TrackState {
     age: u32,
     time_since_update: u32,
     confirmed: bool,
+    /// The box predicted for the current frame.
+    predicted: BBox,
     trajectory: Vec<TrajectoryPoint>,
 }
 
@@ -211,6 +214,7 @@ pub struct Tracker {
     next_id: u64,
     /// IoU matrix buffer (detections × tracks), reused across frames.
     iou: Vec<f64>,
+    scratch: assignment::ComponentScratch,
 }
 
 impl Default for Tracker {
@@ -252,6 +256,7 @@ impl Tracker {
             frame_count: 0,
             next_id: 1,
             iou: Vec::new(),
+            scratch: Default::default(),
         }
     }
 
@@ -289,6 +294,7 @@ impl Tracker {
             }
             t.time_since_update += 1;
             let b = t.kalman.bbox();
+            t.predicted = b;
             if [b.x1, b.y1, b.x2, b.y2].iter().any(|v| v.is_nan()) {
                 let dead = self.tracks.remove(i);
                 self.retire(dead);
@@ -341,6 +347,7 @@ impl Tracker {
                 age: 0,
                 time_since_update: 0,
                 confirmed: false,
+                predicted: det.bbox,
                 trajectory,
             });
             self.next_id += 1;
@@ -391,11 +398,14 @@ impl Tracker {
         let threshold = self.config.iou_threshold;
         self.iou.clear();
         self.iou.reserve(nd * nt);
-        let predicted: Vec<BBox> = self.tracks.iter().map(|t| t.kalman.bbox()).collect();
         for det in detections {
-            for (t, p) in predicted.iter().enumerate() {
-                let gated = self.config.class_gated && self.tracks[t].class != det.class;
-                let v = if gated { 0.0 } else { sort_iou(&det.bbox, p) };
+            for t in &self.tracks {
+                let gated = self.config.class_gated && t.class != det.class;
+                let v = if gated {
+                    0.0
+                } else {
+                    sort_iou(&det.bbox, &t.predicted)
+                };
                 // A degenerate box gives NaN; treat it as no overlap rather than fail.
                 self.iou.push(if v.is_finite() { v } else { 0.0 });
             }
@@ -419,6 +429,10 @@ impl Tracker {
                 .flat_map(|d| (0..nt).map(move |t| (d, t)))
                 .filter(|&(d, t)| self.iou[d * nt + t] > threshold)
                 .collect()
+        } else if threshold > 0.0 {
+            // Pairs without overlap are undone below anyway, so solve each group of mutually
+            // overlapping detections and tracks on its own (same optimum as the dense solve).
+            assignment::maximise_positive_weight(&self.iou, nd, nt, &mut self.scratch)
         } else {
             let costs: Vec<f64> = self.iou.iter().map(|v| -v).collect();
             // The matrix is finite and non-empty, so the solver cannot fail; fall back to no
