@@ -112,3 +112,42 @@ pub fn calibration_overlay(
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{CalibrationMethod, Homography, RadialDistortion};
+    use nalgebra::Matrix3;
+
+    #[test]
+    fn blends_where_the_camera_sees_and_dims_elsewhere() {
+        let background = RgbImage::from_pixel(64, 48, Rgb([200, 0, 0]));
+        let satellite = RgbImage::from_pixel(100, 100, Rgb([100, 100, 100]));
+        // Camera pixel (x, y) lies at satellite (x + 10, y + 20).
+        let g =
+            Homography::from_matrix(Matrix3::new(1.0, 0.0, 10.0, 0.0, 1.0, 20.0, 0.0, 0.0, 1.0))
+                .unwrap();
+        let cal = Calibration::new(
+            g,
+            RadialDistortion::none(64, 48),
+            0.1,
+            [64, 48],
+            [100, 100],
+            CalibrationMethod::SgIpm,
+        )
+        .unwrap();
+        let m = PointMatch {
+            camera: Point2::new(40.0, 30.0),
+            camera_undistorted: Point2::new(40.0, 30.0),
+            satellite: Point2::new(50.0, 50.0),
+            descriptor_distance: 0.0,
+            error_px: 0.0,
+            inlier: true,
+        };
+        let out = calibration_overlay(&background, &satellite, &cal, &[m]);
+        assert_eq!(out.dimensions(), (100, 100));
+        assert_eq!(out.get_pixel(30, 40).0, [150, 50, 50]);
+        assert_eq!(out.get_pixel(5, 5).0, [55, 55, 55]);
+        assert_eq!(out.get_pixel(53, 50).0, [0, 255, 0]);
+    }
+}

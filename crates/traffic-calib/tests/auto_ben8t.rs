@@ -1,0 +1,108 @@
+//! SG-IPM on a real pair: a ground-level photo of a square and a satellite image of it
+//! (`shared/data/calib/ben8t_square`, 7 hand-picked pairs with 10–45 px click error). The
+//! thresholds are the library defaults, not tuned to this image: the test checks that the gates
+//! either accept a result that agrees with the hand-picked pairs, or refuse with a message that
+//! names the gate and the numbers.
+
+use image::imageops::FilterType;
+use traffic_calib::Point2;
+use traffic_calib::auto::{
+    AutoCalibError, AutoCalibOptions, CameraInput, ManualPair, auto_calibrate_detailed,
+};
+
+const DIR: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../../shared/data/calib/ben8t_square"
+);
+/// The street view is 2818×1074; a third of it keeps the debug-build test short.
+const SCALE: f64 = 0.35;
+
+fn pairs() -> Vec<ManualPair> {
+    let text = std::fs::read_to_string(format!("{DIR}/points.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let street = v["street_view_points"].as_array().unwrap();
+    let sat = v["satellite_points"].as_array().unwrap();
+    street
+        .iter()
+        .zip(sat)
+        .map(|(a, b)| ManualPair {
+            camera: Point2::new(
+                a[0].as_f64().unwrap() * SCALE,
+                a[1].as_f64().unwrap() * SCALE,
+            ),
+            satellite: Point2::new(b[0].as_f64().unwrap(), b[1].as_f64().unwrap()),
+        })
+        .collect()
+}
+
+fn images() -> (image::RgbImage, image::RgbImage) {
+    let street = image::open(format!("{DIR}/street_view.png"))
+        .unwrap()
+        .to_rgb8();
+    let (w, h) = street.dimensions();
+    let street = image::imageops::resize(
+        &street,
+        (f64::from(w) * SCALE) as u32,
+        (f64::from(h) * SCALE) as u32,
+        FilterType::Triangle,
+    );
+    let sat = image::open(format!("{DIR}/satellite.png"))
+        .unwrap()
+        .to_rgb8();
+    (street, sat)
+}
+
+fn judge(label: &str, options: &AutoCalibOptions) {
+    let (street, sat) = images();
+    let pairs = pairs();
+    match auto_calibrate_detailed(CameraInput::Background(&street), &sat, options) {
+        Ok(r) => {
+            let g = &r.calibration.camera_to_satellite;
+            let mut res: Vec<f64> = pairs
+                .iter()
+                .map(|p| g.transfer_error(p.camera, p.satellite))
+                .collect();
+            println!(
+                "{label}: accepted {:?}; residuals at the 7 pairs (px): {res:.1?}",
+                r.report
+            );
+            res.sort_by(f64::total_cmp);
+            // Accepting is only right if G agrees with the hand-picked pairs within their own
+            // click error (10–45 px).
+            assert!(
+                res[3] <= 45.0,
+                "{label}: accepted a G that misses the hand-picked pairs: {res:.1?}"
+            );
+        }
+        Err(e) => {
+            println!("{label}: refused: {e}");
+            match &e {
+                AutoCalibError::GateFailed {
+                    gate,
+                    measured,
+                    required,
+                    detail,
+                } => {
+                    assert!(e.to_string().contains(gate.name()));
+                    assert!(measured.is_finite() && required.is_finite(), "{detail}");
+                }
+                AutoCalibError::TooFewMatches { found, min } => assert!(found < min),
+                other => panic!("{label}: refused for a reason that is not a gate: {other}"),
+            }
+        }
+    }
+}
+
+#[test]
+fn automatic_only_is_accepted_if_right_or_refused_clearly() {
+    judge("automatic", &AutoCalibOptions::builder().build().unwrap());
+}
+
+#[test]
+fn with_the_hand_picked_pairs_as_seed_and_validation() {
+    let options = AutoCalibOptions::builder()
+        .manual_pairs(pairs(), 60.0)
+        .build()
+        .unwrap();
+    judge("seeded", &options);
+}
