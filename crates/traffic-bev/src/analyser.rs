@@ -1,0 +1,715 @@
+//! The per-frame stage: tracks in, metric road-user states and events out.
+
+use std::collections::HashMap;
+
+use serde::{Deserialize, Serialize};
+use traffic_calib::Point2;
+use traffic_detect::{BBox, RoadUserClass};
+
+use crate::cuboid::{Cuboid, CuboidBuilder};
+use crate::error::{check_non_negative, check_positive};
+use crate::heading::{AngleBounceFilter, heading_deg, wrap_deg};
+use crate::motion::{MotionConfig, MotionFilter, Speed};
+use crate::road::RoadMask;
+use crate::states::{
+    Hysteresis, StateConfig, StateFlags, TrafficEvent, TrafficState, Transition, polygon_gap,
+};
+use crate::{BevError, BevMapper};
+
+/// One tracked road user in one frame, as the tracker reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrackObservation {
+    /// Track id (stable over the track's life).
+    pub id: u64,
+    /// Class of the road user.
+    pub class: RoadUserClass,
+    /// The 2D box in the (distorted) camera image, pixels.
+    pub bbox: BBox,
+    /// The reference point on the ground, camera pixels: the bottom centre of the box.
+    pub ground_point_px: [f64; 2],
+    /// False when the box is only the tracker's prediction (no detection matched this frame):
+    /// the motion filter then predicts on its own instead of absorbing it.
+    pub observed: bool,
+}
+
+impl TrackObservation {
+    /// An observed road user with the bottom centre of `bbox` as its ground point.
+    pub fn new(id: u64, class: RoadUserClass, bbox: BBox) -> Self {
+        Self {
+            id,
+            class,
+            bbox,
+            ground_point_px: bbox.ground_point(),
+            observed: true,
+        }
+    }
+}
+
+impl From<&traffic_track::Track> for TrackObservation {
+    /// A tracker output; a track coasting on its prediction (`time_since_update > 0`) counts as
+    /// not observed.
+    fn from(track: &traffic_track::Track) -> Self {
+        Self {
+            id: track.id,
+            class: track.class,
+            bbox: track.bbox,
+            ground_point_px: track.ground_point(),
+            observed: track.time_since_update == 0,
+        }
+    }
+}
+
+/// Where a heading came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HeadingSource {
+    /// The filtered BEV motion (angle bounce filter).
+    Motion,
+    /// The tangent of the nearest road boundary (stationary or new road users).
+    RoadBoundary,
+}
+
+/// Everything the BEV stage knows about one road user in one frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RoadUserState {
+    /// Track id.
+    pub id: u64,
+    /// Class.
+    pub class: RoadUserClass,
+    /// Frame index (0 = first frame given to the analyser).
+    pub frame: u64,
+    /// Time, seconds since the first frame.
+    pub time_s: f64,
+    /// Footprint centre in BEV metres (the cuboid centre when a heading is known, otherwise the
+    /// filtered ground point).
+    pub position_m: [f64; 2],
+    /// The filtered ground reference point (bottom centre of the box) in BEV metres.
+    pub ground_point_m: [f64; 2],
+    /// `position_m` in satellite pixels.
+    pub satellite_px: [f64; 2],
+    /// Filtered velocity, m/s (BEV axes).
+    pub velocity_mps: [f64; 2],
+    /// Speed with its uncertainty; `None` until the filter has had `speed_warmup_frames` updates.
+    pub speed: Option<Speed>,
+    /// Heading in degrees (0° = +x, counter-clockwise on the satellite image), if known.
+    pub heading_deg: Option<f64>,
+    /// Where the heading came from.
+    pub heading_source: Option<HeadingSource>,
+    /// The 3D box, when a heading is known.
+    pub cuboid: Option<Cuboid>,
+    /// Distance from the footprint centre to the nearest road border, metres (with a road mask).
+    pub road_border_distance_m: Option<f64>,
+    /// The states the road user is in.
+    pub states: StateFlags,
+    /// True when this frame had no observation and the position is the filter's prediction.
+    pub predicted: bool,
+}
+
+/// Configuration of [`BevAnalyser`]; build with [`BevAnalyser::builder`].
+#[derive(Debug, Clone)]
+pub struct BevAnalyserBuilder {
+    mapper: BevMapper,
+    fps: f64,
+    motion: Option<MotionConfig>,
+    states: StateConfig,
+    cuboids: CuboidBuilder,
+    road: Option<RoadMask>,
+    pixel_sigma: f64,
+    speed_warmup_frames: u32,
+    min_heading_speed_mps: f64,
+    tangent_radius_m: f64,
+    max_road_seeds: usize,
+}
+
+impl BevAnalyserBuilder {
+    /// Frame rate of the video (default 25).
+    pub fn fps(mut self, fps: f64) -> Self {
+        self.fps = fps;
+        self
+    }
+    /// Motion-filter tuning; its `dt_s` is replaced by `1/fps`.
+    pub fn motion(mut self, motion: MotionConfig) -> Self {
+        self.motion = Some(motion);
+        self
+    }
+    /// State thresholds.
+    pub fn states(mut self, states: StateConfig) -> Self {
+        self.states = states;
+        self
+    }
+    /// Cuboid size priors and roof factor.
+    pub fn cuboids(mut self, cuboids: CuboidBuilder) -> Self {
+        self.cuboids = cuboids;
+        self
+    }
+    /// A road mask on the satellite image (for reference headings and parking).
+    pub fn road(mut self, road: RoadMask) -> Self {
+        self.road = Some(road);
+        self
+    }
+    /// One-sigma noise of the ground point in the camera image, pixels (default 1.5); carried
+    /// into the BEV through the local Jacobian of the mapping, so far road users count as noisier.
+    pub fn pixel_sigma(mut self, sigma_px: f64) -> Self {
+        self.pixel_sigma = sigma_px;
+        self
+    }
+    /// Updates before a speed is reported (default 10).
+    pub fn speed_warmup_frames(mut self, frames: u32) -> Self {
+        self.speed_warmup_frames = frames;
+        self
+    }
+    /// Speed above which the heading follows the motion (default 1 m/s); slower road users keep
+    /// their last heading, or take the road boundary's tangent when they have none.
+    pub fn min_heading_speed_mps(mut self, speed_mps: f64) -> Self {
+        self.min_heading_speed_mps = speed_mps;
+        self
+    }
+    /// Radius around the nearest boundary point used for its tangent, metres (default 1.5).
+    pub fn tangent_radius_m(mut self, radius_m: f64) -> Self {
+        self.tangent_radius_m = radius_m;
+        self
+    }
+    /// Builds the analyser after checking every value.
+    pub fn build(self) -> Result<BevAnalyser, BevError> {
+        check_positive("fps", self.fps)?;
+        check_positive("pixel_sigma", self.pixel_sigma)?;
+        check_non_negative("min_heading_speed_mps", self.min_heading_speed_mps)?;
+        check_positive("tangent_radius_m", self.tangent_radius_m)?;
+        self.states.validate()?;
+        let motion = MotionConfig {
+            dt_s: 1.0 / self.fps,
+            ..self.motion.unwrap_or_default()
+        };
+        motion.validate()?;
+        Ok(BevAnalyser {
+            mapper: self.mapper,
+            fps: self.fps,
+            motion,
+            states: self.states,
+            cuboids: self.cuboids,
+            road: self.road,
+            pixel_sigma: self.pixel_sigma,
+            speed_warmup_frames: self.speed_warmup_frames,
+            min_heading_speed_mps: self.min_heading_speed_mps,
+            tangent_radius_m: self.tangent_radius_m,
+            max_road_seeds: self.max_road_seeds,
+            tracks: HashMap::new(),
+            frame: 0,
+            events: Vec::new(),
+            road_seeds: Vec::new(),
+            rejected: 0,
+        })
+    }
+}
+
+#[derive(Debug, Clone)]
+struct TrackMemory {
+    class: RoadUserClass,
+    bbox: BBox,
+    filter: MotionFilter,
+    abf: AngleBounceFilter,
+    heading_source: Option<HeadingSource>,
+    centre_offset_m: Option<[f64; 2]>,
+    stationary_since_s: Option<f64>,
+    hysteresis: [Hysteresis; 4],
+    seen_this_frame: bool,
+    observed_this_frame: bool,
+    last: Option<RoadUserState>,
+}
+
+/// The BEV stage of the pipeline: feed it each frame's tracks, get each road user's metric
+/// position, speed, heading, cuboid and states; state changes collect in an event stream.
+#[derive(Debug, Clone)]
+pub struct BevAnalyser {
+    mapper: BevMapper,
+    fps: f64,
+    motion: MotionConfig,
+    states: StateConfig,
+    cuboids: CuboidBuilder,
+    road: Option<RoadMask>,
+    pixel_sigma: f64,
+    speed_warmup_frames: u32,
+    min_heading_speed_mps: f64,
+    tangent_radius_m: f64,
+    max_road_seeds: usize,
+    tracks: HashMap<u64, TrackMemory>,
+    frame: u64,
+    events: Vec<TrafficEvent>,
+    road_seeds: Vec<Point2<f64>>,
+    rejected: u64,
+}
+
+impl BevAnalyser {
+    /// Starts a builder around a camera→BEV mapper.
+    pub fn builder(mapper: BevMapper) -> BevAnalyserBuilder {
+        BevAnalyserBuilder {
+            mapper,
+            fps: 25.0,
+            motion: None,
+            states: StateConfig::default(),
+            cuboids: CuboidBuilder::default(),
+            road: None,
+            pixel_sigma: 1.5,
+            speed_warmup_frames: 10,
+            min_heading_speed_mps: 1.0,
+            tangent_radius_m: 1.5,
+            max_road_seeds: 200_000,
+        }
+    }
+
+    /// The mapper in use.
+    pub fn mapper(&self) -> &BevMapper {
+        &self.mapper
+    }
+
+    /// Sets (or replaces) the road mask, e.g. once enough trajectories have been seen to segment it.
+    pub fn set_road(&mut self, road: RoadMask) {
+        self.road = Some(road);
+    }
+
+    /// The road mask, if one is set.
+    pub fn road(&self) -> Option<&RoadMask> {
+        self.road.as_ref()
+    }
+
+    /// Satellite pixels of moving vehicles' observed ground points so far: the seeds for
+    /// [`crate::RoadSegmenter::segment`].
+    pub fn road_seeds(&self) -> &[Point2<f64>] {
+        &self.road_seeds
+    }
+
+    /// Index of the next frame.
+    pub fn frame(&self) -> u64 {
+        self.frame
+    }
+
+    /// Observations dropped so far because their ground point could not be mapped (above the
+    /// horizon, non-finite).
+    pub fn rejected_observations(&self) -> u64 {
+        self.rejected
+    }
+
+    /// Takes the events collected since the last call.
+    pub fn drain_events(&mut self) -> Vec<TrafficEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Processes one frame: every track present (observed or only predicted by the tracker);
+    /// tracks absent from the list are predicted for up to `max_predicted_frames` and then
+    /// dropped. Returns the state of every live road user, sorted by id.
+    pub fn update(&mut self, observations: &[TrackObservation]) -> Vec<RoadUserState> {
+        let frame = self.frame;
+        self.frame += 1;
+        let time_s = frame as f64 / self.fps;
+        for t in self.tracks.values_mut() {
+            t.seen_this_frame = false;
+            t.observed_this_frame = false;
+        }
+        for obs in observations {
+            self.absorb(obs, time_s);
+        }
+        // Unseen tracks: predict or drop.
+        let max_missed = self.motion.max_predicted_frames;
+        let mut dropped = Vec::new();
+        for (&id, t) in self.tracks.iter_mut() {
+            // Tracks seen without a usable observation were already predicted in `absorb`.
+            if !t.seen_this_frame {
+                t.filter.predict_missed();
+            }
+            if t.filter.missed() > max_missed {
+                dropped.push(id);
+            }
+        }
+        dropped.sort_unstable();
+        for id in dropped {
+            if let Some(t) = self.tracks.remove(&id) {
+                self.close_states(id, &t, frame, time_s);
+            }
+        }
+        let mut ids: Vec<u64> = self.tracks.keys().copied().collect();
+        ids.sort_unstable();
+        let mut out: Vec<RoadUserState> = Vec::with_capacity(ids.len());
+        for &id in &ids {
+            if let Some(s) = self.kinematics(id, frame, time_s) {
+                out.push(s);
+            }
+        }
+        self.classify(&mut out, frame, time_s);
+        for s in &out {
+            if let Some(t) = self.tracks.get_mut(&s.id) {
+                t.last = Some(s.clone());
+            }
+        }
+        out
+    }
+
+    fn absorb(&mut self, obs: &TrackObservation, time_s: f64) {
+        let _ = time_s;
+        let g = Point2::new(obs.ground_point_px[0], obs.ground_point_px[1]);
+        let mapped = if obs.observed {
+            self.mapper
+                .camera_to_metres(g)
+                .and_then(|m| Ok((m, self.mapper.jacobian_metres_per_px(g)?)))
+                .ok()
+        } else {
+            None
+        };
+        if obs.observed && mapped.is_none() {
+            self.rejected += 1;
+        }
+        let covariance = mapped.map(|(_, j)| {
+            let s2 = self.pixel_sigma * self.pixel_sigma;
+            // R = σ² J Jᵀ, plus a small floor so an (almost) degenerate Jacobian stays invertible.
+            let floor = 1e-4;
+            [
+                [
+                    s2 * (j[0][0] * j[0][0] + j[0][1] * j[0][1]) + floor,
+                    s2 * (j[0][0] * j[1][0] + j[0][1] * j[1][1]),
+                ],
+                [
+                    s2 * (j[0][0] * j[1][0] + j[0][1] * j[1][1]),
+                    s2 * (j[1][0] * j[1][0] + j[1][1] * j[1][1]) + floor,
+                ],
+            ]
+        });
+        match self.tracks.get_mut(&obs.id) {
+            Some(t) => {
+                if t.seen_this_frame {
+                    return; // a duplicate id in one frame: keep the first
+                }
+                t.seen_this_frame = true;
+                t.class = obs.class;
+                t.bbox = obs.bbox;
+                match (mapped, covariance) {
+                    (Some((m, _)), Some(r)) => {
+                        t.filter.predict();
+                        if t.filter.update_with_covariance([m.x, m.y], r).is_ok() {
+                            t.observed_this_frame = true;
+                        }
+                    }
+                    _ => {
+                        t.filter.predict_missed();
+                    }
+                }
+            }
+            None => {
+                let (Some((m, _)), Some(r)) = (mapped, covariance) else {
+                    return; // a track must start from a real observation
+                };
+                let Ok(filter) = MotionFilter::with_covariance(&self.motion, [m.x, m.y], r) else {
+                    self.rejected += 1;
+                    return;
+                };
+                self.tracks.insert(
+                    obs.id,
+                    TrackMemory {
+                        class: obs.class,
+                        bbox: obs.bbox,
+                        filter,
+                        abf: AngleBounceFilter::new(),
+                        heading_source: None,
+                        centre_offset_m: None,
+                        stationary_since_s: None,
+                        hysteresis: [Hysteresis::default(); 4],
+                        seen_this_frame: true,
+                        observed_this_frame: true,
+                        last: None,
+                    },
+                );
+            }
+        }
+    }
+
+    /// Speed, heading, cuboid and border distance of one track (no states yet).
+    fn kinematics(&mut self, id: u64, frame: u64, time_s: f64) -> Option<RoadUserState> {
+        let warmup = self.speed_warmup_frames;
+        let min_heading_speed = self.min_heading_speed_mps;
+        let t = self.tracks.get_mut(&id)?;
+        let ground_m = t.filter.position_m();
+        let velocity = t.filter.velocity_mps();
+        let warm = t.filter.updates() >= warmup.max(1);
+        let speed = warm.then(|| t.filter.speed());
+        let moving = speed.is_some_and(|s| s.mps >= min_heading_speed);
+        // Heading: ABF on the filtered velocity's direction while moving.
+        let mut heading = t.abf.heading_deg();
+        if moving {
+            heading = Some(t.abf.update(heading_deg(velocity[0], velocity[1])));
+            t.heading_source = Some(HeadingSource::Motion);
+        }
+        let ground_sat = self
+            .mapper
+            .metres_to_satellite_px(Point2::new(ground_m[0], ground_m[1]));
+        let radius_px = self.tangent_radius_m / self.mapper.metres_per_pixel();
+        let tangent = match &self.road {
+            Some(road) if !moving && t.heading_source != Some(HeadingSource::Motion) => {
+                road.boundary_tangent_deg(ground_sat, radius_px)
+            }
+            _ => None,
+        };
+        if let Some(tangent) = tangent {
+            // A line has two senses: keep the one nearer the previous heading.
+            let chosen = match heading {
+                Some(h) if wrap_deg(tangent - h).abs() > 90.0 => wrap_deg(tangent + 180.0),
+                _ => tangent,
+            };
+            heading = Some(chosen);
+            t.abf = AngleBounceFilter::with_heading(chosen);
+            t.heading_source = Some(HeadingSource::RoadBoundary);
+        }
+        if self.road_seeds.len() < self.max_road_seeds
+            && t.observed_this_frame
+            && moving
+            && t.class.is_vehicle()
+        {
+            self.road_seeds.push(ground_sat);
+        }
+        let pedestrian = !t.class.is_vehicle();
+        let cuboid_heading = heading.or(pedestrian.then_some(0.0));
+        let cuboid = cuboid_heading.and_then(|h| {
+            let g_img = self
+                .mapper
+                .metres_to_camera(Point2::new(ground_m[0], ground_m[1]))
+                .ok()?;
+            let initial = t
+                .centre_offset_m
+                .map(|o| [ground_m[0] + o[0], ground_m[1] + o[1]]);
+            self.cuboids
+                .fit_to_ground_point(
+                    &self.mapper,
+                    [g_img.x, g_img.y],
+                    t.class,
+                    h,
+                    t.bbox.height(),
+                    initial,
+                )
+                .ok()
+        });
+        t.centre_offset_m =
+            cuboid.map(|c| [c.centre_m[0] - ground_m[0], c.centre_m[1] - ground_m[1]]);
+        let position_m = cuboid.map_or(ground_m, |c| c.centre_m);
+        let satellite = self
+            .mapper
+            .metres_to_satellite_px(Point2::new(position_m[0], position_m[1]));
+        let road_border_distance_m = self.road.as_ref().and_then(|r| {
+            r.nearest_boundary(satellite)
+                .map(|(_, d)| d * self.mapper.metres_per_pixel())
+        });
+        Some(RoadUserState {
+            id,
+            class: t.class,
+            frame,
+            time_s,
+            position_m,
+            ground_point_m: ground_m,
+            satellite_px: [satellite.x, satellite.y],
+            velocity_mps: velocity,
+            speed,
+            heading_deg: heading,
+            heading_source: heading.and(t.heading_source),
+            cuboid,
+            road_border_distance_m,
+            states: StateFlags::default(),
+            predicted: !t.observed_this_frame,
+        })
+    }
+
+    /// Decides the traffic states of all road users of this frame and records transitions.
+    fn classify(&mut self, users: &mut [RoadUserState], frame: u64, time_s: f64) {
+        let cfg = self.states;
+        let n = users.len();
+        let speed_of = |s: &RoadUserState| s.speed.map_or(0.0, |v| v.mps);
+        let footprint = |s: &RoadUserState| -> [[f64; 2]; 4] {
+            match &s.cuboid {
+                Some(c) => c.floor_m,
+                None => {
+                    let size = self.cuboids.size_priors().get(s.class);
+                    crate::cuboid::floor_corners_m(s.position_m, 0.0, size.width_m, size.width_m)
+                }
+            }
+        };
+        let prints: Vec<[[f64; 2]; 4]> = users.iter().map(footprint).collect();
+        let radius: Vec<f64> = users
+            .iter()
+            .map(|s| {
+                let size = self.cuboids.size_priors().get(s.class);
+                0.5 * size.length_m.hypot(size.width_m)
+            })
+            .collect();
+        // Parked (needed first: collision risk and congestion ignore parked vehicles).
+        let mut enter = vec![[false; 4]; n];
+        let mut exit = vec![[false; 4]; n];
+        for (k, s) in users.iter().enumerate() {
+            let Some(t) = self.tracks.get_mut(&s.id) else {
+                continue;
+            };
+            if !s.class.is_vehicle() {
+                t.stationary_since_s = None;
+                exit[k][TrafficState::Parked.index()] = true;
+                continue;
+            }
+            let v = speed_of(s);
+            let stationary = s.speed.is_some() && v < cfg.stationary_speed_mps;
+            if stationary {
+                t.stationary_since_s.get_or_insert(time_s);
+            } else if s.speed.is_some() && v > cfg.moving_speed_mps {
+                t.stationary_since_s = None;
+            }
+            let long_enough = t
+                .stationary_since_s
+                .is_some_and(|since| time_s - since >= cfg.parked_after_s);
+            let size = self.cuboids.size_priors().get(s.class);
+            let near_border = s.road_border_distance_m.map_or(self.road.is_none(), |d| {
+                d - 0.5 * size.width_m <= cfg.parked_border_distance_m
+            });
+            enter[k][TrafficState::Parked.index()] = long_enough && near_border;
+            exit[k][TrafficState::Parked.index()] = t.stationary_since_s.is_none();
+        }
+        let parked_now: Vec<bool> = users
+            .iter()
+            .enumerate()
+            .map(|(k, s)| {
+                let h = self.tracks.get(&s.id).map_or(Hysteresis::default(), |t| {
+                    t.hysteresis[TrafficState::Parked.index()]
+                });
+                let mut h2 = h;
+                h2.step(enter[k][0], exit[k][0], cfg.enter_frames, cfg.exit_frames);
+                h2.active
+            })
+            .collect();
+        // Speeding.
+        for (k, s) in users.iter().enumerate() {
+            if s.class.is_vehicle() {
+                if let Some(v) = s.speed {
+                    enter[k][TrafficState::Speeding.index()] = v.mps > cfg.speed_limit_mps;
+                    exit[k][TrafficState::Speeding.index()] =
+                        v.mps < cfg.speed_limit_mps - cfg.speeding_exit_margin_mps;
+                }
+            } else {
+                exit[k][TrafficState::Speeding.index()] = true;
+            }
+        }
+        // Collision risk: pedestrians near a non-parked vehicle's footprint.
+        for k in 0..n {
+            if users[k].class.is_vehicle() {
+                exit[k][TrafficState::CollisionRisk.index()] = true;
+                continue;
+            }
+            let p = users[k].position_m;
+            let mut nearest = f64::INFINITY;
+            for j in 0..n {
+                if j == k || !users[j].class.is_vehicle() || parked_now[j] {
+                    continue;
+                }
+                let q = users[j].position_m;
+                if (p[0] - q[0]).hypot(p[1] - q[1]) - radius[j] > cfg.collision_exit_distance_m {
+                    continue;
+                }
+                // Body-to-vehicle gap: the pedestrian's footprint against the vehicle's.
+                nearest = nearest.min(polygon_gap(&prints[k], &prints[j]));
+            }
+            enter[k][TrafficState::CollisionRisk.index()] = nearest < cfg.collision_distance_m;
+            exit[k][TrafficState::CollisionRisk.index()] = nearest > cfg.collision_exit_distance_m;
+        }
+        // Congestion: groups of non-parked vehicles closer than the gap, slow on average.
+        let vehicles: Vec<usize> = (0..n)
+            .filter(|&k| users[k].class.is_vehicle() && !parked_now[k])
+            .collect();
+        let groups = |gap: f64| -> Vec<usize> {
+            // Union-find over close pairs; returns the group root of every user.
+            let mut parent: Vec<usize> = (0..n).collect();
+            fn find(parent: &mut [usize], mut i: usize) -> usize {
+                while parent[i] != i {
+                    parent[i] = parent[parent[i]];
+                    i = parent[i];
+                }
+                i
+            }
+            for (a_i, &a) in vehicles.iter().enumerate() {
+                for &b in &vehicles[a_i + 1..] {
+                    let (p, q) = (users[a].position_m, users[b].position_m);
+                    if (p[0] - q[0]).hypot(p[1] - q[1]) - radius[a] - radius[b] > gap {
+                        continue;
+                    }
+                    if polygon_gap(&prints[a], &prints[b]) < gap {
+                        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+                        parent[ra] = rb;
+                    }
+                }
+            }
+            (0..n).map(|i| find(&mut parent, i)).collect()
+        };
+        let congested_under = |gap: f64, speed: f64, roots: &[usize]| -> Vec<bool> {
+            let mut sum = vec![0.0; n];
+            let mut count = vec![0usize; n];
+            for &k in &vehicles {
+                sum[roots[k]] += speed_of(&users[k]);
+                count[roots[k]] += 1;
+            }
+            let _ = gap;
+            (0..n)
+                .map(|k| {
+                    let r = roots[k];
+                    vehicles.contains(&k) && count[r] >= 2 && sum[r] / (count[r] as f64) < speed
+                })
+                .collect()
+        };
+        let enter_roots = groups(cfg.congestion_gap_m);
+        let exit_roots = groups(cfg.congestion_exit_gap_m);
+        let c_enter = congested_under(cfg.congestion_gap_m, cfg.congestion_speed_mps, &enter_roots);
+        let c_stay = congested_under(
+            cfg.congestion_exit_gap_m,
+            cfg.congestion_exit_speed_mps,
+            &exit_roots,
+        );
+        for k in 0..n {
+            enter[k][TrafficState::Congested.index()] = c_enter[k];
+            exit[k][TrafficState::Congested.index()] = !c_stay[k];
+        }
+        // Step the hysteresis and emit events.
+        for (k, s) in users.iter_mut().enumerate() {
+            let Some(t) = self.tracks.get_mut(&s.id) else {
+                continue;
+            };
+            for state in TrafficState::ALL {
+                let i = state.index();
+                if let Some(transition) =
+                    t.hysteresis[i].step(enter[k][i], exit[k][i], cfg.enter_frames, cfg.exit_frames)
+                {
+                    self.events.push(TrafficEvent {
+                        state,
+                        transition,
+                        id: s.id,
+                        class: s.class,
+                        frame,
+                        time_s,
+                        position_m: s.position_m,
+                        speed_mps: speed_of(s),
+                    });
+                }
+                s.states.set(state, t.hysteresis[i].active);
+            }
+        }
+    }
+
+    /// A dropped track leaves every state it was in.
+    fn close_states(&mut self, id: u64, t: &TrackMemory, frame: u64, time_s: f64) {
+        for state in TrafficState::ALL {
+            if t.hysteresis[state.index()].active {
+                let (position_m, speed_mps) =
+                    t.last.as_ref().map_or((t.filter.position_m(), 0.0), |s| {
+                        (s.position_m, s.speed.map_or(0.0, |v| v.mps))
+                    });
+                self.events.push(TrafficEvent {
+                    state,
+                    transition: Transition::Left,
+                    id,
+                    class: t.class,
+                    frame,
+                    time_s,
+                    position_m,
+                    speed_mps,
+                });
+            }
+        }
+    }
+}

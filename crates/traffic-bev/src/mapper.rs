@@ -1,0 +1,199 @@
+use traffic_calib::{Homography, Point2, RadialDistortion};
+
+use crate::BevError;
+use crate::error::check_positive;
+
+/// Maps camera pixels to the bird's-eye view and back: observed pixel → distortion correction →
+/// `Λ(·, G)` → satellite pixel → metres (`× ι`), paper §Speed Estimation.
+///
+/// Metres share the satellite image's axes (x right, y down) and origin (its top-left corner).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BevMapper {
+    camera_to_satellite: Homography,
+    distortion: RadialDistortion,
+    metres_per_pixel: f64,
+    /// Sign of the projective depth on the ground side of the horizon (at the image centre).
+    ground_sign: f64,
+}
+
+impl BevMapper {
+    /// Builds a mapper from `G` (undistorted camera px → satellite px), the lens distortion and ι
+    /// (metres per satellite pixel).
+    pub fn new(
+        camera_to_satellite: Homography,
+        distortion: RadialDistortion,
+        metres_per_pixel: f64,
+    ) -> Result<Self, BevError> {
+        check_positive("metres_per_pixel", metres_per_pixel)?;
+        distortion.validate()?;
+        let centre = Point2::new(distortion.centre[0], distortion.centre[1]);
+        let ground_sign = camera_to_satellite.depth_sign(centre);
+        Ok(Self {
+            camera_to_satellite,
+            distortion,
+            metres_per_pixel,
+            ground_sign: if ground_sign == 0.0 { 1.0 } else { ground_sign },
+        })
+    }
+
+    /// The mapper of a [`traffic_calib::Calibration`] (its `G`, distortion and ι).
+    pub fn from_calibration(calibration: &traffic_calib::Calibration) -> Result<Self, BevError> {
+        Self::new(
+            calibration.camera_to_satellite.clone(),
+            calibration.distortion,
+            calibration.metres_per_pixel,
+        )
+    }
+
+    /// `G`: undistorted camera pixels → satellite pixels.
+    pub fn camera_to_satellite(&self) -> &Homography {
+        &self.camera_to_satellite
+    }
+
+    /// The lens distortion of the camera.
+    pub fn distortion(&self) -> &RadialDistortion {
+        &self.distortion
+    }
+
+    /// ι, metres per satellite pixel.
+    pub fn metres_per_pixel(&self) -> f64 {
+        self.metres_per_pixel
+    }
+
+    /// An observed (distorted) camera pixel → satellite pixel. Fails for points on or above the
+    /// horizon of the ground plane.
+    pub fn camera_to_satellite_px(&self, observed: Point2<f64>) -> Result<Point2<f64>, BevError> {
+        if !(observed.x.is_finite() && observed.y.is_finite()) {
+            return Err(BevError::NonFinitePoint {
+                what: "camera point",
+                x: observed.x,
+                y: observed.y,
+            });
+        }
+        let corrected = self.distortion.undistort(observed);
+        // A point beyond the horizon still has a finite image under G, on the wrong side of the
+        // plane: reject it instead of reporting a position behind the camera.
+        if self.camera_to_satellite.depth_sign(corrected) != self.ground_sign {
+            return Err(traffic_calib::CalibError::PointAtInfinity {
+                x: observed.x,
+                y: observed.y,
+            }
+            .into());
+        }
+        Ok(self.camera_to_satellite.apply(corrected)?)
+    }
+
+    /// An observed camera pixel → BEV metres.
+    pub fn camera_to_metres(&self, observed: Point2<f64>) -> Result<Point2<f64>, BevError> {
+        Ok(self.satellite_px_to_metres(self.camera_to_satellite_px(observed)?))
+    }
+
+    /// Satellite pixel → observed (distorted) camera pixel.
+    pub fn satellite_px_to_camera(&self, satellite: Point2<f64>) -> Result<Point2<f64>, BevError> {
+        if !(satellite.x.is_finite() && satellite.y.is_finite()) {
+            return Err(BevError::NonFinitePoint {
+                what: "satellite point",
+                x: satellite.x,
+                y: satellite.y,
+            });
+        }
+        let corrected = self.camera_to_satellite.apply_inverse(satellite)?;
+        Ok(self.distortion.distort(corrected)?)
+    }
+
+    /// BEV metres → observed (distorted) camera pixel.
+    pub fn metres_to_camera(&self, metres: Point2<f64>) -> Result<Point2<f64>, BevError> {
+        self.satellite_px_to_camera(self.metres_to_satellite_px(metres))
+    }
+
+    /// Satellite pixel → metres (`× ι`).
+    pub fn satellite_px_to_metres(&self, satellite: Point2<f64>) -> Point2<f64> {
+        Point2::new(
+            satellite.x * self.metres_per_pixel,
+            satellite.y * self.metres_per_pixel,
+        )
+    }
+
+    /// Metres → satellite pixel (`/ ι`).
+    pub fn metres_to_satellite_px(&self, metres: Point2<f64>) -> Point2<f64> {
+        Point2::new(
+            metres.x / self.metres_per_pixel,
+            metres.y / self.metres_per_pixel,
+        )
+    }
+
+    /// The 2×2 Jacobian `∂metres/∂camera px` at an observed pixel (central differences), rows
+    /// `[∂x/∂u, ∂x/∂v], [∂y/∂u, ∂y/∂v]`. Used to carry image-space noise into the BEV.
+    pub fn jacobian_metres_per_px(&self, observed: Point2<f64>) -> Result<[[f64; 2]; 2], BevError> {
+        const H: f64 = 0.5;
+        let xp = self.camera_to_metres(Point2::new(observed.x + H, observed.y))?;
+        let xm = self.camera_to_metres(Point2::new(observed.x - H, observed.y))?;
+        let yp = self.camera_to_metres(Point2::new(observed.x, observed.y + H))?;
+        let ym = self.camera_to_metres(Point2::new(observed.x, observed.y - H))?;
+        let s = 1.0 / (2.0 * H);
+        Ok([
+            [(xp.x - xm.x) * s, (yp.x - ym.x) * s],
+            [(xp.y - xm.y) * s, (yp.y - ym.y) * s],
+        ])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix3;
+
+    fn mapper() -> BevMapper {
+        // Satellite = 2·camera + (10, 5) with a mild perspective term.
+        let g = Homography::from_matrix(Matrix3::new(
+            2.0, 0.1, 10.0, 0.0, 2.5, 5.0, 0.0, 0.0005, 1.0,
+        ))
+        .unwrap();
+        BevMapper::new(g, RadialDistortion::centred(640, 480, -0.1, 0.01), 0.05).unwrap()
+    }
+
+    #[test]
+    fn forward_matches_hand_computation_without_distortion() {
+        let g = Homography::from_matrix(Matrix3::new(2.0, 0.0, 10.0, 0.0, 2.0, 5.0, 0.0, 0.0, 1.0))
+            .unwrap();
+        let m = BevMapper::new(g, RadialDistortion::none(640, 480), 0.1).unwrap();
+        let p = m.camera_to_metres(Point2::new(100.0, 50.0)).unwrap();
+        assert!(
+            (p.x - 21.0).abs() < 1e-9 && (p.y - 10.5).abs() < 1e-9,
+            "{p:?}"
+        );
+    }
+
+    #[test]
+    fn round_trip_through_distortion_and_homography() {
+        let m = mapper();
+        for &(u, v) in &[(10.0, 400.0), (320.0, 240.0), (600.0, 470.0), (50.0, 20.0)] {
+            let metres = m.camera_to_metres(Point2::new(u, v)).unwrap();
+            let back = m.metres_to_camera(metres).unwrap();
+            assert!((back.x - u).abs() < 1e-6 && (back.y - v).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn beyond_horizon_and_nan_are_errors() {
+        let m = mapper();
+        // w = 1 + 0.0005·y (undistorted) is negative for y < −2000.
+        assert!(m.camera_to_metres(Point2::new(320.0, -2500.0)).is_err());
+        assert!(m.camera_to_metres(Point2::new(f64::NAN, 1.0)).is_err());
+        assert!(BevMapper::new(Homography::identity(), RadialDistortion::none(4, 4), 0.0).is_err());
+    }
+
+    #[test]
+    fn jacobian_matches_affine_map() {
+        let g = Homography::from_matrix(Matrix3::new(2.0, 1.0, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0, 1.0))
+            .unwrap();
+        let m = BevMapper::new(g, RadialDistortion::none(640, 480), 0.5).unwrap();
+        let j = m.jacobian_metres_per_px(Point2::new(30.0, 40.0)).unwrap();
+        let want = [[1.0, 0.5], [0.0, 1.5]];
+        for r in 0..2 {
+            for c in 0..2 {
+                assert!((j[r][c] - want[r][c]).abs() < 1e-9, "{j:?}");
+            }
+        }
+    }
+}

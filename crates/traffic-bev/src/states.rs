@@ -1,0 +1,380 @@
+//! Traffic states with hysteresis and their event stream (paper §Environment Modelling and
+//! Traffic Analysis).
+
+use serde::{Deserialize, Serialize};
+use traffic_detect::RoadUserClass;
+
+use crate::BevError;
+use crate::error::{check_non_negative, check_positive};
+use crate::motion::{MPS_TO_KMH, MPS_TO_MPH};
+
+/// A traffic state a road user can be in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrafficState {
+    /// A vehicle stationary next to the road border for long enough (set 𝒫).
+    Parked,
+    /// A vehicle above the speed limit (set 𝒮).
+    Speeding,
+    /// A pedestrian close to a vehicle that is not parked (set 𝒟).
+    CollisionRisk,
+    /// A vehicle in a slow, dense group (set 𝒜).
+    Congested,
+}
+
+impl TrafficState {
+    /// All states, in the order of [`StateFlags`].
+    pub const ALL: [TrafficState; 4] = [
+        TrafficState::Parked,
+        TrafficState::Speeding,
+        TrafficState::CollisionRisk,
+        TrafficState::Congested,
+    ];
+
+    /// The snake_case name (`"collision_risk"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            TrafficState::Parked => "parked",
+            TrafficState::Speeding => "speeding",
+            TrafficState::CollisionRisk => "collision_risk",
+            TrafficState::Congested => "congested",
+        }
+    }
+
+    pub(crate) fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// Which states a road user is in this frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StateFlags {
+    /// In [`TrafficState::Parked`].
+    pub parked: bool,
+    /// In [`TrafficState::Speeding`].
+    pub speeding: bool,
+    /// In [`TrafficState::CollisionRisk`].
+    pub collision_risk: bool,
+    /// In [`TrafficState::Congested`].
+    pub congested: bool,
+}
+
+impl StateFlags {
+    /// Whether `state` is set.
+    pub fn get(&self, state: TrafficState) -> bool {
+        match state {
+            TrafficState::Parked => self.parked,
+            TrafficState::Speeding => self.speeding,
+            TrafficState::CollisionRisk => self.collision_risk,
+            TrafficState::Congested => self.congested,
+        }
+    }
+
+    pub(crate) fn set(&mut self, state: TrafficState, value: bool) {
+        match state {
+            TrafficState::Parked => self.parked = value,
+            TrafficState::Speeding => self.speeding = value,
+            TrafficState::CollisionRisk => self.collision_risk = value,
+            TrafficState::Congested => self.congested = value,
+        }
+    }
+}
+
+/// Whether a state began or ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Transition {
+    /// The road user entered the state.
+    Entered,
+    /// The road user left the state (or the track ended while in it).
+    Left,
+}
+
+/// One entry of the event stream.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrafficEvent {
+    /// The state concerned.
+    pub state: TrafficState,
+    /// Entered or left.
+    pub transition: Transition,
+    /// Track id.
+    pub id: u64,
+    /// Class of the road user.
+    pub class: RoadUserClass,
+    /// Frame index (0 = first frame given to the analyser).
+    pub frame: u64,
+    /// Time of the frame, seconds since the first frame.
+    pub time_s: f64,
+    /// BEV position (footprint centre), metres.
+    pub position_m: [f64; 2],
+    /// Speed at that moment, m/s (0 while the filter is not yet warmed up).
+    pub speed_mps: f64,
+}
+
+/// Thresholds of the traffic states. Every threshold has an entry and a (looser) exit value, and
+/// a state changes only after its condition has held for `enter_frames` / `exit_frames`
+/// consecutive frames, so a state does not flicker.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StateConfig {
+    /// Speed limit, m/s (default 30 mph).
+    pub speed_limit_mps: f64,
+    /// Speeding ends below `speed_limit_mps − speeding_exit_margin_mps`.
+    pub speeding_exit_margin_mps: f64,
+    /// "Speed ≈ 0": below this a vehicle counts as stationary, m/s.
+    pub stationary_speed_mps: f64,
+    /// A stationary vehicle starts moving above this speed, m/s.
+    pub moving_speed_mps: f64,
+    /// Time stationary before a vehicle is parked, seconds (default 60).
+    pub parked_after_s: f64,
+    /// Largest distance from the footprint centre to the road border, less half the vehicle width,
+    /// for a parked vehicle, metres (default 1). Ignored when no road mask is known.
+    pub parked_border_distance_m: f64,
+    /// Gap between a pedestrian's and a vehicle's footprints that starts a collision risk, metres
+    /// (default 1).
+    pub collision_distance_m: f64,
+    /// Distance above which a collision risk ends, metres.
+    pub collision_exit_distance_m: f64,
+    /// Footprint gap between vehicles that makes them a group, metres (default 2).
+    pub congestion_gap_m: f64,
+    /// Gap above which a congested vehicle leaves its group, metres.
+    pub congestion_exit_gap_m: f64,
+    /// Mean speed of a group below which it is congested, m/s (default 5 mph).
+    pub congestion_speed_mps: f64,
+    /// Mean group speed above which congestion ends, m/s.
+    pub congestion_exit_speed_mps: f64,
+    /// Consecutive frames a condition must hold before a state is entered.
+    pub enter_frames: u32,
+    /// Consecutive frames the exit condition must hold before a state is left.
+    pub exit_frames: u32,
+}
+
+impl Default for StateConfig {
+    fn default() -> Self {
+        let mph = 1.0 / MPS_TO_MPH;
+        Self {
+            speed_limit_mps: 30.0 * mph,
+            speeding_exit_margin_mps: 1.0 / MPS_TO_KMH * 2.0,
+            stationary_speed_mps: 0.5,
+            moving_speed_mps: 1.5,
+            parked_after_s: 60.0,
+            parked_border_distance_m: 1.0,
+            collision_distance_m: 1.0,
+            collision_exit_distance_m: 1.5,
+            congestion_gap_m: 2.0,
+            congestion_exit_gap_m: 3.0,
+            congestion_speed_mps: 5.0 * mph,
+            congestion_exit_speed_mps: 7.0 * mph,
+            enter_frames: 3,
+            exit_frames: 5,
+        }
+    }
+}
+
+impl StateConfig {
+    /// The defaults with a speed limit in km/h.
+    pub fn with_speed_limit_kmh(mut self, limit_kmh: f64) -> Result<Self, BevError> {
+        check_positive("speed_limit_kmh", limit_kmh)?;
+        self.speed_limit_mps = limit_kmh / MPS_TO_KMH;
+        Ok(self)
+    }
+
+    /// The defaults with a speed limit in mph.
+    pub fn with_speed_limit_mph(mut self, limit_mph: f64) -> Result<Self, BevError> {
+        check_positive("speed_limit_mph", limit_mph)?;
+        self.speed_limit_mps = limit_mph / MPS_TO_MPH;
+        Ok(self)
+    }
+
+    /// Checks every field: all finite, non-negative, exit thresholds on the loose side.
+    pub fn validate(&self) -> Result<(), BevError> {
+        check_positive("speed_limit_mps", self.speed_limit_mps)?;
+        for (name, v) in [
+            ("speeding_exit_margin_mps", self.speeding_exit_margin_mps),
+            ("stationary_speed_mps", self.stationary_speed_mps),
+            ("parked_after_s", self.parked_after_s),
+            ("parked_border_distance_m", self.parked_border_distance_m),
+            ("collision_distance_m", self.collision_distance_m),
+            ("congestion_gap_m", self.congestion_gap_m),
+            ("congestion_speed_mps", self.congestion_speed_mps),
+        ] {
+            check_non_negative(name, v)?;
+        }
+        let loose = [
+            (
+                "moving_speed_mps",
+                self.moving_speed_mps,
+                self.stationary_speed_mps,
+            ),
+            (
+                "collision_exit_distance_m",
+                self.collision_exit_distance_m,
+                self.collision_distance_m,
+            ),
+            (
+                "congestion_exit_gap_m",
+                self.congestion_exit_gap_m,
+                self.congestion_gap_m,
+            ),
+            (
+                "congestion_exit_speed_mps",
+                self.congestion_exit_speed_mps,
+                self.congestion_speed_mps,
+            ),
+        ];
+        for (name, exit, enter) in loose {
+            if !(exit.is_finite() && exit >= enter) {
+                return Err(BevError::InvalidConfig {
+                    name,
+                    value: exit,
+                    reason: "must be finite and at least its entry threshold",
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Entry/exit debouncing of one boolean state.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct Hysteresis {
+    pub(crate) active: bool,
+    count: u32,
+}
+
+impl Hysteresis {
+    /// Feeds this frame's entry and exit conditions; returns a transition when the state flips.
+    pub(crate) fn step(
+        &mut self,
+        enter: bool,
+        exit: bool,
+        enter_frames: u32,
+        exit_frames: u32,
+    ) -> Option<Transition> {
+        let (condition, needed) = if self.active {
+            (exit, exit_frames)
+        } else {
+            (enter, enter_frames)
+        };
+        if !condition {
+            self.count = 0;
+            return None;
+        }
+        self.count += 1;
+        if self.count < needed.max(1) {
+            return None;
+        }
+        self.count = 0;
+        self.active = !self.active;
+        Some(if self.active {
+            Transition::Entered
+        } else {
+            Transition::Left
+        })
+    }
+}
+
+/// Distance from point `p` to the convex polygon `poly` (0 inside), metres.
+pub(crate) fn point_polygon_distance(p: [f64; 2], poly: &[[f64; 2]; 4]) -> f64 {
+    let (mut pos, mut neg) = (false, false);
+    let mut best = f64::INFINITY;
+    for i in 0..4 {
+        let (a, b) = (poly[i], poly[(i + 1) % 4]);
+        // Inside a convex polygon of either winding: the same side of every edge.
+        let cross = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
+        pos |= cross > 0.0;
+        neg |= cross < 0.0;
+        best = best.min(point_segment_distance(p, a, b));
+    }
+    if pos && neg { best } else { 0.0 }
+}
+
+fn point_segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (abx, aby) = (b[0] - a[0], b[1] - a[1]);
+    let len2 = abx * abx + aby * aby;
+    let t = if len2 > 0.0 {
+        (((p[0] - a[0]) * abx + (p[1] - a[1]) * aby) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p[0] - a[0] - t * abx).hypot(p[1] - a[1] - t * aby)
+}
+
+fn segments_intersect(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> bool {
+    let orient = |p: [f64; 2], q: [f64; 2], r: [f64; 2]| {
+        (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+    };
+    let (o1, o2, o3, o4) = (
+        orient(a, b, c),
+        orient(a, b, d),
+        orient(c, d, a),
+        orient(c, d, b),
+    );
+    o1 * o2 < 0.0 && o3 * o4 < 0.0
+}
+
+/// Gap between two convex quadrilaterals (0 when they touch or overlap), metres.
+pub(crate) fn polygon_gap(a: &[[f64; 2]; 4], b: &[[f64; 2]; 4]) -> f64 {
+    for i in 0..4 {
+        for j in 0..4 {
+            if segments_intersect(a[i], a[(i + 1) % 4], b[j], b[(j + 1) % 4]) {
+                return 0.0;
+            }
+        }
+    }
+    let mut best = f64::INFINITY;
+    for &p in a {
+        best = best.min(point_polygon_distance(p, b));
+    }
+    for &p in b {
+        best = best.min(point_polygon_distance(p, a));
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hysteresis_needs_consecutive_frames_both_ways() {
+        let mut h = Hysteresis::default();
+        let seq = [true, true, false, true, true, true];
+        let out: Vec<_> = seq.iter().map(|&c| h.step(c, !c, 3, 2)).collect();
+        assert_eq!(out[..5], [None; 5]);
+        assert_eq!(out[5], Some(Transition::Entered));
+        assert!(h.active);
+        assert_eq!(h.step(false, true, 3, 2), None);
+        assert_eq!(h.step(false, false, 3, 2), None);
+        assert_eq!(h.step(false, true, 3, 2), None);
+        assert_eq!(h.step(false, true, 3, 2), Some(Transition::Left));
+        assert!(!h.active);
+    }
+
+    #[test]
+    fn geometry_helpers() {
+        let sq = [[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]];
+        assert_eq!(point_polygon_distance([1.0, 0.5], &sq), 0.0);
+        assert!((point_polygon_distance([3.0, 0.5], &sq) - 1.0).abs() < 1e-12);
+        assert!((point_polygon_distance([3.0, 2.0], &sq) - 2f64.sqrt()).abs() < 1e-12);
+        let shifted = sq.map(|p| [p[0] + 3.5, p[1]]);
+        assert!((polygon_gap(&sq, &shifted) - 1.5).abs() < 1e-12);
+        // A plus-shaped overlap without any vertex inside the other.
+        let tall = [[0.8, -1.0], [1.2, -1.0], [1.2, 2.0], [0.8, 2.0]];
+        assert_eq!(polygon_gap(&sq, &tall), 0.0);
+    }
+
+    #[test]
+    fn config_validation_and_units() {
+        let c = StateConfig::default();
+        c.validate().unwrap();
+        assert!((c.speed_limit_mps - 13.4112).abs() < 1e-9);
+        let k = StateConfig::default().with_speed_limit_kmh(50.0).unwrap();
+        assert!((k.speed_limit_mps - 50.0 / 3.6).abs() < 1e-12);
+        let bad = StateConfig {
+            collision_exit_distance_m: 0.5,
+            ..StateConfig::default()
+        };
+        assert!(bad.validate().is_err());
+        assert_eq!(TrafficState::CollisionRisk.name(), "collision_risk");
+    }
+}
