@@ -190,7 +190,14 @@ pub(crate) fn render_background(
                         acc = [acc[0] + c[0], acc[1] + c[1], acc[2] + c[2]];
                     }
                 }
-                let k = 1.0 / (n * n) as f64;
+                let mut k = 1.0 / (n * n) as f64;
+                // Where the camera resolves finer than the satellite, add ground-locked detail
+                // below the satellite's resolution (grain a real camera sees up close).
+                let fine = (1.0 - foot / iota).clamp(0.0, 1.0);
+                if fine > 0.0 {
+                    let grain = crate::noise::fbm(world.seed ^ 0xf1, g[0], g[1], 0.3, 3) - 0.5;
+                    k *= 1.0 + 0.25 * fine * grain;
+                }
                 let c = light.apply([acc[0] * k, acc[1] * k, acc[2] * k]);
                 let dist = (g[0] - cam_c[0]).hypot(g[1] - cam_c[1]);
                 let fog = if half > 0.0 {

@@ -147,6 +147,8 @@ pub struct SceneryConfig {
     pub buildings: u32,
     /// Number of trees to try to place.
     pub trees: u32,
+    /// Number of bushes to try to place (small, hard-edged crowns: features at 1–2 m scale).
+    pub bushes: u32,
     /// Repaired patches, manholes and stains on the asphalt, per 100 m² of road.
     pub road_clutter_per_100m2: f64,
 }
@@ -156,7 +158,8 @@ impl Default for SceneryConfig {
         Self {
             buildings: 14,
             trees: 24,
-            road_clutter_per_100m2: 0.6,
+            bushes: 120,
+            road_clutter_per_100m2: 2.0,
         }
     }
 }
@@ -411,7 +414,8 @@ impl SceneConfig {
             scenery: SceneryConfig {
                 buildings: 4,
                 trees: 30,
-                road_clutter_per_100m2: 0.2,
+                bushes: 160,
+                road_clutter_per_100m2: 0.6,
             },
             camera: CameraConfig {
                 position_m: [20.0, 63.0],

@@ -282,6 +282,73 @@ fn roof(w: &World, b: &crate::world::Building, p: [f64; 2], px: f64) -> Rgb {
     c
 }
 
+/// Paints the clutter items (manholes, patches, stains, drains, covers, tree pits) over `colour`.
+fn draw_clutter(w: &World, p: [f64; 2], px: f64, mut colour: Rgb) -> Rgb {
+    for c in w.clutter_near(p[0]) {
+        let rel = [p[0] - c.centre[0], p[1] - c.centre[1]];
+        if rel[1].abs() > 3.0 {
+            continue;
+        }
+        let u = rel[0] * c.dir[0] + rel[1] * c.dir[1];
+        let v = -rel[0] * c.dir[1] + rel[1] * c.dir[0];
+        let inside = u.abs() < c.size[0] / 2.0 && v.abs() < c.size[1] / 2.0;
+        match c.kind {
+            ClutterKind::Manhole => {
+                let rr = u.hypot(v);
+                if rr < c.size[0] {
+                    let ring = band(rr, c.size[0] - 0.04, 0.05, px);
+                    let grid = band((u * 8.0).rem_euclid(1.0), 0.5, 0.25, px * 8.0);
+                    colour = scale([0.22, 0.22, 0.23], 1.0 - 0.3 * ring + 0.15 * grid);
+                }
+            }
+            ClutterKind::Patch => {
+                if inside {
+                    let seam = ((c.size[0] / 2.0 - u.abs()).min(c.size[1] / 2.0 - v.abs()) < 0.06)
+                        as u8 as f64;
+                    colour = scale(colour, 1.0 + 0.22 * c.tone - 0.25 * seam);
+                }
+            }
+            ClutterKind::Stain => {
+                let e = (u / c.size[0]).hypot(v / c.size[1]);
+                let wobble = fbm(w.seed ^ 0xe2, p[0], p[1], 0.5, 2) - 0.5;
+                if e + 0.5 * wobble < 0.5 {
+                    colour = scale(colour, 0.72 + 0.1 * c.tone);
+                }
+            }
+            ClutterKind::Drain => {
+                if inside {
+                    let slot = band((u * 10.0).rem_euclid(1.0), 0.5, 0.4, px * 10.0);
+                    colour = scale([0.3, 0.3, 0.3], 1.0 - 0.6 * slot);
+                }
+            }
+            ClutterKind::Cover => {
+                if inside {
+                    let frame = (c.size[0] / 2.0 - u.abs()).min(c.size[1] / 2.0 - v.abs()) < 0.05;
+                    colour = if frame {
+                        [0.62, 0.62, 0.6]
+                    } else {
+                        scale([0.3, 0.31, 0.32], 1.0 + 0.2 * c.tone)
+                    };
+                }
+            }
+            ClutterKind::TreePit => {
+                if inside {
+                    let ring = (c.size[0] / 2.0 - u.abs()).min(c.size[1] / 2.0 - v.abs()) < 0.12;
+                    colour = if ring {
+                        [0.2, 0.2, 0.21]
+                    } else {
+                        scale(
+                            [0.33, 0.25, 0.18],
+                            0.9 + 0.2 * fbm(w.seed ^ 0xe4, p[0], p[1], 0.3, 2),
+                        )
+                    };
+                }
+            }
+        }
+    }
+    colour
+}
+
 /// The ground colour at `p` (satellite metres) under the satellite's light; `px` is the pixel
 /// footprint in metres, used to anti-alias lines.
 pub(crate) fn ground_colour(w: &World, p: [f64; 2], px: f64) -> Rgb {
@@ -323,44 +390,7 @@ pub(crate) fn ground_colour(w: &World, p: [f64; 2], px: f64) -> Rgb {
             colour,
             1.0 - 0.06 * track * fbm(w.seed ^ 0xe1, p[0], p[1], 5.0, 2),
         );
-        for c in &w.clutter {
-            let rel = [p[0] - c.centre[0], p[1] - c.centre[1]];
-            if rel[0].abs() > 3.0 || rel[1].abs() > 3.0 {
-                continue;
-            }
-            let u = rel[0] * c.dir[0] + rel[1] * c.dir[1];
-            let v = -rel[0] * c.dir[1] + rel[1] * c.dir[0];
-            match c.kind {
-                ClutterKind::Manhole => {
-                    let rr = u.hypot(v);
-                    if rr < c.size[0] {
-                        let ring = band(rr, c.size[0] - 0.04, 0.05, px);
-                        let grid = band((u * 8.0).rem_euclid(1.0), 0.5, 0.25, px * 8.0);
-                        colour = scale([0.22, 0.22, 0.23], 1.0 - 0.3 * ring + 0.15 * grid);
-                    }
-                }
-                ClutterKind::Patch => {
-                    if u.abs() < c.size[0] / 2.0 && v.abs() < c.size[1] / 2.0 {
-                        let seam = ((c.size[0] / 2.0 - u.abs()).min(c.size[1] / 2.0 - v.abs())
-                            < 0.06) as u8 as f64;
-                        colour = scale(colour, 1.0 + 0.18 * c.tone - 0.25 * seam);
-                    }
-                }
-                ClutterKind::Stain => {
-                    let e = (u / c.size[0]).hypot(v / c.size[1]);
-                    let wobble = fbm(w.seed ^ 0xe2, p[0], p[1], 0.5, 2) - 0.5;
-                    if e + 0.5 * wobble < 0.5 {
-                        colour = scale(colour, 0.75 + 0.1 * c.tone);
-                    }
-                }
-                ClutterKind::Drain => {
-                    if u.abs() < c.size[0] / 2.0 && v.abs() < c.size[1] / 2.0 {
-                        let slot = band((u * 10.0).rem_euclid(1.0), 0.5, 0.4, px * 10.0);
-                        colour = scale([0.3, 0.3, 0.3], 1.0 - 0.6 * slot);
-                    }
-                }
-            }
-        }
+        colour = draw_clutter(w, p, px, colour);
         // Junction boxes (on two carriageways at once) carry no markings.
         if road_hits == 1 {
             let paint = markings(r, s, d, px);
@@ -378,7 +408,7 @@ pub(crate) fn ground_colour(w: &World, p: [f64; 2], px: f64) -> Rgb {
         colour = if past < r.cfg.kerb_width_m {
             kerb(r, s, px, w, p)
         } else {
-            pavement(r, s, d, px, w, p)
+            draw_clutter(w, p, px, pavement(r, s, d, px, w, p))
         };
     } else {
         colour = grass(w, p, px);
@@ -395,7 +425,7 @@ pub(crate) fn ground_colour(w: &World, p: [f64; 2], px: f64) -> Rgb {
         }
     }
     let mut canopy = false;
-    for t in &w.trees {
+    for t in w.trees_near(p[0]) {
         let rel = [p[0] - t.centre[0], p[1] - t.centre[1]];
         let reach = t.radius * 1.3;
         if rel[0].abs() > reach || rel[1].abs() > reach {
@@ -426,7 +456,7 @@ fn in_shadow(w: &World, p: [f64; 2]) -> bool {
             return true;
         }
     }
-    for t in &w.trees {
+    for t in w.trees_near(p[0]) {
         let len = t.height * w.sat_shadow_per_m;
         let c = [
             t.centre[0] + w.sat_shadow_dir[0] * len,

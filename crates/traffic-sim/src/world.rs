@@ -98,6 +98,10 @@ pub(crate) enum ClutterKind {
     Patch,
     Stain,
     Drain,
+    /// Square utility cover on a pavement.
+    Cover,
+    /// Soil square with a grating around a street tree.
+    TreePit,
 }
 
 #[derive(Debug, Clone)]
@@ -123,6 +127,8 @@ pub(crate) struct World {
     pub sat_shadow_per_m: f64,
     /// Sun direction in satellite axes (x, y, z up), unit, for roof shading.
     pub sat_sun: [f64; 3],
+    /// Largest x distance at which a tree (crown or shadow) can cover a point.
+    pub tree_reach: f64,
 }
 
 /// A unit vector towards the sun in satellite metres (x right, y down, z up).
@@ -191,10 +197,22 @@ impl World {
             sat_shadow_dir,
             sat_shadow_per_m,
             sat_sun: sun,
+            tree_reach: 0.0,
         };
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5ce7e);
         world.place_buildings(config, &mut rng);
         world.place_trees(config, &mut rng);
+        world.place_bushes(config, &mut rng);
+        world
+            .trees
+            .sort_by(|a, b| a.centre[0].total_cmp(&b.centre[0]));
+        world.tree_reach = world
+            .trees
+            .iter()
+            .map(|t| {
+                t.radius * 1.3 + world.sat_shadow_dir[0].abs() * t.height * world.sat_shadow_per_m
+            })
+            .fold(0.0, f64::max);
         world.place_clutter(config, &mut rng);
         world
     }
@@ -331,6 +349,53 @@ impl World {
         }
     }
 
+    fn place_bushes(&mut self, config: &SceneConfig, rng: &mut ChaCha8Rng) {
+        let [w, h] = config.extent_m;
+        let margin = 30.0;
+        let mut placed = 0;
+        let mut tries = 0;
+        while placed < config.scenery.bushes && tries < config.scenery.bushes * 20 {
+            tries += 1;
+            let c = [
+                rng.random_range(-margin..w + margin),
+                rng.random_range(-margin..h + margin),
+            ];
+            let radius = rng.random_range(0.35..1.3);
+            if self.clearance(c) < radius + 0.2 {
+                continue;
+            }
+            if self.buildings.iter().any(|b| {
+                in_convex(
+                    &rect_corners(
+                        b.centre,
+                        b.dir,
+                        b.length + 2.0 * radius,
+                        b.width + 2.0 * radius,
+                    ),
+                    c,
+                )
+            }) {
+                continue;
+            }
+            if self
+                .trees
+                .iter()
+                .any(|t| (t.centre[0] - c[0]).hypot(t.centre[1] - c[1]) < (t.radius + radius) * 0.9)
+            {
+                continue;
+            }
+            let g = rng.random_range(0.0..1.0);
+            self.trees.push(Tree {
+                centre: c,
+                radius,
+                height: rng.random_range(0.6..1.8),
+                colour: [0.12 + 0.12 * g, 0.24 + 0.1 * g, 0.08 + 0.04 * g],
+                seed: rng.random(),
+            });
+            placed += 1;
+        }
+    }
+
     fn place_trees(&mut self, config: &SceneConfig, rng: &mut ChaCha8Rng) {
         let [w, h] = config.extent_m;
         let margin = 30.0;
@@ -408,7 +473,7 @@ impl World {
                     ClutterKind::Stain => {
                         (c, [rng.random_range(0.4..1.4), rng.random_range(0.3..1.0)])
                     }
-                    ClutterKind::Drain => {
+                    ClutterKind::Drain | ClutterKind::Cover | ClutterKind::TreePit => {
                         // Drains sit against the kerb.
                         let dk = if d > 0.0 {
                             r.d_max - 0.25
@@ -426,7 +491,59 @@ impl World {
                     tone: rng.random_range(-1.0..1.0),
                 });
             }
+            // Pavement furniture: utility covers and tree pits, about one per 8 m per side.
+            if r.cfg.pavement_width_m > 0.5 {
+                let count = (len / 8.0 * 2.0).round() as usize;
+                for _ in 0..count {
+                    let s = rng.random_range(0.0..len);
+                    let side = rng.random_bool(0.5);
+                    let base = if side { r.d_max } else { r.d_min };
+                    let sgn = if side { 1.0 } else { -1.0 };
+                    let across = r.cfg.kerb_width_m
+                        + rng.random_range(0.5..(r.cfg.pavement_width_m - 0.5).max(0.6));
+                    let c = r.line.point_offset(s, base + sgn * across);
+                    if c[0] < -40.0 || c[1] < -40.0 || c[0] > w + 40.0 || c[1] > h + 40.0 {
+                        continue;
+                    }
+                    let (kind, size) = if rng.random_bool(0.7) {
+                        (
+                            ClutterKind::Cover,
+                            [rng.random_range(0.45..0.9), rng.random_range(0.45..0.7)],
+                        )
+                    } else {
+                        (ClutterKind::TreePit, [1.2, 1.2])
+                    };
+                    self.clutter.push(Clutter {
+                        kind,
+                        centre: c,
+                        dir: r.line.tangent(s),
+                        size,
+                        tone: rng.random_range(-1.0..1.0),
+                    });
+                }
+            }
         }
+        // Sorted by x so a pixel can find its neighbours by binary search.
+        self.clutter
+            .sort_by(|a, b| a.centre[0].total_cmp(&b.centre[0]));
+    }
+
+    /// Trees (sorted by x) that may cover a point at `x`, crown or shadow.
+    pub fn trees_near(&self, x: f64) -> &[Tree] {
+        let lo = self
+            .trees
+            .partition_point(|t| t.centre[0] < x - self.tree_reach);
+        let hi = self
+            .trees
+            .partition_point(|t| t.centre[0] <= x + self.tree_reach);
+        &self.trees[lo..hi]
+    }
+
+    /// Clutter items whose centre lies within 3 m in x of `x`.
+    pub fn clutter_near(&self, x: f64) -> &[Clutter] {
+        let lo = self.clutter.partition_point(|c| c.centre[0] < x - 3.0);
+        let hi = self.clutter.partition_point(|c| c.centre[0] <= x + 3.0);
+        &self.clutter[lo..hi]
     }
 }
 
