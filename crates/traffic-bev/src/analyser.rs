@@ -119,9 +119,24 @@ pub struct BevAnalyserBuilder {
     min_heading_speed_mps: f64,
     tangent_radius_m: f64,
     max_road_seeds: usize,
+    image_size: Option<[u32; 2]>,
+    border_margin_px: f64,
 }
 
 impl BevAnalyserBuilder {
+    /// Size of the camera image. With it, a box cut by the left, right or bottom image edge
+    /// (within `border_margin_px`) is not used as a position: its bottom centre is not where the
+    /// road user stands, and a vehicle entering the view would otherwise seem to crawl and then
+    /// race. Such frames are predicted instead, and a track starts only once fully in view.
+    pub fn image_size(mut self, width: u32, height: u32) -> Self {
+        self.image_size = Some([width, height]);
+        self
+    }
+    /// Distance from the image edge within which a box counts as cut, pixels (default 2).
+    pub fn border_margin_px(mut self, margin_px: f64) -> Self {
+        self.border_margin_px = margin_px;
+        self
+    }
     /// Frame rate of the video (default 25).
     pub fn fps(mut self, fps: f64) -> Self {
         self.fps = fps;
@@ -175,6 +190,7 @@ impl BevAnalyserBuilder {
         check_positive("pixel_sigma", self.pixel_sigma)?;
         check_non_negative("min_heading_speed_mps", self.min_heading_speed_mps)?;
         check_positive("tangent_radius_m", self.tangent_radius_m)?;
+        check_non_negative("border_margin_px", self.border_margin_px)?;
         self.states.validate()?;
         let motion = MotionConfig {
             dt_s: 1.0 / self.fps,
@@ -193,6 +209,8 @@ impl BevAnalyserBuilder {
             min_heading_speed_mps: self.min_heading_speed_mps,
             tangent_radius_m: self.tangent_radius_m,
             max_road_seeds: self.max_road_seeds,
+            image_size: self.image_size,
+            border_margin_px: self.border_margin_px,
             tracks: HashMap::new(),
             frame: 0,
             events: Vec::new(),
@@ -232,6 +250,8 @@ pub struct BevAnalyser {
     min_heading_speed_mps: f64,
     tangent_radius_m: f64,
     max_road_seeds: usize,
+    image_size: Option<[u32; 2]>,
+    border_margin_px: f64,
     tracks: HashMap<u64, TrackMemory>,
     frame: u64,
     events: Vec<TrafficEvent>,
@@ -254,6 +274,8 @@ impl BevAnalyser {
             min_heading_speed_mps: 1.0,
             tangent_radius_m: 1.5,
             max_road_seeds: 200_000,
+            image_size: None,
+            border_margin_px: 2.0,
         }
     }
 
@@ -346,7 +368,11 @@ impl BevAnalyser {
     fn absorb(&mut self, obs: &TrackObservation, time_s: f64) {
         let _ = time_s;
         let g = Point2::new(obs.ground_point_px[0], obs.ground_point_px[1]);
-        let mapped = if obs.observed {
+        let cut = self.image_size.is_some_and(|[w, h]| {
+            let m = self.border_margin_px;
+            obs.bbox.x1 <= m || obs.bbox.x2 >= f64::from(w) - m || obs.bbox.y2 >= f64::from(h) - m
+        });
+        let mapped = if obs.observed && !cut {
             self.mapper
                 .camera_to_metres(g)
                 .and_then(|m| Ok((m, self.mapper.jacobian_metres_per_px(g)?)))
@@ -354,7 +380,7 @@ impl BevAnalyser {
         } else {
             None
         };
-        if obs.observed && mapped.is_none() {
+        if obs.observed && !cut && mapped.is_none() {
             self.rejected += 1;
         }
         let covariance = mapped.map(|(_, j)| {

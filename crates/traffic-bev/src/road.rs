@@ -25,6 +25,7 @@ pub struct RoadSegmenter {
     seed_threshold: Option<f64>,
     closing_passes: u32,
     max_hole_px: usize,
+    median_radius: u32,
 }
 
 /// Builder of [`RoadSegmenter`].
@@ -40,13 +41,14 @@ impl Default for RoadSegmenter {
             seed_threshold: Some(45.0),
             closing_passes: 1,
             max_hole_px: 0,
+            median_radius: 2,
         }
     }
 }
 
 impl RoadSegmenter {
-    /// Starts a builder with the defaults (τ_α = 12, seed threshold 45, one 3×3 closing, no hole
-    /// filling).
+    /// Starts a builder with the defaults (τ_α = 12, seed threshold 45, a 5×5 median pre-filter,
+    /// one 3×3 closing, no hole filling).
     pub fn builder() -> RoadSegmenterBuilder {
         RoadSegmenterBuilder {
             inner: Self::default(),
@@ -58,7 +60,6 @@ impl RoadSegmenter {
     pub fn segment(&self, image: &RgbImage, seeds: &[Point2<f64>]) -> Result<RoadMask, BevError> {
         let (w, h) = image.dimensions();
         let (wu, hu) = (w as usize, h as usize);
-        let px = |i: usize| image.as_raw()[3 * i..3 * i + 3].to_owned();
         let mut inside: Vec<usize> = seeds
             .iter()
             .filter(|p| p.x.is_finite() && p.y.is_finite())
@@ -77,16 +78,23 @@ impl RoadSegmenter {
                 height: h,
             });
         }
-        let median = {
+        let median = |raw: &[u8]| {
             let mut med = [0.0; 3];
             for (c, m) in med.iter_mut().enumerate() {
-                let mut v: Vec<u8> = inside.iter().map(|&i| px(i)[c]).collect();
+                let mut v: Vec<u8> = inside.iter().map(|&i| raw[3 * i + c]).collect();
                 v.sort_unstable();
                 *m = f64::from(v[v.len() / 2]);
             }
             med
         };
-        let raw = image.as_raw();
+        let filtered;
+        let raw: &[u8] = if self.median_radius > 0 {
+            filtered = median_filter(image, self.median_radius);
+            &filtered
+        } else {
+            image.as_raw()
+        };
+        let median = median(raw);
         let colour = |i: usize| [raw[3 * i], raw[3 * i + 1], raw[3 * i + 2]];
         let diff = |a: [u8; 3], b: [u8; 3]| {
             (0..3)
@@ -158,6 +166,13 @@ impl RoadSegmenterBuilder {
         self.inner.closing_passes = passes;
         self
     }
+    /// Radius of the median filter applied before growing (0 disables it): a 5×5 median (radius
+    /// 2) wipes out lane and bay markings up to ~2 px wide, so the growth crosses into parking
+    /// lanes and over dashed lines that no trajectory seeds.
+    pub fn median_radius(mut self, radius: u32) -> Self {
+        self.inner.median_radius = radius;
+        self
+    }
     /// Fills enclosed non-road regions (not touching the image border) up to this many pixels,
     /// e.g. painted arrows or crossings the growing could not enter; 0 disables it.
     pub fn max_hole_px(mut self, pixels: usize) -> Self {
@@ -172,6 +187,30 @@ impl RoadSegmenterBuilder {
         }
         Ok(self.inner)
     }
+}
+
+/// Per-channel median over a (2r+1)² window, clamped at the image edge.
+fn median_filter(image: &RgbImage, radius: u32) -> Vec<u8> {
+    let (w, h) = image.dimensions();
+    let (w, h, r) = (w as i64, h as i64, i64::from(radius));
+    let raw = image.as_raw();
+    let mut out = vec![0u8; raw.len()];
+    let mut window = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            for c in 0..3 {
+                window.clear();
+                for yy in (y - r).max(0)..=(y + r).min(h - 1) {
+                    for xx in (x - r).max(0)..=(x + r).min(w - 1) {
+                        window.push(raw[((yy * w + xx) * 3 + c) as usize]);
+                    }
+                }
+                let mid = window.len() / 2;
+                out[((y * w + x) * 3 + c) as usize] = *window.select_nth_unstable(mid).1;
+            }
+        }
+    }
+    out
 }
 
 /// 3×3 dilation (`dilate = true`) or erosion; outside the image counts as the neutral value so
