@@ -25,7 +25,11 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod demo;
 pub mod output;
+pub mod pipeline;
 pub mod render;
 pub mod report;
 pub mod video;
+
+pub use pipeline::{Pipeline, PipelineBuilder, PipelineError, RunSummary};

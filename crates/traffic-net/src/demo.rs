@@ -1,0 +1,423 @@
+//! The embedded demo: a synthetic traffic-sim scene through the whole pipeline with the simulated
+//! detector, measured against the scene's exact ground truth. No download, no model.
+
+use crate::pipeline::{FnDetector, FrameAnalysis, Pipeline, PipelineError, Progress, RunSummary};
+use crate::video::{Frame, FrameSource, VideoError, VideoInfo};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+use traffic_calib::{Calibration, ManualCalibration, Point2, Scale};
+use traffic_detect::BBox;
+use traffic_sim::{FrameTruth, SceneConfig, SimulatedDetector, Simulation};
+use traffic_track::MotAccumulator;
+
+/// Which preset scene the demo runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DemoScene {
+    /// Straight two-lane urban road with a zebra crossing.
+    #[default]
+    UrbanStraight,
+    /// Four-way intersection.
+    Intersection,
+    /// Curved road.
+    Curved,
+    /// Motorway.
+    Motorway,
+}
+
+impl DemoScene {
+    fn config(self) -> SceneConfig {
+        match self {
+            DemoScene::UrbanStraight => SceneConfig::urban_straight(),
+            DemoScene::Intersection => SceneConfig::intersection(),
+            DemoScene::Curved => SceneConfig::curved(),
+            DemoScene::Motorway => SceneConfig::motorway(),
+        }
+    }
+}
+
+/// Settings of a demo run.
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    /// The scene.
+    pub scene: DemoScene,
+    /// Seed of the scene and of the simulated detector.
+    pub seed: u64,
+    /// Frames to simulate (default: the scene's whole clip).
+    pub frames: Option<u64>,
+    /// Camera image size override (smaller is faster).
+    pub image_size: Option<[u32; 2]>,
+    /// Output folder (none: measure only).
+    pub out_dir: Option<PathBuf>,
+    /// Write the two videos.
+    pub videos: bool,
+    /// Progress reporting.
+    pub progress: Progress,
+    /// Simulated detector: fraction of objects missed per frame.
+    pub miss_rate: f64,
+    /// Simulated detector: box jitter, pixels (one sigma).
+    pub jitter_px: f64,
+    /// Simulated detector: probability of a confused class.
+    pub class_confusion: f64,
+    /// Simulated detector: false positives per frame (mean).
+    pub false_positives_per_frame: f64,
+    /// Pixel noise (one sigma) of the hand-picked calibration points.
+    pub calibration_point_noise_px: f64,
+}
+
+impl Default for DemoOptions {
+    fn default() -> Self {
+        Self {
+            scene: DemoScene::default(),
+            seed: 7,
+            frames: None,
+            image_size: None,
+            out_dir: None,
+            videos: true,
+            progress: Progress::Bar,
+            miss_rate: 0.05,
+            jitter_px: 1.0,
+            class_confusion: 0.05,
+            false_positives_per_frame: 0.05,
+            calibration_point_noise_px: 0.5,
+        }
+    }
+}
+
+/// The demo's errors against ground truth.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DemoReport {
+    /// The pipeline's summary.
+    pub run: RunSummary,
+    /// How the calibration was obtained.
+    pub calibration_method: String,
+    /// Ground-plane error of the calibration over a grid of visible road points, metres: median.
+    pub calibration_median_error_m: f64,
+    /// Same, maximum.
+    pub calibration_max_error_m: f64,
+    /// MOTA of the tracks against the visible ground-truth boxes.
+    pub mota: f64,
+    /// IDF1.
+    pub idf1: f64,
+    /// Identity switches.
+    pub id_switches: u64,
+    /// Speed samples compared (vehicles moving > 10 km/h with a reported speed).
+    pub speed_samples: usize,
+    /// Mean absolute speed error, km/h.
+    pub speed_mae_kmh: f64,
+    /// 95th percentile of the absolute speed error, km/h.
+    pub speed_p95_kmh: f64,
+    /// Median absolute heading error of moving vehicles, degrees.
+    pub heading_median_deg: f64,
+    /// Median BEV position error, metres.
+    pub position_median_m: f64,
+}
+
+/// Errors of the demo.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// The simulator refused the scene.
+    #[error("demo scene: {0}")]
+    Scene(String),
+    /// The calibration could not be made.
+    #[error("demo calibration: {0}")]
+    Calibration(String),
+    /// The pipeline failed.
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+}
+
+type Truths = Arc<Mutex<HashMap<u64, FrameTruth>>>;
+
+struct SimSource {
+    sim: Arc<Simulation>,
+    info: VideoInfo,
+    next: u64,
+    end: u64,
+    truths: Truths,
+}
+
+impl FrameSource for SimSource {
+    fn info(&self) -> &VideoInfo {
+        &self.info
+    }
+
+    fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
+        if self.next >= self.end {
+            return Ok(None);
+        }
+        let i = self.next;
+        self.next += 1;
+        let f = self.sim.frame(i).map_err(|e| VideoError::Unreadable {
+            input: self.name(),
+            reason: e.to_string(),
+        })?;
+        if let Ok(mut t) = self.truths.lock() {
+            t.insert(i, f.truth.clone());
+        }
+        Ok(Some(Frame {
+            index: i,
+            time_s: f.truth.time_s,
+            image: Arc::new(f.camera_image),
+        }))
+    }
+
+    fn name(&self) -> String {
+        format!("simulated scene {}", self.sim.config().name)
+    }
+}
+
+#[derive(Default)]
+struct Errors {
+    speed_abs_kmh: Vec<f64>,
+    heading_abs_deg: Vec<f64>,
+    position_m: Vec<f64>,
+}
+
+fn percentile(values: &mut [f64], q: f64) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    values.sort_by(f64::total_cmp);
+    let i = ((values.len() - 1) as f64 * q).round() as usize;
+    values[i.min(values.len() - 1)]
+}
+
+fn mean(values: &[f64]) -> f64 {
+    if values.is_empty() {
+        f64::NAN
+    } else {
+        values.iter().sum::<f64>() / values.len() as f64
+    }
+}
+
+/// Ground-truth objects a tracker can be asked to find: mostly visible and not tiny.
+fn visible(o: &traffic_sim::ObjectTruth) -> bool {
+    o.occlusion < 0.5 && o.truncation < 0.5 && o.bbox.height() >= 8.0 && o.bbox.width() >= 4.0
+}
+
+/// Hand-picked calibration as a person would make it: 8 ground points spread over the lower
+/// two thirds of the view, clicked with `noise_px` pixel noise, fitted by DLT + LM.
+fn hand_calibration(sim: &Simulation, noise_px: f64, seed: u64) -> Result<Calibration, DemoError> {
+    use rand::{Rng, SeedableRng};
+    let [w, h] = sim.camera_size();
+    let cam = sim.camera();
+    let g = sim.camera_to_satellite();
+    let distortion = sim.distortion();
+    let sat = sim.satellite_image();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
+    let mut camera_px = Vec::new();
+    let mut satellite_px = Vec::new();
+    for (fx, fy) in [
+        (0.15, 0.55),
+        (0.5, 0.5),
+        (0.85, 0.55),
+        (0.1, 0.75),
+        (0.9, 0.75),
+        (0.3, 0.92),
+        (0.7, 0.92),
+        (0.5, 0.7),
+    ] {
+        let observed = Point2::new(fx * f64::from(w), fy * f64::from(h));
+        let truth_sat = g
+            .apply(distortion.undistort(observed))
+            .map_err(|e| DemoError::Calibration(e.to_string()))?;
+        let n = |rng: &mut rand_chacha::ChaCha8Rng| (rng.random::<f64>() - 0.5) * 2.0 * noise_px;
+        camera_px.push(Point2::new(
+            observed.x + n(&mut rng),
+            observed.y + n(&mut rng),
+        ));
+        satellite_px.push(Point2::new(
+            truth_sat.x + n(&mut rng),
+            truth_sat.y + n(&mut rng),
+        ));
+    }
+    let _ = cam;
+    let fit = ManualCalibration::new([w, h])
+        .distortion(distortion)
+        .from_pixel_pairs(
+            &camera_px,
+            &satellite_px,
+            [sat.width(), sat.height()],
+            Scale::MetresPerPixel(sim.metres_per_pixel()),
+        )
+        .map_err(|e| DemoError::Calibration(e.to_string()))?;
+    Ok(fit.calibration)
+}
+
+/// Ground-plane error of `cal` against the simulator's exact mapping over a grid of pixels in
+/// the lower half of the image, metres: (median, max).
+fn calibration_error_m(sim: &Simulation, cal: &Calibration) -> (f64, f64) {
+    let [w, h] = sim.camera_size();
+    let g = sim.camera_to_satellite();
+    let d = sim.distortion();
+    let iota = sim.metres_per_pixel();
+    let mut errors = Vec::new();
+    for i in 0..=8 {
+        for j in 0..=4 {
+            let p = Point2::new(
+                f64::from(w) * (0.05 + 0.9 * f64::from(i) / 8.0),
+                f64::from(h) * (0.5 + 0.45 * f64::from(j) / 4.0),
+            );
+            if let (Ok(t), Ok(e)) = (g.apply(d.undistort(p)), cal.camera_to_metres(p)) {
+                errors.push(((t.x * iota - e.x).powi(2) + (t.y * iota - e.y).powi(2)).sqrt());
+            }
+        }
+    }
+    let max = errors.iter().copied().fold(f64::NAN, f64::max);
+    (percentile(&mut errors, 0.5), max)
+}
+
+/// Runs the demo and measures it against the ground truth.
+pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoReport, DemoError> {
+    let mut config = options.scene.config();
+    if let Some(size) = options.image_size {
+        config.camera.image_size = size;
+    }
+    let sim = Arc::new(
+        Simulation::new(config, options.seed).map_err(|e| DemoError::Scene(e.to_string()))?,
+    );
+    let [w, h] = sim.camera_size();
+    let frames = options
+        .frames
+        .unwrap_or_else(|| sim.frame_count())
+        .min(sim.frame_count());
+    let calibration = hand_calibration(&sim, options.calibration_point_noise_px, options.seed)?;
+    let (cal_median, cal_max) = calibration_error_m(&sim, &calibration);
+
+    let truths: Truths = Arc::new(Mutex::new(HashMap::new()));
+    let source = SimSource {
+        sim: Arc::clone(&sim),
+        info: VideoInfo {
+            width: w,
+            height: h,
+            fps: sim.fps(),
+            frame_count: Some(frames),
+            duration_s: Some(frames as f64 / sim.fps()),
+        },
+        next: 0,
+        end: frames,
+        truths: Arc::clone(&truths),
+    };
+    let mut sim_detector = SimulatedDetector::builder()
+        .miss_rate(options.miss_rate)
+        .jitter_px(options.jitter_px)
+        .class_confusion(options.class_confusion)
+        .false_positives_per_frame(options.false_positives_per_frame)
+        .image_size(w, h)
+        .seed(options.seed)
+        .build();
+    let detector_truths = Arc::clone(&truths);
+    let detector = FnDetector::new("simulated detector", move |frame: &Frame| {
+        let truth = detector_truths
+            .lock()
+            .map_err(|_| "truth table poisoned".to_string())?
+            .get(&frame.index)
+            .cloned()
+            .ok_or_else(|| format!("no ground truth for frame {}", frame.index))?;
+        Ok(sim_detector.detect(&truth))
+    });
+
+    let accumulator = Arc::new(Mutex::new(MotAccumulator::new()));
+    let errors = Arc::new(Mutex::new(Errors::default()));
+    let (acc_obs, err_obs, truth_obs) = (
+        Arc::clone(&accumulator),
+        Arc::clone(&errors),
+        Arc::clone(&truths),
+    );
+    let observer = move |a: &FrameAnalysis| {
+        let Some(truth) = truth_obs
+            .lock()
+            .ok()
+            .and_then(|mut t| t.remove(&a.frame.index))
+        else {
+            return;
+        };
+        let objects: Vec<(i64, BBox)> = truth
+            .objects
+            .iter()
+            .filter(|o| visible(o))
+            .map(|o| (o.id as i64, o.bbox))
+            .collect();
+        let hyps: Vec<(i64, BBox)> = a.tracks.iter().map(|t| (t.id as i64, t.bbox)).collect();
+        if let Ok(mut acc) = acc_obs.lock() {
+            acc.update(&objects, &hyps);
+        }
+        let Ok(mut err) = err_obs.lock() else { return };
+        for s in &a.states {
+            let Some(track) = a.tracks.iter().find(|t| t.id == s.id) else {
+                continue;
+            };
+            // The ground-truth object this track covers: best IoU, at least 0.5.
+            let best = truth
+                .objects
+                .iter()
+                .filter(|o| visible(o))
+                .map(|o| (o, o.bbox.iou(&track.bbox)))
+                .filter(|(_, iou)| *iou >= 0.5)
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            let Some((o, _)) = best else { continue };
+            let dx = s.position_m[0] - o.position_m[0];
+            let dy = s.position_m[1] - o.position_m[1];
+            err.position_m.push((dx * dx + dy * dy).sqrt());
+            let true_kmh = o.speed_mps * 3.6;
+            if o.class.is_vehicle() && true_kmh > 10.0 {
+                if let Some(v) = s.speed {
+                    err.speed_abs_kmh.push((v.kmh() - true_kmh).abs());
+                }
+                if let Some(hd) = s.heading_deg {
+                    let d = (hd - o.heading_deg + 540.0).rem_euclid(360.0) - 180.0;
+                    err.heading_abs_deg.push(d.abs());
+                }
+            }
+        }
+    };
+
+    let mut builder = Pipeline::builder(Box::new(source), Box::new(detector))
+        .calibration(calibration.clone())
+        .satellite(sim.satellite_image().clone())
+        .videos(options.videos)
+        .progress(options.progress)
+        .stop_flag(stop)
+        .on_frame(observer)
+        .title(&format!(
+            "Traffic-Net demo: simulated scene {}",
+            sim.config().name
+        ))
+        .report_line("scene", &sim.config().name)
+        .report_line("seed", &options.seed.to_string())
+        .report_line(
+            "calibration ground error vs truth (m)",
+            &format!("median {cal_median:.3}, max {cal_max:.3}"),
+        );
+    if let Some(dir) = &options.out_dir {
+        builder = builder.output_dir(dir);
+    }
+    let run = builder.build()?.run()?;
+    let m = accumulator
+        .lock()
+        .map(|a| a.metrics())
+        .map_err(|_| DemoError::Scene("metrics poisoned".into()))?;
+    let mut err = errors
+        .lock()
+        .map(|mut e| std::mem::take(&mut *e))
+        .map_err(|_| DemoError::Scene("errors poisoned".into()))?;
+    Ok(DemoReport {
+        run,
+        calibration_method: format!(
+            "manual: 8 hand-picked ground points with ±{} px noise, DLT + LM",
+            options.calibration_point_noise_px
+        ),
+        calibration_median_error_m: cal_median,
+        calibration_max_error_m: cal_max,
+        mota: m.mota,
+        idf1: m.idf1,
+        id_switches: m.num_switches,
+        speed_samples: err.speed_abs_kmh.len(),
+        speed_mae_kmh: mean(&err.speed_abs_kmh),
+        speed_p95_kmh: percentile(&mut err.speed_abs_kmh, 0.95),
+        heading_median_deg: percentile(&mut err.heading_abs_deg, 0.5),
+        position_median_m: percentile(&mut err.position_m, 0.5),
+    })
+}

@@ -1,0 +1,614 @@
+//! The pipeline: decode → detect (batched) → track → BEV/motion/states → heat maps/time series →
+//! sinks. Decoding, inference and rendering run on their own threads joined by bounded channels,
+//! so the slowest stage sets the pace and the others overlap with it.
+
+mod analytics;
+mod detector;
+mod sinks;
+
+pub use analytics::FrameAnalysis;
+#[cfg(feature = "onnx")]
+pub use detector::OnnxFrameDetector;
+pub use detector::{FnDetector, FrameDetector, PrecomputedDetector};
+pub use sinks::OutputFiles;
+
+use crate::output::OutputError;
+use crate::video::{Frame, FrameSource, VideoError};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::time::{Duration, Instant};
+use traffic_calib::Calibration;
+use traffic_detect::Detection;
+use traffic_track::Tracker;
+
+/// Errors of a pipeline run. Each says which input or stage failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// Reading the video failed.
+    #[error(transparent)]
+    Video(#[from] VideoError),
+    /// Writing an output failed.
+    #[error(transparent)]
+    Output(#[from] OutputError),
+    /// The calibration does not fit the video, or is unusable.
+    #[error("calibration: {0}")]
+    Calibration(String),
+    /// The detector failed.
+    #[error("detector {name}: {reason}")]
+    Detector {
+        /// The detector.
+        name: String,
+        /// What went wrong.
+        reason: String,
+    },
+    /// A configuration value is out of range.
+    #[error("pipeline option {name}: {reason}")]
+    Config {
+        /// The option.
+        name: &'static str,
+        /// What was wrong.
+        reason: String,
+    },
+    /// An analytics stage failed.
+    #[error("{stage}: {reason}")]
+    Stage {
+        /// The stage.
+        stage: &'static str,
+        /// What went wrong.
+        reason: String,
+    },
+}
+
+/// How a run reports progress on standard error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Progress {
+    /// A progress bar (frames, fps, ETA) when standard error is a terminal.
+    #[default]
+    Bar,
+    /// One JSON line per second of work (`{"frames":…,"fps":…}`), for scripts.
+    Json,
+    /// Nothing.
+    Quiet,
+}
+
+/// What a finished (or interrupted) run did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RunSummary {
+    /// Frames processed.
+    pub frames: u64,
+    /// Frame rate of the video (after frame skipping: source fps / step).
+    pub fps: f64,
+    /// Wall time of the run, seconds.
+    pub wall_s: f64,
+    /// End-to-end processing rate, frames per second.
+    pub end_to_end_fps: f64,
+    /// Time spent inside the detector, seconds.
+    pub detector_s: f64,
+    /// Detector-only rate in the same run, frames per second.
+    pub detector_fps: f64,
+    /// Mean time of tracking + BEV + states + heat maps + record writing per frame, ms.
+    pub analytics_ms_per_frame: f64,
+    /// Mean time of drawing the annotated and BEV frames per frame, ms.
+    pub render_ms_per_frame: f64,
+    /// Detections seen.
+    pub detections: u64,
+    /// Distinct confirmed track ids.
+    pub tracks: u64,
+    /// Traffic events (state entered / left).
+    pub events: u64,
+    /// Whether the run stopped early (Ctrl-C / stop flag).
+    pub interrupted: bool,
+    /// Files written.
+    pub outputs: Vec<PathBuf>,
+    /// What was not computed and why.
+    pub notes: Vec<String>,
+}
+
+/// Configures a [`Pipeline`]; start with [`Pipeline::builder`].
+pub struct PipelineBuilder {
+    source: Box<dyn FrameSource>,
+    detector: Box<dyn FrameDetector>,
+    tracker: Option<Tracker>,
+    calibration: Option<Calibration>,
+    satellite: Option<image::RgbImage>,
+    out_dir: Option<PathBuf>,
+    videos: bool,
+    progress: Progress,
+    stop: Arc<AtomicBool>,
+    speed_limit_kmh: Option<f64>,
+    step: u64,
+    observer: Option<Box<dyn FnMut(&FrameAnalysis) + Send>>,
+    title: String,
+    extra_report: Vec<(String, String)>,
+    calibration_overlay: Option<image::RgbImage>,
+}
+
+impl PipelineBuilder {
+    /// The tracker (default: MOMCT with the class vector, `Tracker::new()`).
+    pub fn tracker(mut self, tracker: Tracker) -> Self {
+        self.tracker = Some(tracker);
+        self
+    }
+    /// The camera calibration: enables metres, speed, heading, cuboids, states and heat maps.
+    pub fn calibration(mut self, calibration: Calibration) -> Self {
+        self.calibration = Some(calibration);
+        self
+    }
+    /// The satellite image of the calibration: background of the BEV video and heat maps.
+    pub fn satellite(mut self, satellite: image::RgbImage) -> Self {
+        self.satellite = Some(satellite);
+        self
+    }
+    /// Folder for the output files (none: analyse only, e.g. for the library or benchmarks).
+    pub fn output_dir(mut self, dir: impl Into<PathBuf>) -> Self {
+        self.out_dir = Some(dir.into());
+        self
+    }
+    /// Whether to write `annotated.mp4` and `bev.mp4` (default true).
+    pub fn videos(mut self, on: bool) -> Self {
+        self.videos = on;
+        self
+    }
+    /// Progress reporting (default: a bar on a terminal).
+    pub fn progress(mut self, progress: Progress) -> Self {
+        self.progress = progress;
+        self
+    }
+    /// A flag that stops the run gracefully when set (e.g. by a Ctrl-C handler); what was
+    /// processed so far is finalised.
+    pub fn stop_flag(mut self, stop: Arc<AtomicBool>) -> Self {
+        self.stop = stop;
+        self
+    }
+    /// Speed limit for the speeding state, km/h (default: the BEV crate's, 30 mph).
+    pub fn speed_limit_kmh(mut self, limit_kmh: f64) -> Self {
+        self.speed_limit_kmh = Some(limit_kmh);
+        self
+    }
+    /// The source's frame step (every n-th frame is delivered), so motion uses the right dt.
+    pub fn frame_step(mut self, step: u64) -> Self {
+        self.step = step.max(1);
+        self
+    }
+    /// Called with every frame's analysis, in order (for evaluation against ground truth).
+    pub fn on_frame(mut self, observer: impl FnMut(&FrameAnalysis) + Send + 'static) -> Self {
+        self.observer = Some(Box::new(observer));
+        self
+    }
+    /// Title of the report.
+    pub fn title(mut self, title: &str) -> Self {
+        self.title = title.into();
+        self
+    }
+    /// An extra line for the report's summary table.
+    pub fn report_line(mut self, key: &str, value: &str) -> Self {
+        self.extra_report.push((key.into(), value.into()));
+        self
+    }
+    /// The calibration overlay image shown in the report (and written as `calibration_overlay.png`).
+    pub fn calibration_overlay(mut self, overlay: image::RgbImage) -> Self {
+        self.calibration_overlay = Some(overlay);
+        self
+    }
+
+    /// Checks the configuration against the video and creates the output files (under temporary
+    /// names), so every bad input fails here, before any work.
+    pub fn build(self) -> Result<Pipeline, PipelineError> {
+        let info = self.source.info().clone();
+        if let Some(cal) = &self.calibration {
+            if cal.camera_size != [info.width, info.height] {
+                return Err(PipelineError::Calibration(format!(
+                    "it is for {}×{} camera images but the video {} is {}×{}; calibrate this camera's view (traffic-net calibrate)",
+                    cal.camera_size[0],
+                    cal.camera_size[1],
+                    self.source.name(),
+                    info.width,
+                    info.height
+                )));
+            }
+            if let Some(sat) = &self.satellite
+                && cal.satellite_size != [sat.width(), sat.height()]
+            {
+                return Err(PipelineError::Calibration(format!(
+                    "it is for a {}×{} satellite image but the one given is {}×{}",
+                    cal.satellite_size[0],
+                    cal.satellite_size[1],
+                    sat.width(),
+                    sat.height()
+                )));
+            }
+        }
+        let fps = info.fps / self.step as f64;
+        let analytics = analytics::Analytics::new(
+            self.tracker.unwrap_or_default(),
+            self.calibration.as_ref(),
+            fps,
+            self.speed_limit_kmh,
+            [info.width, info.height],
+        )?;
+        let outputs = match &self.out_dir {
+            Some(dir) => Some(sinks::Sinks::create(
+                dir,
+                [info.width, info.height],
+                fps,
+                self.videos,
+                self.calibration.as_ref(),
+                self.satellite.as_ref(),
+            )?),
+            None => None,
+        };
+        Ok(Pipeline {
+            source: self.source,
+            detector: self.detector,
+            analytics,
+            sinks: outputs,
+            progress: self.progress,
+            stop: self.stop,
+            observer: self.observer,
+            fps,
+            report: sinks::ReportExtras {
+                title: self.title,
+                lines: self.extra_report,
+                calibration_overlay: self.calibration_overlay,
+            },
+        })
+    }
+}
+
+/// A configured run; [`Pipeline::run`] processes the whole source.
+///
+/// ```no_run
+/// use traffic_net::pipeline::{FnDetector, Pipeline};
+/// use traffic_net::video::{self, VideoOptions};
+/// let source = video::open("street.mp4", &VideoOptions::default())?;
+/// let detector = FnDetector::new("nothing", |_frame| Ok(Vec::new()));
+/// let summary = Pipeline::builder(source, Box::new(detector)).output_dir("out").build()?.run()?;
+/// println!("{} frames at {:.1} fps", summary.frames, summary.end_to_end_fps);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub struct Pipeline {
+    source: Box<dyn FrameSource>,
+    detector: Box<dyn FrameDetector>,
+    analytics: analytics::Analytics,
+    sinks: Option<sinks::Sinks>,
+    progress: Progress,
+    stop: Arc<AtomicBool>,
+    observer: Option<Box<dyn FnMut(&FrameAnalysis) + Send>>,
+    fps: f64,
+    report: sinks::ReportExtras,
+}
+
+enum Decoded {
+    Frame(Frame),
+    Failed(VideoError),
+}
+
+enum Detected {
+    Frames(Vec<(Frame, Vec<Detection>)>, Duration),
+    VideoFailed(VideoError),
+    DetectorFailed(String),
+}
+
+/// Frames held between two stages; small, so memory stays bounded and the stages stay in step.
+const CHANNEL_FRAMES: usize = 8;
+
+impl Pipeline {
+    /// Starts configuring a run of `detector` over `source`.
+    pub fn builder(
+        source: Box<dyn FrameSource>,
+        detector: Box<dyn FrameDetector>,
+    ) -> PipelineBuilder {
+        PipelineBuilder {
+            source,
+            detector,
+            tracker: None,
+            calibration: None,
+            satellite: None,
+            out_dir: None,
+            videos: true,
+            progress: Progress::default(),
+            stop: Arc::new(AtomicBool::new(false)),
+            speed_limit_kmh: None,
+            step: 1,
+            observer: None,
+            title: "Traffic-Net report".into(),
+            extra_report: Vec::new(),
+            calibration_overlay: None,
+        }
+    }
+
+    /// Runs to the end of the source (or until the stop flag is set) and finalises the outputs.
+    /// On error nothing is left under the final output names.
+    pub fn run(self) -> Result<RunSummary, PipelineError> {
+        let Pipeline {
+            mut source,
+            mut detector,
+            mut analytics,
+            mut sinks,
+            progress,
+            stop,
+            mut observer,
+            fps,
+            report,
+        } = self;
+        let started = Instant::now();
+        let info = source.info().clone();
+        let detector_name = detector.name();
+        let expected = info.frame_count;
+        let bar = ProgressReporter::new(progress, expected);
+
+        let (frame_tx, frame_rx) = sync_channel::<Decoded>(CHANNEL_FRAMES);
+        let (det_tx, det_rx) = sync_channel::<Detected>(2);
+        let decode_stop = Arc::clone(&stop);
+        let decoder = std::thread::Builder::new()
+            .name("decode".into())
+            .spawn(move || decode_loop(source.as_mut(), &frame_tx, &decode_stop))
+            .map_err(|e| PipelineError::Stage {
+                stage: "decode thread",
+                reason: e.to_string(),
+            })?;
+        let detect_thread = std::thread::Builder::new()
+            .name("detect".into())
+            .spawn(move || detect_loop(detector.as_mut(), &frame_rx, &det_tx))
+            .map_err(|e| PipelineError::Stage {
+                stage: "detect thread",
+                reason: e.to_string(),
+            })?;
+
+        let mut result: Result<(), PipelineError> = Ok(());
+        let mut frames = 0u64;
+        let mut detector_time = Duration::ZERO;
+        let mut analytics_time = Duration::ZERO;
+        for msg in det_rx.iter() {
+            match msg {
+                Detected::VideoFailed(e) => {
+                    result = Err(PipelineError::Video(e));
+                    break;
+                }
+                Detected::DetectorFailed(reason) => {
+                    result = Err(PipelineError::Detector {
+                        name: detector_name.clone(),
+                        reason,
+                    });
+                    break;
+                }
+                Detected::Frames(batch, took) => {
+                    detector_time += took;
+                    for (frame, detections) in batch {
+                        let t0 = Instant::now();
+                        let analysis = analytics.process(frame, detections);
+                        let step = match &mut sinks {
+                            Some(s) => s.write_frame(&analysis, &analytics),
+                            None => Ok(()),
+                        };
+                        analytics_time += t0.elapsed();
+                        if let Err(e) = step {
+                            result = Err(e);
+                            break;
+                        }
+                        if let Some(obs) = observer.as_mut() {
+                            obs(&analysis);
+                        }
+                        frames += 1;
+                        bar.tick(frames, started.elapsed());
+                    }
+                    if result.is_err() {
+                        break;
+                    }
+                }
+            }
+        }
+        // Stop the producers (they see the closed channel or the flag) and wait for them.
+        let interrupted = stop.load(Ordering::SeqCst);
+        stop.store(true, Ordering::SeqCst);
+        drop(det_rx);
+        let decode_result = decoder.join();
+        let _ = detect_thread.join();
+        bar.finish(frames, started.elapsed());
+        if let Ok(Err(e)) = decode_result
+            && result.is_ok()
+        {
+            result = Err(PipelineError::Video(e));
+        }
+        result?;
+        if frames == 0 {
+            return Err(PipelineError::Video(VideoError::NoFrames {
+                input: info_name(&info),
+                hint: String::new(),
+            }));
+        }
+
+        let wall_s = started.elapsed().as_secs_f64();
+        let detector_s = detector_time.as_secs_f64();
+        let mut summary = RunSummary {
+            frames,
+            fps,
+            wall_s,
+            end_to_end_fps: frames as f64 / wall_s.max(1e-9),
+            detector_s,
+            detector_fps: if detector_s > 0.0 {
+                frames as f64 / detector_s
+            } else {
+                f64::INFINITY
+            },
+            analytics_ms_per_frame: 0.0,
+            render_ms_per_frame: 0.0,
+            detections: analytics.detections(),
+            tracks: analytics.confirmed_tracks(),
+            events: analytics.event_count(),
+            interrupted,
+            outputs: Vec::new(),
+            notes: analytics.notes(),
+        };
+        let render_time = sinks.as_ref().map(|s| s.render_time()).unwrap_or_default();
+        summary.analytics_ms_per_frame =
+            (analytics_time.saturating_sub(render_time)).as_secs_f64() * 1e3 / frames as f64;
+        summary.render_ms_per_frame = render_time.as_secs_f64() * 1e3 / frames as f64;
+        if let Some(s) = sinks {
+            summary.outputs = s.finish(&mut analytics, &summary, &detector_name, &report)?;
+        }
+        Ok(summary)
+    }
+}
+
+fn info_name(info: &crate::video::VideoInfo) -> String {
+    format!("{}×{} video", info.width, info.height)
+}
+
+fn decode_loop(
+    source: &mut dyn FrameSource,
+    tx: &SyncSender<Decoded>,
+    stop: &AtomicBool,
+) -> Result<(), VideoError> {
+    while !stop.load(Ordering::SeqCst) {
+        match source.next_frame() {
+            Ok(Some(frame)) => {
+                if tx.send(Decoded::Frame(frame)).is_err() {
+                    break;
+                }
+            }
+            Ok(None) => break,
+            Err(e) => {
+                let _ = tx.send(Decoded::Failed(e));
+                break;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn detect_loop(
+    detector: &mut dyn FrameDetector,
+    rx: &Receiver<Decoded>,
+    tx: &SyncSender<Detected>,
+) {
+    let batch_size = detector.batch_size().max(1);
+    let mut pending_error: Option<VideoError> = None;
+    loop {
+        // Block for the first frame of a batch, then take what is already decoded.
+        let first = match rx.recv() {
+            Ok(Decoded::Frame(f)) => f,
+            Ok(Decoded::Failed(e)) => {
+                pending_error = Some(e);
+                break;
+            }
+            Err(_) => break,
+        };
+        let mut batch = vec![first];
+        while batch.len() < batch_size {
+            match rx.try_recv() {
+                Ok(Decoded::Frame(f)) => batch.push(f),
+                Ok(Decoded::Failed(e)) => {
+                    pending_error = Some(e);
+                    break;
+                }
+                Err(_) => break,
+            }
+        }
+        let t0 = Instant::now();
+        let result = detector.detect_batch(&batch);
+        let took = t0.elapsed();
+        match result {
+            Ok(dets) if dets.len() == batch.len() => {
+                let out = batch.into_iter().zip(dets).collect();
+                if tx.send(Detected::Frames(out, took)).is_err() {
+                    return;
+                }
+            }
+            Ok(dets) => {
+                let _ = tx.send(Detected::DetectorFailed(format!(
+                    "returned {} results for {} frames",
+                    dets.len(),
+                    batch.len()
+                )));
+                return;
+            }
+            Err(e) => {
+                let _ = tx.send(Detected::DetectorFailed(e));
+                return;
+            }
+        }
+        if pending_error.is_some() {
+            break;
+        }
+    }
+    if let Some(e) = pending_error {
+        let _ = tx.send(Detected::VideoFailed(e));
+    }
+}
+
+struct ProgressReporter {
+    mode: Progress,
+    bar: Option<indicatif::ProgressBar>,
+    last_json: std::cell::Cell<Duration>,
+}
+
+impl ProgressReporter {
+    fn new(mode: Progress, total: Option<u64>) -> Self {
+        let bar = (mode == Progress::Bar).then(|| {
+            let bar = match total {
+                Some(n) => indicatif::ProgressBar::new(n),
+                None => indicatif::ProgressBar::new_spinner(),
+            };
+            let style = indicatif::ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} frames {per_sec} ETA {eta}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+            bar.set_style(style);
+            bar
+        });
+        Self {
+            mode,
+            bar,
+            last_json: std::cell::Cell::new(Duration::ZERO),
+        }
+    }
+
+    fn tick(&self, frames: u64, elapsed: Duration) {
+        match self.mode {
+            Progress::Bar => {
+                if let Some(bar) = &self.bar {
+                    if bar.length().is_some_and(|n| frames > n) {
+                        bar.set_length(frames);
+                    }
+                    bar.set_position(frames);
+                }
+            }
+            Progress::Json => {
+                if elapsed >= self.last_json.get() + Duration::from_secs(1) {
+                    self.last_json.set(elapsed);
+                    eprintln!(
+                        "{}",
+                        serde_json::json!({
+                            "event": "progress",
+                            "frames": frames,
+                            "elapsed_s": elapsed.as_secs_f64(),
+                            "fps": frames as f64 / elapsed.as_secs_f64().max(1e-9),
+                        })
+                    );
+                }
+            }
+            Progress::Quiet => {}
+        }
+    }
+
+    fn finish(&self, frames: u64, elapsed: Duration) {
+        if let Some(bar) = &self.bar {
+            bar.set_length(frames);
+            bar.finish_and_clear();
+        }
+        if self.mode == Progress::Json {
+            eprintln!(
+                "{}",
+                serde_json::json!({
+                    "event": "done",
+                    "frames": frames,
+                    "elapsed_s": elapsed.as_secs_f64(),
+                    "fps": frames as f64 / elapsed.as_secs_f64().max(1e-9),
+                })
+            );
+        }
+    }
+}
