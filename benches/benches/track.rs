@@ -38,8 +38,16 @@ fn synthetic_frames(n: usize, seed: u64) -> Vec<Vec<Detection>> {
                     let t = f as f64;
                     let x = p[0] + v[0] * t + rng.random_range(-1.0..1.0);
                     let y = p[1] + v[1] * t + rng.random_range(-1.0..1.0);
-                    let class = if rng.random_bool(0.2) { RoadUserClass::Car } else { *c };
-                    Some(Detection::new(BBox::new(x, y, x + s[0], y + s[1]), 0.8, class))
+                    let class = if rng.random_bool(0.2) {
+                        RoadUserClass::Car
+                    } else {
+                        *c
+                    };
+                    Some(Detection::new(
+                        BBox::new(x, y, x + s[0], y + s[1]),
+                        0.8,
+                        class,
+                    ))
                 })
                 .collect()
         })
@@ -66,7 +74,10 @@ fn bench_update(c: &mut Criterion) {
 }
 
 fn bench_eth_sunnyday(c: &mut Criterion) {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/mot/ETH-Sunnyday/det.txt");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../shared/data/mot/ETH-Sunnyday/det.txt"
+    );
     let seq = MotSequence::read_detections(path).expect("ETH-Sunnyday det.txt in shared/data/mot");
     // Detections converted once, as the Python script converts its array once.
     let frames: Vec<Vec<Detection>> = seq
@@ -82,13 +93,19 @@ fn bench_eth_sunnyday(c: &mut Criterion) {
     group.bench_function("sort_compatible", |b| {
         b.iter(|| {
             let mut tracker = Tracker::sort_compatible();
-            frames.iter().map(|d| tracker.update(black_box(d)).len()).sum::<usize>()
+            frames
+                .iter()
+                .map(|d| tracker.update(black_box(d)).len())
+                .sum::<usize>()
         })
     });
     group.bench_function("momct", |b| {
         b.iter(|| {
             let mut tracker = Tracker::new();
-            frames.iter().map(|d| tracker.update(black_box(d)).len()).sum::<usize>()
+            frames
+                .iter()
+                .map(|d| tracker.update(black_box(d)).len())
+                .sum::<usize>()
         })
     });
     group.finish();
