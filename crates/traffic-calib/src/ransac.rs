@@ -392,16 +392,23 @@ pub fn ransac<E: Estimator>(
         )));
     };
     if config.local_optimisation {
-        // Polish, then re-collect the inliers once more with the polished model.
-        for _ in 0..2 {
-            let inliers = inlier_indices(estimator, &model, t2);
+        // Polish (least squares on the geometric error), then re-collect the inliers with the
+        // polished model and polish again if the set changed. The polished model is kept even if
+        // a borderline point drops out: it is the better estimate of the map.
+        let mut inliers = inlier_indices(estimator, &model, t2);
+        for _ in 0..3 {
             if inliers.len() < gamma {
                 break;
             }
-            match estimator.polish(&inliers, &model) {
-                Some(m) if full_score(estimator, &m, t2).inliers >= inliers.len() => model = m,
-                _ => break,
+            let Some(m) = estimator.polish(&inliers, &model) else {
+                break;
+            };
+            model = m;
+            let next = inlier_indices(estimator, &model, t2);
+            if next == inliers {
+                break;
             }
+            inliers = next;
         }
     }
     let residuals: Vec<f64> = (0..n).map(|i| estimator.residual(&model, i)).collect();
