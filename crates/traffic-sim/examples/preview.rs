@@ -55,14 +55,35 @@ fn one(preset: &str, out: &std::path::Path, frame: u64) -> Result<(), Box<dyn st
         ev.close_encounters.iter().filter(|e| e.deliberate).count()
     );
     let mut img = image::RgbImage::new(sim.camera_size()[0], sim.camera_size()[1]);
+    let n: u64 = std::env::var("PREVIEW_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(30)
+        .min(sim.frame_count());
+    let cpu0 = cpu_seconds();
     let t = std::time::Instant::now();
-    let n = 30.min(sim.frame_count());
     for i in 0..n {
         sim.render_into(i, &mut img)?;
     }
+    let wall = t.elapsed().as_secs_f64();
+    let cpu = cpu_seconds().zip(cpu0).map(|(a, b)| a - b);
     eprintln!(
-        "{:.1} fps over {n} frames",
-        n as f64 / t.elapsed().as_secs_f64()
+        "{:.1} fps wall over {n} frames; CPU {} s per frame (on an idle 2-core machine: {} fps)",
+        n as f64 / wall,
+        cpu.map(|c| format!("{:.4}", c / n as f64))
+            .unwrap_or_else(|| "?".into()),
+        cpu.map(|c| format!("{:.0}", 2.0 * n as f64 / c))
+            .unwrap_or_else(|| "?".into()),
     );
     Ok(())
+}
+
+/// User + system CPU time of this process (Linux `/proc/self/stat`, 100 ticks per second).
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = stat.rsplit_once(')')?.1;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
 }

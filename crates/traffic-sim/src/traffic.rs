@@ -1597,6 +1597,66 @@ mod tests {
     }
 
     #[test]
+    fn turn_and_park_routes_have_the_right_geometry() {
+        use crate::geometry::heading_deg;
+        let scene = SceneConfig::intersection();
+        let world = World::new(&scene, 1);
+        // Eastbound on road 0 (heading 0°), turning into northbound road 1 (heading 90°).
+        let route = Route::Turn {
+            from_road: 0,
+            from_forward: true,
+            from_lane: 0,
+            to_road: 1,
+            to_forward: false,
+            to_lane: 0,
+        };
+        let (path, span) = route_path(&world, &scene, &route).unwrap();
+        let (a, b) = span.unwrap();
+        assert!(b > a);
+        assert!(heading_deg(path.tangent(1.0)).abs() < 1e-6);
+        assert!((heading_deg(path.tangent(path.length() - 1.0)) - 90.0).abs() < 1e-6);
+        // Northbound lane of the vertical road lies right of travel: x = 50 + 1.75.
+        let end = path.point(path.length() - 1.0);
+        assert!((end[0] - 51.75).abs() < 1e-6, "{end:?}");
+
+        let urban = SceneConfig::urban_straight();
+        let world = World::new(&urban, 1);
+        let (path, _) = route_path(
+            &world,
+            &urban,
+            &Route::ParkIn {
+                road: 0,
+                forward: true,
+                at_m: 130.0,
+            },
+        )
+        .unwrap();
+        let end = path.point(path.length());
+        // Bay middle: x = −80 + 130, y = 40 + 3.5 + 2.2 / 2.
+        assert!(
+            (end[0] - 50.0).abs() < 1e-6 && (end[1] - 44.6).abs() < 1e-6,
+            "{end:?}"
+        );
+        assert!(heading_deg(path.tangent(path.length() - 0.1)).abs() < 1e-6);
+
+        let mut lht = SceneConfig::urban_straight();
+        lht.left_hand_traffic = true;
+        let world = World::new(&lht, 1);
+        let (path, _) = route_path(
+            &world,
+            &lht,
+            &Route::Lane {
+                road: 0,
+                forward: true,
+                lane: 0,
+            },
+        )
+        .unwrap();
+        // Driving on the left: eastbound traffic keeps to the north (smaller y).
+        assert!((path.point(10.0)[1] - 38.25).abs() < 1e-9);
+    }
+
+    #[test]
     fn stop_and_go_stops_and_resumes() {
         let p = SpeedProfile::StopAndGo {
             cruise_mps: 6.0,
