@@ -739,3 +739,199 @@ impl BevAnalyser {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use traffic_calib::{Homography, RadialDistortion};
+
+    const IOTA: f64 = 0.05; // metres per pixel of the top view
+
+    /// A top-view camera: camera pixels = satellite pixels.
+    fn analyser(states: StateConfig) -> BevAnalyserBuilder {
+        let mapper = BevMapper::new(
+            Homography::identity(),
+            RadialDistortion::none(2000, 2000),
+            IOTA,
+        )
+        .unwrap();
+        BevAnalyser::builder(mapper).fps(10.0).states(states)
+    }
+
+    /// A box whose bottom centre is at BEV metres (x, y).
+    fn car(id: u64, x_m: f64, y_m: f64) -> TrackObservation {
+        let (x, y) = (x_m / IOTA, y_m / IOTA);
+        TrackObservation::new(
+            id,
+            RoadUserClass::Car,
+            BBox::new(x - 40.0, y - 20.0, x + 40.0, y),
+        )
+    }
+
+    fn pedestrian(id: u64, x_m: f64, y_m: f64) -> TrackObservation {
+        let (x, y) = (x_m / IOTA, y_m / IOTA);
+        TrackObservation::new(
+            id,
+            RoadUserClass::Pedestrian,
+            BBox::new(x - 5.0, y - 30.0, x + 5.0, y),
+        )
+    }
+
+    #[test]
+    fn parked_after_the_configured_time_next_to_the_border_then_leaves() {
+        // Road: rows 0..=1000 px (y ≤ 50 m); the car waits at y = 49.5 m, 0.5 m inside the border.
+        let road = RoadMask::from_vec(
+            2000,
+            2000,
+            (0..2000 * 2000).map(|i| i / 2000 <= 1000).collect(),
+        )
+        .unwrap();
+        let cfg = StateConfig {
+            parked_after_s: 3.0,
+            ..StateConfig::default()
+        };
+        let mut bev = analyser(cfg).road(road).build().unwrap();
+        let mut entered_at = None;
+        for k in 0..80u64 {
+            let out = bev.update(&[car(1, 20.0, 49.5)]);
+            if out[0].states.parked && entered_at.is_none() {
+                entered_at = Some(k);
+            }
+        }
+        // Speed is reported from the 10th update (frame 9) and is ≈ 0 at once; 3 s later (30
+        // frames) plus 3 confirming frames.
+        let entered = entered_at.expect("parked");
+        assert!((41..=43).contains(&entered), "entered at frame {entered}");
+        let events = bev.drain_events();
+        assert_eq!(events.len(), 1);
+        assert_eq!(
+            (events[0].state, events[0].transition),
+            (TrafficState::Parked, Transition::Entered)
+        );
+        // Drive off at 5 m/s: parked ends within a second.
+        let mut left = None;
+        for k in 0..20u64 {
+            let out = bev.update(&[car(1, 20.0 + 0.5 * (k + 1) as f64, 49.5)]);
+            if !out[0].states.parked && left.is_none() {
+                left = Some(k);
+            }
+        }
+        assert!(left.is_some_and(|k| k < 10), "{left:?}");
+        let events = bev.drain_events();
+        assert!(
+            events
+                .iter()
+                .any(|e| e.state == TrafficState::Parked && e.transition == Transition::Left)
+        );
+    }
+
+    #[test]
+    fn collision_risk_when_a_pedestrian_comes_close_to_a_moving_car() {
+        let mut bev = analyser(StateConfig::default()).build().unwrap();
+        let mut first = None;
+        for k in 0..100u64 {
+            let t = k as f64 / 10.0;
+            // Top view: a box's bottom centre is the footprint's south edge. The car (4.5 × 1.8 m)
+            // drives east at 3 m/s with its south side on y = 20 m; the pedestrian (0.5 m square)
+            // stands with its north side on y = 20.9 m: a 0.9 m gap once the car is alongside.
+            let out = bev.update(&[car(1, 10.0 + 3.0 * t, 20.0), pedestrian(2, 30.0, 21.4)]);
+            let ped = out.iter().find(|s| s.id == 2).unwrap();
+            if ped.states.collision_risk && first.is_none() {
+                first = Some(k);
+            }
+        }
+        // The gap drops under 1 m as the car's front (x + 2.25 m) nears the pedestrian's west
+        // side (29.75 m), t ≈ 5.2–5.5 s; plus 3 confirming frames. Not while the car is far.
+        let k = first.expect("no collision risk");
+        assert!((50..=60).contains(&k), "risk from frame {k}");
+        let events = bev.drain_events();
+        assert!(
+            events
+                .iter()
+                .all(|e| e.id == 2 && e.state == TrafficState::CollisionRisk)
+        );
+    }
+
+    #[test]
+    fn slow_close_vehicles_are_congested_fast_or_spread_ones_are_not() {
+        let mut bev = analyser(StateConfig::default()).build().unwrap();
+        // Three cars 6 m apart (1.5 m gaps) creeping at 1 m/s.
+        let mut out = Vec::new();
+        for k in 0..40u64 {
+            let x = 10.0 + 0.1 * k as f64;
+            out = bev.update(&[
+                car(1, x, 20.0),
+                car(2, x + 6.0, 20.0),
+                car(3, x + 12.0, 20.0),
+            ]);
+        }
+        assert!(
+            out.iter().all(|s| s.states.congested),
+            "{:?}",
+            out.iter().map(|s| s.states).collect::<Vec<_>>()
+        );
+        // The same spacing at 10 m/s is traffic, not congestion.
+        let mut fast = analyser(StateConfig::default()).build().unwrap();
+        for k in 0..40u64 {
+            let x = 10.0 + 1.0 * k as f64;
+            out = fast.update(&[
+                car(1, x, 20.0),
+                car(2, x + 6.0, 20.0),
+                car(3, x + 12.0, 20.0),
+            ]);
+        }
+        assert!(out.iter().all(|s| !s.states.congested));
+        assert!(
+            fast.drain_events()
+                .iter()
+                .all(|e| e.state != TrafficState::Congested)
+        );
+    }
+
+    #[test]
+    fn boxes_cut_by_the_image_edge_do_not_start_or_move_tracks() {
+        let mut bev = analyser(StateConfig::default())
+            .image_size(2000, 2000)
+            .build()
+            .unwrap();
+        // Touching the left edge: no track yet.
+        let cut = TrackObservation::new(1, RoadUserClass::Car, BBox::new(0.0, 380.0, 60.0, 400.0));
+        assert!(bev.update(&[cut]).is_empty());
+        assert_eq!(bev.rejected_observations(), 0);
+        let out = bev.update(&[car(1, 10.0, 20.0)]);
+        assert_eq!(out.len(), 1);
+        assert!(!out[0].predicted);
+    }
+
+    #[test]
+    fn lost_tracks_are_predicted_then_dropped_with_their_states_closed() {
+        let motion = MotionConfig {
+            max_predicted_frames: 5,
+            ..MotionConfig::default()
+        };
+        let cfg = StateConfig::default().with_speed_limit_kmh(30.0).unwrap();
+        let mut bev = analyser(cfg).motion(motion).build().unwrap();
+        for k in 0..30u64 {
+            bev.update(&[car(1, 10.0 + 1.5 * k as f64, 20.0)]); // 15 m/s = 54 km/h
+        }
+        assert!(
+            bev.drain_events()
+                .iter()
+                .any(|e| e.transition == Transition::Entered)
+        );
+        for n in 1..=5 {
+            let out = bev.update(&[]);
+            assert_eq!(out.len(), 1, "predicted through miss {n}");
+            assert!(out[0].predicted);
+            // Extrapolated along the road at ≈ 15 m/s.
+            assert!((out[0].ground_point_m[0] - (10.0 + 1.5 * (29 + n) as f64)).abs() < 0.3);
+        }
+        assert!(bev.update(&[]).is_empty());
+        let events = bev.drain_events();
+        assert_eq!(events.len(), 1);
+        assert_eq!(
+            (events[0].state, events[0].transition),
+            (TrafficState::Speeding, Transition::Left)
+        );
+    }
+}
