@@ -203,14 +203,20 @@ pub(crate) fn four_point(src: &[Point2<f64>; 4], dst: &[Point2<f64>; 4]) -> Opti
 
 /// Levenberg–Marquardt on Σ |π(H pᵢ) − qᵢ|² (the forward transfer error) over the 9 entries of H
 /// in normalised coordinates, starting from `h`. Returns the refined (normalised-frame) matrix.
-fn lm_normalised(mut h: Matrix3<f64>, src: &[Point2<f64>], dst: &[Point2<f64>]) -> Matrix3<f64> {
+fn lm_normalised(
+    mut h: Matrix3<f64>,
+    src: &[Point2<f64>],
+    dst: &[Point2<f64>],
+    weights: Option<&[f64]>,
+) -> Matrix3<f64> {
+    let weight = |i: usize| weights.map_or(1.0, |w| w[i]);
     let cost_of = |h: &Matrix3<f64>| -> f64 {
         let mut c = 0.0;
-        for (p, q) in src.iter().zip(dst) {
+        for (i, (p, q)) in src.iter().zip(dst).enumerate() {
             let w = h[(2, 0)] * p.x + h[(2, 1)] * p.y + h[(2, 2)];
             let u = (h[(0, 0)] * p.x + h[(0, 1)] * p.y + h[(0, 2)]) / w;
             let v = (h[(1, 0)] * p.x + h[(1, 1)] * p.y + h[(1, 2)]) / w;
-            c += (u - q.x).powi(2) + (v - q.y).powi(2);
+            c += weight(i) * ((u - q.x).powi(2) + (v - q.y).powi(2));
         }
         if c.is_finite() { c } else { f64::INFINITY }
     };
@@ -220,7 +226,8 @@ fn lm_normalised(mut h: Matrix3<f64>, src: &[Point2<f64>], dst: &[Point2<f64>]) 
     for _ in 0..LM_MAX_ITERATIONS {
         let mut jtj = Mat9::zeros();
         let mut jtr = Vec9::zeros();
-        for (p, q) in src.iter().zip(dst) {
+        for (i, (p, q)) in src.iter().zip(dst).enumerate() {
+            let wi = weight(i);
             let x = [p.x, p.y, 1.0];
             let w = h[(2, 0)] * x[0] + h[(2, 1)] * x[1] + h[(2, 2)];
             let iw = 1.0 / w;
@@ -235,9 +242,9 @@ fn lm_normalised(mut h: Matrix3<f64>, src: &[Point2<f64>], dst: &[Point2<f64>]) 
                 jv[6 + k] = -v * x[k] * iw;
             }
             let (ru, rv) = (u - q.x, v - q.y);
-            jtj.syger(1.0, &ju, &ju, 1.0);
-            jtj.syger(1.0, &jv, &jv, 1.0);
-            jtr += ju * ru + jv * rv;
+            jtj.syger(wi, &ju, &ju, 1.0);
+            jtj.syger(wi, &jv, &jv, 1.0);
+            jtr += (ju * ru + jv * rv) * wi;
         }
         jtj.fill_upper_triangle_with_lower_triangle();
         let mut improved = false;
@@ -343,6 +350,16 @@ impl Homography {
     /// Refines this homography by Levenberg–Marquardt on the transfer error of the given pairs.
     /// Keeps the starting point if refinement would not lower the error.
     pub fn refine(&self, src: &[Point2<f64>], dst: &[Point2<f64>]) -> Result<Self, CalibError> {
+        self.refine_weighted(src, dst, None)
+    }
+
+    /// [`Homography::refine`] with a non-negative weight per pair (weighted least squares).
+    pub(crate) fn refine_weighted(
+        &self,
+        src: &[Point2<f64>],
+        dst: &[Point2<f64>],
+        weights: Option<&[f64]>,
+    ) -> Result<Self, CalibError> {
         check_inputs(src, dst)?;
         let (t_src, t_dst) = (normalising_transform(src), normalising_transform(dst));
         let (src_n, dst_n) = (normalise_all(src, &t_src), normalise_all(dst, &t_dst));
@@ -360,7 +377,7 @@ impl Homography {
             1.0,
         );
         let h0 = t_dst * self.matrix() * t_src_inv;
-        let h_n = lm_normalised(h0, &src_n, &dst_n);
+        let h_n = lm_normalised(h0, &src_n, &dst_n, weights);
         let m = denormalise(&h_n, &t_src, &t_dst)
             .ok_or_else(|| CalibError::NonFinite("Levenberg–Marquardt result".into()))?;
         let refined = Homography::from_matrix(m)?;

@@ -35,6 +35,16 @@ pub trait Estimator {
     fn polish(&self, inliers: &[usize], current: &Self::Model) -> Option<Self::Model> {
         self.fit_inliers(inliers, current)
     }
+    /// Weighted final fit (`weights[k]` for `indices[k]`, in (0, 1]); defaults to
+    /// [`Estimator::polish`] ignoring the weights.
+    fn polish_weighted(
+        &self,
+        indices: &[usize],
+        _weights: &[f64],
+        current: &Self::Model,
+    ) -> Option<Self::Model> {
+        self.polish(indices, current)
+    }
     /// The residual of point `index` under `model`, in the units of the threshold.
     fn residual(&self, model: &Self::Model, index: usize) -> f64;
 }
@@ -392,23 +402,25 @@ pub fn ransac<E: Estimator>(
         )));
     };
     if config.local_optimisation {
-        // Polish (least squares on the geometric error), then re-collect the inliers with the
-        // polished model and polish again if the set changed. The polished model is kept even if
-        // a borderline point drops out: it is the better estimate of the map.
-        let mut inliers = inlier_indices(estimator, &model, t2);
-        for _ in 0..3 {
-            if inliers.len() < gamma {
+        // Final least squares on the geometric error over a band of 1.5 τ_z, twice (re-collecting
+        // the band with the refined model): a hard cut at τ_z drops the true inliers in the noise
+        // tail and pulls the fit towards its own residuals (MAGSAC's σ-marginalisation addresses
+        // the same bias). On the benchmark pairs this matches least squares on the true inliers.
+        let band = POLISH_BAND * config.threshold;
+        for _ in 0..2 {
+            let (idx, w): (Vec<usize>, Vec<f64>) = (0..n)
+                .filter_map(|i| {
+                    let u = estimator.residual(&model, i) / band;
+                    (u < 1.0).then_some((i, 1.0))
+                })
+                .unzip();
+            if idx.len() < gamma {
                 break;
             }
-            let Some(m) = estimator.polish(&inliers, &model) else {
-                break;
-            };
-            model = m;
-            let next = inlier_indices(estimator, &model, t2);
-            if next == inliers {
-                break;
+            match estimator.polish_weighted(&idx, &w, &model) {
+                Some(m) => model = m,
+                None => break,
             }
-            inliers = next;
         }
     }
     let residuals: Vec<f64> = (0..n).map(|i| estimator.residual(&model, i)).collect();
@@ -480,6 +492,9 @@ impl<'a> HomographyEstimator<'a> {
         )
     }
 }
+
+/// Width of the reweighted final fit's band, in units of the inlier threshold.
+const POLISH_BAND: f64 = 1.5;
 
 /// Minimal-sample flatness below which a sample is skipped (its model would be ill-conditioned).
 const SAMPLE_FLATNESS_TOL: f64 = 1e-3;
@@ -560,6 +575,17 @@ impl Estimator for HomographyEstimator<'_> {
             Homography::from_correspondences(&src, &dst).unwrap_or_else(|_| current.clone());
         let refined = start.refine(&src, &dst).ok()?;
         check_orientation(&refined, &src).ok()?;
+        Some(refined)
+    }
+
+    fn polish_weighted(
+        &self,
+        indices: &[usize],
+        weights: &[f64],
+        current: &Homography,
+    ) -> Option<Homography> {
+        let (src, dst) = self.gather(indices);
+        let refined = current.refine_weighted(&src, &dst, Some(weights)).ok()?;
         Some(refined)
     }
 
