@@ -115,6 +115,26 @@ fn assert_same_tracks(ours: &MotSequence, reference: &MotSequence, name: &str) {
     assert_eq!(rows, reference.rows().len(), "{name}");
 }
 
+/// Our rows formatted as the reference prints them (`%.2f`), per frame as a sorted list of
+/// box strings (ids aside), for an exact-text comparison.
+fn formatted(seq: &MotSequence, frame: u32) -> Vec<String> {
+    let mut v: Vec<String> = seq
+        .frame(frame)
+        .iter()
+        .map(|r| {
+            format!(
+                "{:.2},{:.2},{:.2},{:.2}",
+                r.bbox.x1,
+                r.bbox.y1,
+                r.bbox.x2 - r.bbox.x1,
+                r.bbox.y2 - r.bbox.y1
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
 fn sort_on(seq: &str) -> (MotSequence, MotSequence) {
     let det = MotSequence::read_detections(data(&format!("{seq}/det.txt"))).unwrap();
     let reference = MotSequence::read_results(data(&format!("{seq}/sort_reference.txt"))).unwrap();
@@ -131,6 +151,24 @@ fn sort_mode_reproduces_reference_on_tud_campus() {
     let (ours, reference) = sort_on("TUD-Campus");
     assert_eq!(reference.rows().len(), 261);
     assert_same_tracks(&ours, &reference, "TUD-Campus");
+    assert_same_text(&ours, "TUD-Campus");
+}
+
+/// The reference's boxes are `%.2f` roundings; ours, printed the same way, are the same text.
+fn assert_same_text(ours: &MotSequence, seq: &str) {
+    let text = std::fs::read_to_string(data(&format!("{seq}/sort_reference.txt"))).unwrap();
+    let mut by_frame: HashMap<u32, Vec<String>> = HashMap::new();
+    for line in text.lines() {
+        let f: Vec<&str> = line.split(',').collect();
+        by_frame
+            .entry(f[0].parse().unwrap())
+            .or_default()
+            .push(f[2..6].join(","));
+    }
+    for (frame, mut boxes) in by_frame {
+        boxes.sort();
+        assert_eq!(formatted(ours, frame), boxes, "{seq} frame {frame}");
+    }
 }
 
 #[test]
@@ -138,6 +176,7 @@ fn sort_mode_reproduces_reference_on_eth_sunnyday() {
     let (ours, reference) = sort_on("ETH-Sunnyday");
     assert_eq!(reference.rows().len(), 1759);
     assert_same_tracks(&ours, &reference, "ETH-Sunnyday");
+    assert_same_text(&ours, "ETH-Sunnyday");
 }
 
 #[test]
@@ -145,6 +184,7 @@ fn sort_mode_reproduces_reference_on_kitti_17() {
     let (ours, reference) = sort_on("KITTI-17");
     assert_eq!(reference.rows().len(), 496);
     assert_same_tracks(&ours, &reference, "KITTI-17");
+    assert_same_text(&ours, "KITTI-17");
 }
 
 fn score(tracker: &mut Tracker) -> MotMetrics {
