@@ -143,8 +143,9 @@ mod tests {
     #[test]
     fn horizon_point_is_an_error() {
         // w = 1 - y/100 vanishes on y = 100.
-        let h = Homography::from_matrix(Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, -0.01, 1.0))
-            .unwrap();
+        let h =
+            Homography::from_matrix(Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, -0.01, 1.0))
+                .unwrap();
         assert!(matches!(
             h.apply(Point2::new(3.0, 100.0)),
             Err(CalibError::PointAtInfinity { .. })
@@ -156,8 +157,9 @@ mod tests {
 
     #[test]
     fn serde_round_trip_uses_rows_with_unit_h33() {
-        let h = Homography::from_matrix(Matrix3::new(2.0, 0.1, 3.0, 0.0, 4.0, 1.0, 0.0, 0.001, 2.0))
-            .unwrap();
+        let h =
+            Homography::from_matrix(Matrix3::new(2.0, 0.1, 3.0, 0.0, 4.0, 1.0, 0.0, 0.001, 2.0))
+                .unwrap();
         let rows: [[f64; 3]; 3] = h.clone().into();
         assert_relative_eq!(rows[2][2], 1.0);
         assert_relative_eq!(rows[0][0], 1.0, epsilon = 1e-12);
