@@ -71,6 +71,8 @@ pub use error::CalibError;
 pub use geo::{GeoReference, LatLon, LocalFrame, Scale, WorldUnits};
 pub use homography::Homography;
 pub use manual::{GpsTarget, ManualCalibration, ManualFit, leave_one_out_errors};
-pub use ransac::{Estimator, HomographyEstimator, RansacConfig, RansacResult, ransac, ransac_homography};
 /// A 2D point in pixels (camera or satellite image, `f64`).
 pub use nalgebra::Point2;
+pub use ransac::{
+    Estimator, HomographyEstimator, RansacConfig, RansacResult, ransac, ransac_homography,
+};
