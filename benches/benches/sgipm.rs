@@ -1,2 +1,218 @@
-//! Placeholder until this topic's issue adds its benchmarks.
-fn main() {}
+//! SG-IPM benchmarks: SIFT on 1280×720, ASIFT matching of a 1280×720 camera view against a
+//! 1024×1024 satellite image, descriptor NN search (product form vs plain loop), and the whole
+//! `auto_calibrate`. Before timing, one run prints its inlier figures and writes the image pair
+//! and its true G to `target/sgipm_bench/` for `benches/scripts/sgipm_opencv.py` (the OpenCV
+//! AffineFeature + USAC_MAGSAC side-by-side).
+
+#[path = "../../crates/traffic-calib/tests/auto_scene.rs"]
+mod auto_scene;
+
+use std::time::Instant;
+
+use auto_scene::{CameraPose, Degradation, render_camera, satellite_texture};
+use criterion::{Criterion, criterion_group, criterion_main};
+use traffic_calib::Point2;
+use traffic_calib::auto::{
+    AsiftOptions, AutoCalibOptions, CameraInput, MatchOptions, SiftOptions, asift,
+    auto_calibrate_detailed, match_features, sift, to_grey,
+};
+
+const SAT: u32 = 1024;
+const CAM_W: u32 = 1280;
+const CAM_H: u32 = 720;
+const METRES_PER_PX: f64 = 0.1;
+
+struct Pair {
+    satellite: image::RgbImage,
+    view: auto_scene::CameraView,
+}
+
+fn scene() -> Pair {
+    let satellite = satellite_texture(SAT, SAT, 2024);
+    let pose = CameraPose {
+        position_px: [512.0, 1000.0],
+        height_m: 10.0,
+        heading_deg: 270.0,
+        pitch_deg: 30.0,
+        roll_deg: 1.5,
+        focal_px: 1000.0,
+    };
+    let view = render_camera(
+        &satellite,
+        &pose,
+        CAM_W,
+        CAM_H,
+        METRES_PER_PX,
+        0.0,
+        &Degradation::default(),
+        11,
+    );
+    Pair { satellite, view }
+}
+
+fn write_pair(p: &Pair) -> std::path::PathBuf {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/sgipm_bench");
+    std::fs::create_dir_all(&dir).expect("create target/sgipm_bench");
+    p.view
+        .image
+        .save(dir.join("camera.png"))
+        .expect("write camera.png");
+    p.satellite
+        .save(dir.join("satellite.png"))
+        .expect("write satellite.png");
+    let m = p.view.camera_to_satellite.matrix_h33().expect("h33");
+    let rows: Vec<String> = (0..3)
+        .map(|r| {
+            format!(
+                "[{:.12e}, {:.12e}, {:.12e}]",
+                m[(r, 0)],
+                m[(r, 1)],
+                m[(r, 2)]
+            )
+        })
+        .collect();
+    std::fs::write(
+        dir.join("truth.json"),
+        format!("{{\"camera_to_satellite\": [{}]}}\n", rows.join(", ")),
+    )
+    .expect("write truth.json");
+    dir
+}
+
+/// Distinct inliers whose true transfer error is below 3 px.
+fn correct_inliers(p: &Pair, matches: &[traffic_calib::auto::PointMatch]) -> usize {
+    matches
+        .iter()
+        .filter(|m| m.inlier)
+        .filter(|m| {
+            p.view
+                .camera_to_satellite
+                .apply(m.camera_undistorted)
+                .is_ok_and(|s: Point2<f64>| (s - m.satellite).norm() < 3.0)
+        })
+        .count()
+}
+
+fn one_shot(p: &Pair) {
+    let dir = write_pair(p);
+    let options = AutoCalibOptions::builder()
+        .metres_per_pixel(METRES_PER_PX)
+        .build()
+        .expect("options");
+    let t = Instant::now();
+    let r = auto_calibrate_detailed(
+        CameraInput::Background(&p.view.image),
+        &p.satellite,
+        &options,
+    );
+    let secs = t.elapsed().as_secs_f64();
+    match r {
+        Ok(r) => {
+            let rep = &r.report;
+            println!(
+                "sgipm one-shot: {secs:.2} s, camera kp {}, satellite kp {}, tentative {}, inliers {} ({:.1}%), correct inliers {}, median err {:.2} px, pair written to {}",
+                rep.camera_keypoints,
+                rep.satellite_keypoints,
+                rep.tentative_matches,
+                rep.inliers,
+                100.0 * rep.inlier_ratio,
+                correct_inliers(p, &r.matches),
+                rep.median_error_px,
+                dir.display()
+            );
+        }
+        Err(e) => println!("sgipm one-shot: {secs:.2} s, refused: {e}"),
+    }
+}
+
+/// The straightforward NN loop the product form replaces (exact, one query at a time, split
+/// over the available cores like the product form).
+fn loop_nn(q: &traffic_calib::auto::Features, t: &traffic_calib::auto::Features) -> usize {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let chunk = q.len().div_ceil(threads).max(1);
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..q.len())
+            .step_by(chunk)
+            .map(|start| {
+                scope.spawn(move || {
+                    (start..(start + chunk).min(q.len()))
+                        .filter(|&i| {
+                            let a = q.descriptor(i);
+                            let (mut b1, mut b2) = (f32::MAX, f32::MAX);
+                            for j in 0..t.len() {
+                                let d: f32 = a
+                                    .iter()
+                                    .zip(t.descriptor(j))
+                                    .map(|(x, y)| (x - y) * (x - y))
+                                    .sum();
+                                if d < b1 {
+                                    b2 = b1;
+                                    b1 = d;
+                                } else if d < b2 {
+                                    b2 = d;
+                                }
+                            }
+                            b1 < 0.64 * b2
+                        })
+                        .count()
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or(0)).sum()
+    })
+}
+
+fn benches(c: &mut Criterion) {
+    let p = scene();
+    one_shot(&p);
+    let cam = to_grey(&p.view.image);
+    let sat = to_grey(&p.satellite);
+    let sift_opts = SiftOptions::default();
+    let asift_opts = AsiftOptions::default();
+
+    let mut g = c.benchmark_group("sgipm");
+    g.sample_size(10);
+    g.bench_function("sift_1280x720", |b| {
+        b.iter(|| sift(&cam, &sift_opts).expect("sift"))
+    });
+    g.bench_function("asift_1280x720", |b| {
+        b.iter(|| asift(&cam, &asift_opts).expect("asift"))
+    });
+    let cf = asift(&cam, &asift_opts).expect("asift");
+    let sf = sift(&sat, &sift_opts).expect("sift");
+    println!(
+        "descriptors: camera {} (ASIFT), satellite {} (SIFT)",
+        cf.len(),
+        sf.len()
+    );
+    g.bench_function("match_product_form", |b| {
+        b.iter(|| match_features(&cf, &sf, &MatchOptions::default()))
+    });
+    g.bench_function("match_plain_loop_one_direction", |b| {
+        b.iter(|| loop_nn(&cf, &sf))
+    });
+    g.bench_function("asift_match_1280x720_vs_1024x1024", |b| {
+        b.iter(|| {
+            let cf = asift(&cam, &asift_opts).expect("asift");
+            let sf = sift(&sat, &sift_opts).expect("sift");
+            match_features(&cf, &sf, &MatchOptions::default())
+        })
+    });
+    let options = AutoCalibOptions::builder()
+        .metres_per_pixel(METRES_PER_PX)
+        .build()
+        .expect("options");
+    g.bench_function("auto_calibrate_1280x720_vs_1024x1024", |b| {
+        b.iter(|| {
+            auto_calibrate_detailed(
+                CameraInput::Background(&p.view.image),
+                &p.satellite,
+                &options,
+            )
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(sgipm, benches);
+criterion_main!(sgipm);
