@@ -412,31 +412,34 @@ impl HeatMap {
         }
         self.frames += 1;
         let inv_scale = (1.0 / self.scale) as f32;
+        // Multiplications instead of divisions, and truncation instead of `round` (a libm call
+        // without SSE4.1): this loop is the per-frame cost.
+        let inv_cell = 1.0 / self.geometry.cell_size_px;
+        let inv_mpp = 1.0 / mpp.unwrap_or(1.0);
+        let (w, h) = (
+            self.geometry.width_cells as f64,
+            self.geometry.height_cells as f64,
+        );
         let mut report = StampReport::default();
         for s in samples {
             let (x_px, y_px) = match s.position {
                 BevPoint::SatellitePx { x, y } => (x, y),
                 // Checked above: a metre sample implies a scale.
-                BevPoint::Metres { x, y } => {
-                    let m = mpp.unwrap_or(1.0);
-                    (x / m, y / m)
-                }
+                BevPoint::Metres { x, y } => (x * inv_mpp, y * inv_mpp),
             };
             if !(x_px.is_finite() && y_px.is_finite() && s.weight.is_finite()) {
                 report.invalid += 1;
                 continue;
             }
-            let [u, v] = self.geometry.pixel_to_cell(x_px, y_px);
-            let (col, row) = (u.round(), v.round());
-            if col < 0.0
-                || row < 0.0
-                || col >= self.geometry.width_cells as f64
-                || row >= self.geometry.height_cells as f64
-            {
+            // Cell coordinate + 0.5 (see `GridGeometry::pixel_to_cell`); its integer part is
+            // the nearest cell (ties go up).
+            let u = (x_px + 0.5) * inv_cell;
+            let v = (y_px + 0.5) * inv_cell;
+            if !(u >= 0.0 && v >= 0.0 && u < w && v < h) {
                 report.outside += 1;
                 continue;
             }
-            self.stamp_cell(s.layer, col as usize, row as usize, s.weight * inv_scale);
+            self.stamp_cell(s.layer, u as usize, v as usize, s.weight * inv_scale);
             self.stamps[s.layer.index()] += 1;
             report.stamped += 1;
         }
@@ -458,6 +461,18 @@ impl HeatMap {
         let kr0 = r0 + r - row;
         let n = c1 - c0 + 1;
         let grid = &mut self.layers[layer.index()];
+        if k == 3 && n == 3 && r1 - r0 == 2 {
+            // The paper's 3×3 stamp away from the edges: fixed-size rows, no inner loop.
+            let kw = &self.kernel.weights;
+            for i in 0..3 {
+                let cells = &mut grid[(r0 + i) * w + c0..][..3];
+                let krow = &kw[i * 3..][..3];
+                cells[0] += krow[0] * weight;
+                cells[1] += krow[1] * weight;
+                cells[2] += krow[2] * weight;
+            }
+            return;
+        }
         for (i, y) in (r0..=r1).enumerate() {
             let krow = &self.kernel.weights[(kr0 + i) * k + kc0..][..n];
             let cells = &mut grid[y * w + c0..][..n];
@@ -703,6 +718,25 @@ mod tests {
             2.0 * f64::from(kept),
             epsilon = 1e-6
         );
+    }
+
+    #[test]
+    fn larger_kernels_clip_at_corners_by_their_own_weights() {
+        let mut h = HeatMap::builder(10, 10).kernel_size(5).build().unwrap();
+        h.add_frame(&[HeatSample::at_pixel(Layer::Pedestrians, 0.0, 9.0)])
+            .unwrap();
+        // σ = 0.3·(2 − 1) + 0.8 = 1.1; the corner keeps 3 of the 5 one-dimensional weights.
+        let one_d: Vec<f64> = (-2..=2)
+            .map(|d: i32| (-f64::from(d * d) / (2.0 * 1.1 * 1.1)).exp())
+            .collect();
+        let sum: f64 = one_d.iter().sum();
+        let kept = (one_d[2] + one_d[3] + one_d[4]) / sum;
+        assert!((h.total(Layer::Pedestrians) - kept * kept).abs() < 1e-6);
+        let centre = one_d[2] / sum;
+        let got = f64::from(h.value(Layer::Pedestrians, 0, 9).unwrap());
+        assert!((got - centre * centre).abs() < 1e-7);
+        let off = f64::from(h.value(Layer::Pedestrians, 2, 7).unwrap());
+        assert!((off - one_d[4] * one_d[4] / (sum * sum)).abs() < 1e-7);
     }
 
     #[test]
