@@ -1,0 +1,163 @@
+//! `traffic-net calibrate`: a camera calibration against a satellite image, automatic (SG-IPM,
+//! from video or one frame) or from hand-picked point pairs.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use image::RgbImage;
+use serde::Deserialize;
+use traffic_calib::auto::{
+    AutoCalibOptions, CameraInput, auto_calibrate_detailed, calibration_overlay,
+};
+use traffic_calib::{ManualCalibration, Point2, Scale};
+use traffic_net::video::{self, VideoOptions};
+
+#[derive(Debug, Args)]
+#[command(
+    after_help = "Examples:\n  traffic-net calibrate --satellite sat.png --video street.mp4 --metres-per-pixel 0.1 --out calib.json --overlay overlay.png\n  traffic-net calibrate --satellite sat.png --image frame.png --points pairs.json --out calib.json\n\nPoints file (JSON): {\"metres_per_pixel\": 0.1, \"pairs\": [{\"camera\": [x, y], \"satellite\": [x, y]}, ...]} with at least 4 pairs of pixel coordinates."
+)]
+pub struct CalibrateArgs {
+    /// Satellite (top-down) image of the same place.
+    #[arg(long, value_name = "IMAGE")]
+    satellite: PathBuf,
+    /// Video of the camera (a background is extracted from its first frames).
+    #[arg(long, value_name = "VIDEO", conflicts_with = "image")]
+    video: Option<String>,
+    /// One frame of the camera.
+    #[arg(long, value_name = "IMAGE")]
+    image: Option<PathBuf>,
+    /// Hand-picked camera ↔ satellite pixel pairs (JSON); without it the calibration is automatic.
+    #[arg(long, value_name = "POINTS_JSON")]
+    points: Option<PathBuf>,
+    /// Metres per satellite pixel (overrides the points file's).
+    #[arg(long, value_name = "M")]
+    metres_per_pixel: Option<f64>,
+    /// Frames of the video used for the background.
+    #[arg(long, default_value_t = 70, value_name = "N")]
+    background_frames: u64,
+    /// Where to write the calibration.
+    #[arg(long, value_name = "CALIB_JSON")]
+    out: PathBuf,
+    /// Also write the overlay image (camera view warped onto the satellite image).
+    #[arg(long, value_name = "PNG")]
+    overlay: Option<PathBuf>,
+    /// Seed of RANSAC.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+#[derive(Debug, Deserialize)]
+struct PointPair {
+    camera: [f64; 2],
+    satellite: [f64; 2],
+}
+
+#[derive(Debug, Deserialize)]
+struct PointsFile {
+    #[serde(default)]
+    metres_per_pixel: Option<f64>,
+    pairs: Vec<PointPair>,
+}
+
+fn camera_frames(args: &CalibrateArgs) -> Result<Vec<RgbImage>> {
+    if let Some(v) = &args.video {
+        let options = VideoOptions {
+            max_frames: Some(args.background_frames.max(1)),
+            ..Default::default()
+        };
+        let mut src = video::open(v, &options)?;
+        let mut frames = Vec::new();
+        while let Some(f) = src.next_frame()? {
+            frames.push((*f.image).clone());
+        }
+        return Ok(frames);
+    }
+    if let Some(p) = &args.image {
+        let img = image::open(p)
+            .with_context(|| format!("camera image {}", p.display()))?
+            .to_rgb8();
+        return Ok(vec![img]);
+    }
+    bail!("give the camera view with --video VIDEO or --image IMAGE")
+}
+
+pub fn run(args: CalibrateArgs) -> Result<()> {
+    let satellite = image::open(&args.satellite)
+        .with_context(|| format!("satellite image {}", args.satellite.display()))?
+        .to_rgb8();
+    let frames = camera_frames(&args)?;
+    let Some(first) = frames.first() else {
+        bail!("the camera input has no frames");
+    };
+    let camera_size = [first.width(), first.height()];
+    let sat_size = [satellite.width(), satellite.height()];
+    let (calibration, background, matches) = match &args.points {
+        Some(points) => {
+            let text = std::fs::read_to_string(points)
+                .with_context(|| format!("points file {}", points.display()))?;
+            let file: PointsFile = serde_json::from_str(&text)
+                .with_context(|| format!("points file {}: expected {{\"pairs\": [{{\"camera\": [x, y], \"satellite\": [x, y]}}, ...]}}", points.display()))?;
+            let Some(iota) = args.metres_per_pixel.or(file.metres_per_pixel) else {
+                bail!(
+                    "no scale: give --metres-per-pixel or \"metres_per_pixel\" in {}",
+                    points.display()
+                );
+            };
+            let cam: Vec<Point2<f64>> = file
+                .pairs
+                .iter()
+                .map(|p| Point2::new(p.camera[0], p.camera[1]))
+                .collect();
+            let sat: Vec<Point2<f64>> = file
+                .pairs
+                .iter()
+                .map(|p| Point2::new(p.satellite[0], p.satellite[1]))
+                .collect();
+            let fit = ManualCalibration::new(camera_size)
+                .from_pixel_pairs(&cam, &sat, sat_size, Scale::MetresPerPixel(iota))
+                .with_context(|| format!("fitting the pairs of {}", points.display()))?;
+            let worst = fit.residuals_px.iter().copied().fold(0.0, f64::max);
+            eprintln!(
+                "manual calibration from {} pairs: largest residual {:.2} satellite px ({:.2} m)",
+                cam.len(),
+                worst,
+                worst * iota
+            );
+            (fit.calibration, first.clone(), Vec::new())
+        }
+        None => {
+            let mut b = AutoCalibOptions::builder().seed(args.seed);
+            if let Some(m) = args.metres_per_pixel {
+                b = b.metres_per_pixel(m);
+            } else {
+                bail!(
+                    "automatic calibration needs the satellite image's scale: give --metres-per-pixel"
+                );
+            }
+            let options = b.build()?;
+            let auto = auto_calibrate_detailed(CameraInput::Frames(&frames), &satellite, &options)
+                .context("automatic calibration (SG-IPM)")?;
+            let r = &auto.report;
+            eprintln!(
+                "SG-IPM: {} tentative matches, {} inliers ({:.0}%), spread {:.2}, median error {:.2} px",
+                r.tentative_matches,
+                r.final_inliers,
+                r.inlier_ratio * 100.0,
+                r.spread,
+                r.median_error_px
+            );
+            (auto.calibration, auto.background, auto.matches)
+        }
+    };
+    if let Some(path) = &args.overlay {
+        let overlay = calibration_overlay(&background, &satellite, &calibration, &matches);
+        traffic_net::output::save_png(path, &overlay)?;
+        eprintln!("wrote {}", path.display());
+    }
+    calibration
+        .save(&args.out)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}

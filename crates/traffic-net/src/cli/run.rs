@@ -1,0 +1,227 @@
+//! `traffic-net run`: video + calibration (+ model) → the output folder.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use traffic_calib::Calibration;
+use traffic_detect::RoadUserClass;
+use traffic_net::pipeline::{FrameDetector, Pipeline, PrecomputedDetector, Progress, RunSummary};
+use traffic_net::video::{self, VideoOptions};
+
+/// Environment variable naming the default model.
+pub const MODEL_ENV: &str = "TRAFFIC_NET_MODEL";
+
+/// Where to get a model, for the message when none is given.
+pub const MODEL_HINT: &str = "give --model PATH or set TRAFFIC_NET_MODEL; a COCO YOLOX-Nano ONNX model is at \
+https://github.com/Megvii-BaseDetection/YOLOX/releases (yolox_nano.onnx), and any YOLOv5/YOLOv8/YOLO11 ONNX export works too";
+
+#[derive(Debug, Args)]
+#[command(
+    after_help = "Examples:\n  traffic-net run --video street.mp4 --calibration calib.json --satellite sat.png --model yolox_nano.onnx --out out/\n  traffic-net run --video rtsp://10.0.0.5/stream --calibration calib.json --out live/ --json\n  traffic-net run --video frames/ --fps 25 --detections det.txt --out out/ --no-video"
+)]
+pub struct RunArgs {
+    /// Video file (anything ffmpeg reads), folder of numbered images, or RTSP/HTTP stream URL.
+    #[arg(long, value_name = "VIDEO")]
+    video: String,
+    /// Camera calibration (from `traffic-net calibrate`); without it there are no metres,
+    /// speeds, states or heat maps.
+    #[arg(long, value_name = "CALIB_JSON")]
+    calibration: Option<PathBuf>,
+    /// The satellite image the calibration refers to (background of bev.mp4 and heat maps).
+    #[arg(long, value_name = "IMAGE")]
+    satellite: Option<PathBuf>,
+    /// ONNX detector model; default: $TRAFFIC_NET_MODEL.
+    #[arg(long, value_name = "MODEL")]
+    model: Option<PathBuf>,
+    /// Use these MOTChallenge detections instead of a model (frame 1 = first video frame).
+    #[arg(long, value_name = "DET_TXT", conflicts_with = "model")]
+    detections: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Start this many seconds into the video.
+    #[arg(long, default_value_t = 0.0, value_name = "SECONDS")]
+    start: f64,
+    /// Stop after this many frames.
+    #[arg(long, value_name = "N")]
+    max_frames: Option<u64>,
+    /// Process every n-th frame.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    step: u64,
+    /// Frame rate to use instead of the container's.
+    #[arg(long, value_name = "FPS")]
+    fps: Option<f64>,
+    /// Frames per inference call.
+    #[arg(long, default_value_t = 4, value_name = "N")]
+    batch: usize,
+    /// Detector score threshold.
+    #[arg(long, default_value_t = 0.3, value_name = "SCORE")]
+    score_threshold: f32,
+    /// Speed limit for the speeding state, km/h (default 30 mph).
+    #[arg(long, value_name = "KMH")]
+    speed_limit_kmh: Option<f64>,
+    /// Skip annotated.mp4 and bev.mp4.
+    #[arg(long)]
+    no_video: bool,
+    /// No progress output.
+    #[arg(long)]
+    quiet: bool,
+    /// Progress and the final summary as JSON lines (for scripts).
+    #[arg(long)]
+    json: bool,
+}
+
+/// Installs a Ctrl-C handler that sets the returned flag (once per process).
+pub fn stop_on_ctrl_c() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    if let Err(e) = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            // Second Ctrl-C: the user wants out now.
+            std::process::exit(130);
+        }
+        eprintln!(
+            "traffic-net: interrupted; finishing the outputs of the frames so far (Ctrl-C again to abort)"
+        );
+    }) {
+        log::warn!("no Ctrl-C handler: {e}");
+    }
+    stop
+}
+
+/// Prints what a run did, as text or JSON.
+pub fn print_summary(summary: &RunSummary, json: bool) -> Result<()> {
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"event": "summary", "summary": summary})
+        );
+        return Ok(());
+    }
+    println!(
+        "{} frames in {:.1} s: {:.1} fps end to end (detector alone {:.1} fps, analytics {:.2} ms/frame, drawing {:.2} ms/frame)",
+        summary.frames,
+        summary.wall_s,
+        summary.end_to_end_fps,
+        summary.detector_fps,
+        summary.analytics_ms_per_frame,
+        summary.render_ms_per_frame
+    );
+    println!(
+        "{} detections, {} tracks, {} events{}",
+        summary.detections,
+        summary.tracks,
+        summary.events,
+        if summary.interrupted {
+            " (interrupted)"
+        } else {
+            ""
+        }
+    );
+    for n in &summary.notes {
+        println!("note: {n}");
+    }
+    for p in &summary.outputs {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+pub fn run(args: RunArgs) -> Result<()> {
+    let options = VideoOptions {
+        start_s: args.start,
+        max_frames: args.max_frames,
+        step: args.step,
+        fps_override: args.fps,
+        ..Default::default()
+    };
+    // Every input is checked before the output folder is touched.
+    let source = video::open(&args.video, &options)?;
+    let calibration = match &args.calibration {
+        Some(p) => {
+            Some(Calibration::load(p).with_context(|| format!("calibration {}", p.display()))?)
+        }
+        None => None,
+    };
+    let satellite = match &args.satellite {
+        Some(p) => Some(
+            image::open(p)
+                .with_context(|| format!("satellite image {}", p.display()))?
+                .to_rgb8(),
+        ),
+        None => None,
+    };
+    let detector: Box<dyn FrameDetector> = match &args.detections {
+        Some(det) => Box::new(
+            PrecomputedDetector::from_mot_file(det, RoadUserClass::Car)
+                .map_err(anyhow::Error::msg)?,
+        ),
+        None => model_detector(args.model.clone(), args.score_threshold, args.batch)?,
+    };
+    let progress = if args.quiet {
+        Progress::Quiet
+    } else if args.json {
+        Progress::Json
+    } else {
+        Progress::Bar
+    };
+    let mut builder = Pipeline::builder(source, detector)
+        .output_dir(&args.out)
+        .videos(!args.no_video)
+        .progress(progress)
+        .frame_step(args.step)
+        .stop_flag(stop_on_ctrl_c())
+        .title(&format!("Traffic-Net report: {}", args.video))
+        .report_line("video", &args.video);
+    if let Some(c) = calibration {
+        builder = builder.calibration(c);
+    }
+    if let Some(s) = satellite {
+        builder = builder.satellite(s);
+    }
+    if let Some(l) = args.speed_limit_kmh {
+        builder = builder.speed_limit_kmh(l);
+    }
+    let summary = builder.build()?.run()?;
+    print_summary(&summary, args.json)
+}
+
+#[cfg(feature = "onnx")]
+fn model_detector(
+    model: Option<PathBuf>,
+    score_threshold: f32,
+    batch: usize,
+) -> Result<Box<dyn FrameDetector>> {
+    let Some(model) = model.or_else(|| std::env::var_os(MODEL_ENV).map(PathBuf::from)) else {
+        bail!("no detector model: {MODEL_HINT}");
+    };
+    if !model.exists() {
+        bail!("model {}: no such file ({MODEL_HINT})", model.display());
+    }
+    let detector = traffic_detect::OnnxDetector::builder(&model)
+        .score_threshold(score_threshold)
+        .max_batch(batch.max(1))
+        .build()
+        .with_context(|| format!("loading model {}", model.display()))?;
+    let name = model
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    Ok(Box::new(traffic_net::pipeline::OnnxFrameDetector::new(
+        detector, &name, batch,
+    )))
+}
+
+#[cfg(not(feature = "onnx"))]
+fn model_detector(
+    _model: Option<PathBuf>,
+    _score_threshold: f32,
+    _batch: usize,
+) -> Result<Box<dyn FrameDetector>> {
+    bail!(
+        "this build has no ONNX detector (built without the `onnx` feature); use --detections det.txt"
+    )
+}
