@@ -1,6 +1,7 @@
-//! The `traffic-net` command line.
+//! The `traffic-net` command line. Each subcommand lives in its own module under `cli/`.
 
-fn main() {
-    eprintln!("traffic-net: no subcommands yet");
-    std::process::exit(2);
+mod cli;
+
+fn main() -> std::process::ExitCode {
+    cli::main()
 }

@@ -1,0 +1,72 @@
+//! Command-line parsing and dispatch. Add a subcommand by adding a module with an `Args` struct
+//! and a `run` function, and a variant to [`Command`].
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod calibrate;
+mod demo;
+#[cfg(feature = "onnx")]
+mod detect;
+mod eval;
+mod run;
+mod track;
+
+/// Traffic-Net: video from a fixed traffic camera in, metric traffic information out.
+#[derive(Debug, Parser)]
+#[command(name = "traffic-net", version, about)]
+struct Cli {
+    /// More log output (-v: info, -vv: debug); RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Detect road users in images with an ONNX (YOLOX / YOLOv5 / YOLOv8-11) model.
+    #[cfg(feature = "onnx")]
+    Detect(detect::DetectArgs),
+    /// A synthetic scene through the whole pipeline (no model, no download), with its errors
+    /// against the exact ground truth.
+    Demo(demo::DemoArgs),
+    /// Video + calibration (+ model) → annotated video, BEV video, tracks, events, heat maps, report.
+    Run(run::RunArgs),
+    /// Calibrate a camera against a satellite image (automatic SG-IPM, or hand-picked points).
+    Calibrate(calibrate::CalibrateArgs),
+    /// MOTChallenge det.txt → MOTChallenge tracks (MOMCT, or --sort for the SORT configuration).
+    Track(track::TrackArgs),
+    /// MOT metrics (MOTA, IDF1, ...) of a result against ground truth.
+    Eval(eval::EvalArgs),
+}
+
+/// Parses the arguments, runs the subcommand, and turns an error into a message and exit code 1.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let level = match cli.verbose {
+        0 => "warn",
+        1 => "info",
+        _ => "debug",
+    };
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level))
+        .format_timestamp(None)
+        .init();
+    let result = match cli.command {
+        #[cfg(feature = "onnx")]
+        Command::Detect(args) => detect::run(args),
+        Command::Demo(args) => demo::run(args),
+        Command::Run(args) => run::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
+        Command::Track(args) => track::run(args),
+        Command::Eval(args) => eval::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("traffic-net: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
