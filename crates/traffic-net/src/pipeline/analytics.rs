@@ -33,6 +33,9 @@ pub(crate) const TAIL_POINTS: usize = 40;
 /// Speed above which a non-parked vehicle counts as moving for heat maps and mean speed, m/s.
 const MOVING_SPEED_MPS: f64 = 1.0;
 
+/// Recent camera ground points and satellite positions of one track.
+pub(crate) type Tails = (VecDeque<[f64; 2]>, VecDeque<[f64; 2]>);
+
 pub(crate) struct Analytics {
     tracker: Tracker,
     bev: Option<BevAnalyser>,
@@ -42,7 +45,7 @@ pub(crate) struct Analytics {
     detections: u64,
     events: u64,
     /// Recent ground points (camera px) and satellite positions per live track.
-    pub(crate) tails: HashMap<u64, (VecDeque<[f64; 2]>, VecDeque<[f64; 2]>)>,
+    pub(crate) tails: HashMap<u64, Tails>,
     pub(crate) calibration: Option<Calibration>,
     timeseries_error: Option<String>,
 }
@@ -61,7 +64,7 @@ impl Analytics {
             Some(cal) => {
                 let mapper = BevMapper::new(
                     cal.camera_to_satellite.clone(),
-                    cal.distortion.clone(),
+                    cal.distortion,
                     cal.metres_per_pixel,
                 )
                 .map_err(|e| cfg_err(&e))?;

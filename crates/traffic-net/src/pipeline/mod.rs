@@ -61,6 +61,9 @@ pub enum PipelineError {
     },
 }
 
+/// A callback that sees every frame's analysis.
+type Observer = Box<dyn FnMut(&FrameAnalysis) + Send>;
+
 /// How a run reports progress on standard error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Progress {
@@ -88,7 +91,8 @@ pub struct RunSummary {
     pub detector_s: f64,
     /// Detector-only rate in the same run, frames per second.
     pub detector_fps: f64,
-    /// Mean time of tracking + BEV + states + heat maps + record writing per frame, ms.
+    /// Mean time of tracking + BEV + states + heat maps + time series per frame, ms (not counting
+    /// output writing and drawing, which overlap on other threads or are counted separately).
     pub analytics_ms_per_frame: f64,
     /// Mean time of drawing the annotated and BEV frames per frame, ms.
     pub render_ms_per_frame: f64,
@@ -119,7 +123,7 @@ pub struct PipelineBuilder {
     stop: Arc<AtomicBool>,
     speed_limit_kmh: Option<f64>,
     step: u64,
-    observer: Option<Box<dyn FnMut(&FrameAnalysis) + Send>>,
+    observer: Option<Observer>,
     title: String,
     extra_report: Vec<(String, String)>,
     calibration_overlay: Option<image::RgbImage>,
@@ -275,7 +279,7 @@ pub struct Pipeline {
     sinks: Option<sinks::Sinks>,
     progress: Progress,
     stop: Arc<AtomicBool>,
-    observer: Option<Box<dyn FnMut(&FrameAnalysis) + Send>>,
+    observer: Option<Observer>,
     fps: f64,
     report: sinks::ReportExtras,
 }
@@ -379,11 +383,11 @@ impl Pipeline {
                     for (frame, detections) in batch {
                         let t0 = Instant::now();
                         let analysis = analytics.process(frame, detections);
+                        analytics_time += t0.elapsed();
                         let step = match &mut sinks {
                             Some(s) => s.write_frame(&analysis, &analytics),
                             None => Ok(()),
                         };
-                        analytics_time += t0.elapsed();
                         if let Err(e) = step {
                             result = Err(e);
                             break;
@@ -443,8 +447,7 @@ impl Pipeline {
             notes: analytics.notes(),
         };
         let render_time = sinks.as_ref().map(|s| s.render_time()).unwrap_or_default();
-        summary.analytics_ms_per_frame =
-            (analytics_time.saturating_sub(render_time)).as_secs_f64() * 1e3 / frames as f64;
+        summary.analytics_ms_per_frame = analytics_time.as_secs_f64() * 1e3 / frames as f64;
         summary.render_ms_per_frame = render_time.as_secs_f64() * 1e3 / frames as f64;
         if let Some(s) = sinks {
             summary.outputs = s.finish(&mut analytics, &summary, &detector_name, &report)?;
