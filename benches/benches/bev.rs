@@ -1,2 +1,74 @@
-//! Placeholder until this topic's issue adds its benchmarks.
-fn main() {}
+//! Per-frame BEV stage: mapping, motion filter, heading, cuboids and states for 50 tracks.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use nalgebra::Matrix3;
+use std::hint::black_box;
+use traffic_bev::{BevAnalyser, BevMapper, TrackObservation};
+use traffic_calib::{Homography, RadialDistortion};
+use traffic_detect::{BBox, RoadUserClass};
+
+/// A 1280×720 camera over a road (a perspective homography with mild barrel distortion).
+fn mapper() -> BevMapper {
+    let ground_to_image = Matrix3::new(
+        900.0, 640.0, 0.0, //
+        0.0, -90.0, 7000.0, //
+        0.0, 1.0, 10.0,
+    );
+    // Satellite px = metres / 0.1 with y down.
+    let metres_to_sat = Matrix3::new(10.0, 0.0, 500.0, 0.0, -10.0, 1000.0, 0.0, 0.0, 1.0);
+    let g = metres_to_sat * ground_to_image.try_inverse().expect("invertible");
+    BevMapper::new(
+        Homography::from_matrix(g).expect("valid"),
+        RadialDistortion::centred(1280, 720, -0.05, 0.0),
+        0.1,
+    )
+    .expect("valid mapper")
+}
+
+/// Frame `k` of 50 road users: 40 cars in 4 lanes at 8–20 m/s, 10 pedestrians.
+fn observations(m: &BevMapper, k: u64) -> Vec<TrackObservation> {
+    let t = k as f64 / 25.0;
+    (0..50u64)
+        .filter_map(|i| {
+            let (class, x, y) = if i < 40 {
+                let lane = (i % 4) as f64;
+                let speed = 8.0 + (i % 7) as f64 * 2.0;
+                let x = -20.0 + 3.5 * lane + 0.0 * t;
+                let y = -(10.0 + (i / 4) as f64 * 8.0 + (speed * t) % 60.0);
+                (RoadUserClass::Car, x, y)
+            } else {
+                let x = -25.0 + 1.4 * (t % 20.0);
+                (RoadUserClass::Pedestrian, x, -(12.0 + (i - 40) as f64 * 3.0))
+            };
+            // Image point of the ground position, a box above it.
+            let g = m.metres_to_camera(traffic_calib::Point2::new(x + 50.0, y + 100.0)).ok()?;
+            let (w, h) = if class == RoadUserClass::Car { (60.0, 45.0) } else { (12.0, 35.0) };
+            Some(TrackObservation::new(
+                i + 1,
+                class,
+                BBox::new(g.x - w / 2.0, g.y - h, g.x + w / 2.0, g.y),
+            ))
+        })
+        .collect()
+}
+
+fn bench_bev(c: &mut Criterion) {
+    let m = mapper();
+    let frames: Vec<Vec<TrackObservation>> = (0..500).map(|k| observations(&m, k)).collect();
+    assert!(frames.iter().all(|f| f.len() == 50), "all 50 road users in view");
+    let mut bev = BevAnalyser::builder(m).fps(25.0).build().expect("valid config");
+    for f in &frames[..50] {
+        bev.update(f);
+    }
+    let mut k = 50;
+    c.bench_function("bev_update_50_tracks", |b| {
+        b.iter(|| {
+            let out = bev.update(black_box(&frames[k % frames.len()]));
+            k += 1;
+            black_box(out)
+        })
+    });
+}
+
+criterion_group!(benches, bench_bev);
+criterion_main!(benches);
