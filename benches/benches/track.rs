@@ -14,11 +14,14 @@ use traffic_track::{MotSequence, Tracker};
 
 const FRAMES: usize = 100;
 
+/// A synthetic road user: position, velocity and box size (pixels), class.
+type SyntheticObject = ([f64; 2], [f64; 2], [f64; 2], RoadUserClass);
+
 /// `FRAMES` frames of detections of `n` road users moving across a 1920×1080 view, with box
 /// jitter, 5 % missed detections and 20 % class flicker (seeded).
 fn synthetic_frames(n: usize, seed: u64) -> Vec<Vec<Detection>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let objects: Vec<([f64; 2], [f64; 2], [f64; 2], RoadUserClass)> = (0..n)
+    let objects: Vec<SyntheticObject> = (0..n)
         .map(|_| {
             let pos = [rng.random_range(0.0..1800.0), rng.random_range(0.0..1000.0)];
             let vel = [rng.random_range(-6.0..6.0), rng.random_range(-2.0..2.0)];
