@@ -38,11 +38,21 @@ fn observations(m: &BevMapper, k: u64) -> Vec<TrackObservation> {
                 (RoadUserClass::Car, x, y)
             } else {
                 let x = -25.0 + 1.4 * (t % 20.0);
-                (RoadUserClass::Pedestrian, x, -(12.0 + (i - 40) as f64 * 3.0))
+                (
+                    RoadUserClass::Pedestrian,
+                    x,
+                    -(12.0 + (i - 40) as f64 * 3.0),
+                )
             };
             // Image point of the ground position, a box above it.
-            let g = m.metres_to_camera(traffic_calib::Point2::new(x + 50.0, y + 100.0)).ok()?;
-            let (w, h) = if class == RoadUserClass::Car { (60.0, 45.0) } else { (12.0, 35.0) };
+            let g = m
+                .metres_to_camera(traffic_calib::Point2::new(x + 50.0, y + 100.0))
+                .ok()?;
+            let (w, h) = if class == RoadUserClass::Car {
+                (60.0, 45.0)
+            } else {
+                (12.0, 35.0)
+            };
             Some(TrackObservation::new(
                 i + 1,
                 class,
@@ -55,8 +65,14 @@ fn observations(m: &BevMapper, k: u64) -> Vec<TrackObservation> {
 fn bench_bev(c: &mut Criterion) {
     let m = mapper();
     let frames: Vec<Vec<TrackObservation>> = (0..500).map(|k| observations(&m, k)).collect();
-    assert!(frames.iter().all(|f| f.len() == 50), "all 50 road users in view");
-    let mut bev = BevAnalyser::builder(m).fps(25.0).build().expect("valid config");
+    assert!(
+        frames.iter().all(|f| f.len() == 50),
+        "all 50 road users in view"
+    );
+    let mut bev = BevAnalyser::builder(m)
+        .fps(25.0)
+        .build()
+        .expect("valid config");
     for f in &frames[..50] {
         bev.update(f);
     }

@@ -77,7 +77,10 @@ fn bench_stamping(c: &mut Criterion) {
     for (name, frames) in [("moving", moving_frames()), ("random", random_frames())] {
         for (label, builder) in [
             ("3x3", HeatMap::builder(GRID, GRID)),
-            ("3x3_decay", HeatMap::builder(GRID, GRID).decay_half_life_frames(300.0)),
+            (
+                "3x3_decay",
+                HeatMap::builder(GRID, GRID).decay_half_life_frames(300.0),
+            ),
             ("5x5", HeatMap::builder(GRID, GRID).kernel_size(5)),
         ] {
             let mut heat = builder.build().expect("valid configuration");
@@ -89,7 +92,10 @@ fn bench_stamping(c: &mut Criterion) {
             group.bench_function(format!("{name}_{label}"), |b| {
                 b.iter(|| {
                     i = (i + 1) % FRAMES;
-                    black_box(heat.add_frame(black_box(&frames[i])).expect("pixel samples"))
+                    black_box(
+                        heat.add_frame(black_box(&frames[i]))
+                            .expect("pixel samples"),
+                    )
                 })
             });
         }
@@ -98,7 +104,9 @@ fn bench_stamping(c: &mut Criterion) {
 }
 
 fn bench_rendering(c: &mut Criterion) {
-    let mut heat = HeatMap::builder(GRID, GRID).build().expect("valid configuration");
+    let mut heat = HeatMap::builder(GRID, GRID)
+        .build()
+        .expect("valid configuration");
     for f in &moving_frames() {
         heat.add_frame(f).expect("pixel samples");
     }
