@@ -364,24 +364,7 @@ impl World {
             if self.clearance(c) < radius + 0.2 {
                 continue;
             }
-            if self.buildings.iter().any(|b| {
-                in_convex(
-                    &rect_corners(
-                        b.centre,
-                        b.dir,
-                        b.length + 2.0 * radius,
-                        b.width + 2.0 * radius,
-                    ),
-                    c,
-                )
-            }) {
-                continue;
-            }
-            if self
-                .trees
-                .iter()
-                .any(|t| (t.centre[0] - c[0]).hypot(t.centre[1] - c[1]) < (t.radius + radius) * 0.9)
-            {
+            if !self.is_free_for_tree(c, radius, 0.9) {
                 continue;
             }
             let g = rng.random_range(0.0..1.0);
@@ -394,6 +377,26 @@ impl World {
             });
             placed += 1;
         }
+    }
+
+    /// True when a canopy of `radius` at `c` clears every building and overlaps no placed tree by
+    /// more than `overlap` (a fraction of the summed radii).
+    fn is_free_for_tree(&self, c: [f64; 2], radius: f64, overlap: f64) -> bool {
+        let clear_of_buildings = !self.buildings.iter().any(|b| {
+            in_convex(
+                &rect_corners(
+                    b.centre,
+                    b.dir,
+                    b.length + 2.0 * radius,
+                    b.width + 2.0 * radius,
+                ),
+                c,
+            )
+        });
+        clear_of_buildings
+            && !self.trees.iter().any(|t| {
+                (t.centre[0] - c[0]).hypot(t.centre[1] - c[1]) < (t.radius + radius) * overlap
+            })
     }
 
     fn place_trees(&mut self, config: &SceneConfig, rng: &mut ChaCha8Rng) {
@@ -412,24 +415,7 @@ impl World {
             if self.clearance(c) < radius * 0.6 {
                 continue;
             }
-            if self.buildings.iter().any(|b| {
-                in_convex(
-                    &rect_corners(
-                        b.centre,
-                        b.dir,
-                        b.length + 2.0 * radius,
-                        b.width + 2.0 * radius,
-                    ),
-                    c,
-                )
-            }) {
-                continue;
-            }
-            if self
-                .trees
-                .iter()
-                .any(|t| (t.centre[0] - c[0]).hypot(t.centre[1] - c[1]) < (t.radius + radius) * 0.8)
-            {
+            if !self.is_free_for_tree(c, radius, 0.8) {
                 continue;
             }
             let g = rng.random_range(0.0..1.0);
