@@ -64,20 +64,7 @@ fn check_inputs(src: &[Point2<f64>], dst: &[Point2<f64>]) -> Result<(), CalibErr
             got: src.len(),
         });
     }
-    for (what, set) in [("source point", src), ("target point", dst)] {
-        if let Some((index, p)) = set
-            .iter()
-            .enumerate()
-            .find(|(_, p)| !(p.x.is_finite() && p.y.is_finite()))
-        {
-            return Err(CalibError::NonFinitePoint {
-                what,
-                index,
-                x: p.x,
-                y: p.y,
-            });
-        }
-    }
+    check_finite_pairs(src, dst)?;
     Ok(())
 }
 
@@ -403,6 +390,28 @@ impl Homography {
             (h[(1, 1)] - q.y * h[(2, 1)]) / w,
         ))
     }
+}
+
+/// Fails with the index of the first source or target point that has a NaN or infinite coordinate.
+pub(crate) fn check_finite_pairs(
+    src: &[Point2<f64>],
+    dst: &[Point2<f64>],
+) -> Result<(), CalibError> {
+    for (what, set) in [("source point", src), ("target point", dst)] {
+        if let Some((index, p)) = set
+            .iter()
+            .enumerate()
+            .find(|(_, p)| !(p.x.is_finite() && p.y.is_finite()))
+        {
+            return Err(CalibError::NonFinitePoint {
+                what,
+                index,
+                x: p.x,
+                y: p.y,
+            });
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -468,20 +468,7 @@ impl<'a> HomographyEstimator<'a> {
                 right: dst.len(),
             });
         }
-        for (what, set) in [("source point", src), ("target point", dst)] {
-            if let Some((index, p)) = set
-                .iter()
-                .enumerate()
-                .find(|(_, p)| !(p.x.is_finite() && p.y.is_finite()))
-            {
-                return Err(CalibError::NonFinitePoint {
-                    what,
-                    index,
-                    x: p.x,
-                    y: p.y,
-                });
-            }
-        }
+        crate::fit::check_finite_pairs(src, dst)?;
         Ok(Self { src, dst })
     }
 
