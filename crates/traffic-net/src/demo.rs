@@ -7,6 +7,8 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
+use traffic_bev::{StateConfig, TrafficEvent, TrafficState, Transition};
+use traffic_calib::auto::{PointMatch, calibration_overlay};
 use traffic_calib::{Calibration, ManualCalibration, Point2, Scale};
 use traffic_detect::BBox;
 use traffic_sim::{FrameTruth, SceneConfig, SimulatedDetector, Simulation};
@@ -64,6 +66,9 @@ pub struct DemoOptions {
     pub false_positives_per_frame: f64,
     /// Pixel noise (one sigma) of the hand-picked calibration points.
     pub calibration_point_noise_px: f64,
+    /// Time at rest before a vehicle counts as parked, seconds. The demo clips last seconds, not
+    /// minutes, so the default is 5 s instead of the 60 s of a real run.
+    pub parked_after_s: f64,
 }
 
 impl Default for DemoOptions {
@@ -81,6 +86,7 @@ impl Default for DemoOptions {
             class_confusion: 0.05,
             false_positives_per_frame: 0.05,
             calibration_point_noise_px: 0.5,
+            parked_after_s: 5.0,
         }
     }
 }
@@ -112,6 +118,28 @@ pub struct DemoReport {
     pub heading_median_deg: f64,
     /// Median BEV position error, metres.
     pub position_median_m: f64,
+    /// Parked episodes against the scene's parked vehicles (those in view and at rest long
+    /// enough within the clip to be detectable).
+    pub parked: EventScore,
+    /// Speeding episodes against the scene's speeding runs.
+    pub speeding: EventScore,
+    /// Collision-risk episodes against the scene's pedestrian–vehicle close encounters.
+    pub collision_risk: EventScore,
+}
+
+/// Precision and recall of one traffic state's episodes against the scene's scripted ones: an
+/// episode matches when its track's majority ground-truth identity is the scripted road user and
+/// the two overlap in time (±1 s).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct EventScore {
+    /// Our episodes (entered … left, or still open at the end).
+    pub ours: usize,
+    /// Scripted episodes.
+    pub truth: usize,
+    /// Our episodes that match a scripted one / ours (1 when we have none).
+    pub precision: f64,
+    /// Scripted episodes matched by one of ours / scripted (1 when there are none).
+    pub recall: f64,
 }
 
 /// Errors of the demo.
@@ -173,6 +201,72 @@ struct Errors {
     speed_abs_kmh: Vec<f64>,
     heading_abs_deg: Vec<f64>,
     position_m: Vec<f64>,
+    /// Track id → truth id → frames matched.
+    votes: HashMap<u64, HashMap<u64, u32>>,
+    events: Vec<TrafficEvent>,
+}
+
+/// Episodes (state, track id, first frame, last frame) from a stream of events; those still
+/// open end at `last_frame`.
+fn episodes(events: &[TrafficEvent], last_frame: u64) -> Vec<(TrafficState, u64, u64, u64)> {
+    let mut open: HashMap<(TrafficState, u64), u64> = HashMap::new();
+    let mut out = Vec::new();
+    for e in events {
+        match e.transition {
+            Transition::Entered => {
+                open.entry((e.state, e.id)).or_insert(e.frame);
+            }
+            Transition::Left => {
+                if let Some(start) = open.remove(&(e.state, e.id)) {
+                    out.push((e.state, e.id, start, e.frame));
+                }
+            }
+        }
+    }
+    out.extend(
+        open.into_iter()
+            .map(|((state, id), start)| (state, id, start, last_frame)),
+    );
+    out.sort_by_key(|e| (e.2, e.1));
+    out
+}
+
+fn score_events(
+    ours: &[(TrafficState, u64, u64, u64)],
+    truth: &[(u64, u64, u64)],
+    state: TrafficState,
+    identity: &HashMap<u64, u64>,
+    tolerance_frames: u64,
+) -> EventScore {
+    let mine: Vec<_> = ours.iter().filter(|e| e.0 == state).collect();
+    let overlaps = |a: (u64, u64), b: (u64, u64)| {
+        a.0 <= b.1 + tolerance_frames && b.0 <= a.1 + tolerance_frames
+    };
+    let matches = |m: &(TrafficState, u64, u64, u64), t: &(u64, u64, u64)| {
+        identity.get(&m.1) == Some(&t.0) && overlaps((m.2, m.3), (t.1, t.2))
+    };
+    let tp_ours = mine
+        .iter()
+        .filter(|m| truth.iter().any(|t| matches(m, t)))
+        .count();
+    let tp_truth = truth
+        .iter()
+        .filter(|t| mine.iter().any(|m| matches(m, t)))
+        .count();
+    EventScore {
+        ours: mine.len(),
+        truth: truth.len(),
+        precision: if mine.is_empty() {
+            1.0
+        } else {
+            tp_ours as f64 / mine.len() as f64
+        },
+        recall: if truth.is_empty() {
+            1.0
+        } else {
+            tp_truth as f64 / truth.len() as f64
+        },
+    }
 }
 
 fn percentile(values: &mut [f64], q: f64) -> f64 {
@@ -199,7 +293,11 @@ fn visible(o: &traffic_sim::ObjectTruth) -> bool {
 
 /// Hand-picked calibration as a person would make it: 8 ground points spread over the lower
 /// two thirds of the view, clicked with `noise_px` pixel noise, fitted by DLT + LM.
-fn hand_calibration(sim: &Simulation, noise_px: f64, seed: u64) -> Result<Calibration, DemoError> {
+fn hand_calibration(
+    sim: &Simulation,
+    noise_px: f64,
+    seed: u64,
+) -> Result<(Calibration, Vec<PointMatch>), DemoError> {
     use rand::{Rng, SeedableRng};
     let [w, h] = sim.camera_size();
     let cam = sim.camera();
@@ -243,7 +341,28 @@ fn hand_calibration(sim: &Simulation, noise_px: f64, seed: u64) -> Result<Calibr
             Scale::MetresPerPixel(sim.metres_per_pixel()),
         )
         .map_err(|e| DemoError::Calibration(e.to_string()))?;
-    Ok(fit.calibration)
+    // The clicked pairs, for the calibration overlay.
+    let pairs = camera_px
+        .iter()
+        .zip(&satellite_px)
+        .map(|(&camera, &satellite)| {
+            let camera_undistorted = distortion.undistort(camera);
+            let error_px = fit
+                .calibration
+                .camera_to_satellite
+                .apply(camera_undistorted)
+                .map_or(f64::NAN, |p| (p - satellite).norm());
+            PointMatch {
+                camera,
+                camera_undistorted,
+                satellite,
+                error_px,
+                descriptor_distance: 0.0,
+                inlier: true,
+            }
+        })
+        .collect();
+    Ok((fit.calibration, pairs))
 }
 
 /// Ground-plane error of `cal` against the simulator's exact mapping over a grid of pixels in
@@ -283,7 +402,22 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         .frames
         .unwrap_or_else(|| sim.frame_count())
         .min(sim.frame_count());
-    let calibration = hand_calibration(&sim, options.calibration_point_noise_px, options.seed)?;
+    let (calibration, pairs) =
+        hand_calibration(&sim, options.calibration_point_noise_px, options.seed)?;
+    let overlay = calibration_overlay(
+        sim.background_image(),
+        sim.satellite_image(),
+        &calibration,
+        &pairs,
+    );
+    let scene_events = sim.events().clone();
+    let states = StateConfig {
+        speed_limit_mps: scene_events.speed_limit_mps,
+        collision_distance_m: scene_events.close_encounter_m,
+        collision_exit_distance_m: scene_events.close_encounter_m + 0.5,
+        parked_after_s: options.parked_after_s,
+        ..StateConfig::default()
+    };
     let (cal_median, cal_max) = calibration_error_m(&sim, &calibration);
 
     let truths: Truths = Arc::new(Mutex::new(HashMap::new()));
@@ -345,6 +479,7 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
             acc.update(&objects, &hyps);
         }
         let Ok(mut err) = err_obs.lock() else { return };
+        err.events.extend(a.events.iter().cloned());
         for s in &a.states {
             let Some(track) = a.tracks.iter().find(|t| t.id == s.id) else {
                 continue;
@@ -358,6 +493,7 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
                 .filter(|(_, iou)| *iou >= 0.5)
                 .max_by(|a, b| a.1.total_cmp(&b.1));
             let Some((o, _)) = best else { continue };
+            *err.votes.entry(s.id).or_default().entry(o.id).or_default() += 1;
             let dx = s.position_m[0] - o.position_m[0];
             let dy = s.position_m[1] - o.position_m[1];
             err.position_m.push((dx * dx + dy * dy).sqrt());
@@ -377,6 +513,8 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
     let mut builder = Pipeline::builder(Box::new(source), Box::new(detector))
         .calibration(calibration.clone())
         .satellite(sim.satellite_image().clone())
+        .states(states)
+        .calibration_overlay(overlay)
         .videos(options.videos)
         .progress(options.progress)
         .stop_flag(stop)
@@ -390,6 +528,13 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         .report_line(
             "calibration ground error vs truth (m)",
             &format!("median {cal_median:.3}, max {cal_max:.3}"),
+        )
+        .report_line(
+            "parked after (s)",
+            &format!(
+                "{} (a short clip; real runs default to 60)",
+                options.parked_after_s
+            ),
         );
     if let Some(dir) = &options.out_dir {
         builder = builder.output_dir(dir);
@@ -403,6 +548,62 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         .lock()
         .map(|mut e| std::mem::take(&mut *e))
         .map_err(|_| DemoError::Scene("errors poisoned".into()))?;
+    // Episodes against the scripted events.
+    let identity: HashMap<u64, u64> = err
+        .votes
+        .iter()
+        .filter_map(|(&id, v)| {
+            v.iter()
+                .max_by_key(|&(&t, &n)| (n, std::cmp::Reverse(t)))
+                .map(|(&t, _)| (id, t))
+        })
+        .collect();
+    let last_frame = frames.saturating_sub(1);
+    let ours = episodes(&err.events, last_frame);
+    let fps = sim.fps();
+    let tolerance = fps.round() as u64;
+    // A vehicle can only be found parked once it has rested `parked_after_s` (plus the speed
+    // filter's warm-up, < 1 s) inside the clip.
+    let detectable_after = ((options.parked_after_s + 1.0) * fps).ceil() as u64;
+    let parked_truth: Vec<(u64, u64, u64)> = scene_events
+        .parked
+        .iter()
+        .filter(|p| p.in_view && p.since_frame + detectable_after <= last_frame)
+        .map(|p| (p.id, p.since_frame, last_frame))
+        .collect();
+    let speeding_truth: Vec<(u64, u64, u64)> = scene_events
+        .speeding
+        .iter()
+        .filter(|e| e.start_frame <= last_frame)
+        .map(|e| (e.id, e.start_frame, e.end_frame))
+        .collect();
+    let risk_truth: Vec<(u64, u64, u64)> = scene_events
+        .close_encounters
+        .iter()
+        .filter(|e| e.start_frame <= last_frame)
+        .map(|e| (e.pedestrian_id, e.start_frame, e.end_frame))
+        .collect();
+    let parked = score_events(
+        &ours,
+        &parked_truth,
+        TrafficState::Parked,
+        &identity,
+        tolerance,
+    );
+    let speeding = score_events(
+        &ours,
+        &speeding_truth,
+        TrafficState::Speeding,
+        &identity,
+        tolerance,
+    );
+    let collision_risk = score_events(
+        &ours,
+        &risk_truth,
+        TrafficState::CollisionRisk,
+        &identity,
+        tolerance,
+    );
     Ok(DemoReport {
         run,
         calibration_method: format!(
@@ -419,5 +620,8 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         speed_p95_kmh: percentile(&mut err.speed_abs_kmh, 0.95),
         heading_median_deg: percentile(&mut err.heading_abs_deg, 0.5),
         position_median_m: percentile(&mut err.position_m, 0.5),
+        parked,
+        speeding,
+        collision_risk,
     })
 }

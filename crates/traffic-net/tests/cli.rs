@@ -97,6 +97,8 @@ fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
         "report.html",
         "heatmap_moving_vehicles.png",
         "heatmap_camera_moving_vehicles.png",
+        "road_mask.png",
+        "calibration_overlay.png",
     ] {
         assert!(out.join(name).is_file(), "{name} missing");
     }
@@ -127,16 +129,27 @@ fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
     let f = |k: &str| report[k].as_f64().unwrap_or(f64::NAN);
     assert!(f("calibration_median_error_m") < 0.25, "{report}");
     assert!(
-        report["speed_samples"].as_u64().unwrap_or(0) > 50,
+        report["speed_samples"].as_u64().unwrap_or(0) > 300,
         "{report}"
     );
-    // The BEV issue's metrology bar (MAE <= 1 km/h, p95 <= 3 km/h) is not met end to end here
-    // (measured: MAE 4.5 km/h, p95 22 km/h on this clip, outliers at track starts at the image
-    // border); this bound only catches a broken speed path (wrong dt, wrong scale).
+    // Measured on this clip: MAE 2.55 km/h, p95 6.8 km/h, position median 0.41 m. The BEV issue's
+    // metrology goal (MAE <= 1 km/h, p95 <= 3 km/h) is not met by traffic-bev on its own sim
+    // test either (p95 ~7 km/h there: long vehicles seen obliquely, occlusion glitches); these
+    // bounds are the measured levels with a margin.
     assert!(
-        f("speed_mae_kmh") <= 10.0,
+        f("speed_mae_kmh") <= 3.5,
         "speed MAE {}",
         f("speed_mae_kmh")
+    );
+    assert!(
+        f("speed_p95_kmh") <= 9.0,
+        "speed p95 {}",
+        f("speed_p95_kmh")
+    );
+    assert!(
+        f("position_median_m") <= 0.75,
+        "position median {}",
+        f("position_median_m")
     );
     assert!(
         f("heading_median_deg") <= 5.0,
@@ -144,6 +157,54 @@ fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
         f("heading_median_deg")
     );
     assert!(f("mota") >= 0.6, "MOTA {}", f("mota"));
+
+    // Traffic states against the scene's scripted events. Two cars are parked in view from the
+    // start; with the road grown from the trajectories (road_mask.png) the near one is found
+    // parked. The far one is missed: a passing van occludes its box bottom, the BEV heading
+    // follows that jump and its footprint centre lands > 1 m from the kerb (traffic-bev).
+    let score = |k: &str, m: &str| report[k][m].as_f64().unwrap_or(f64::NAN);
+    assert_eq!(report["parked"]["truth"].as_u64(), Some(2), "{report}");
+    assert!(score("parked", "precision") >= 1.0, "{report}");
+    assert!(score("parked", "recall") >= 0.5, "{report}");
+    assert!(score("speeding", "recall") >= 1.0, "{report}");
+    let parked_events: Vec<serde_json::Value> = std::fs::read_to_string(out.join("events.jsonl"))?
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|e| e["state"] == "parked" && e["transition"] == "entered")
+        .collect();
+    assert!(!parked_events.is_empty(), "no parked event in events.jsonl");
+    // Parked cars stand still: the event says so.
+    assert!(
+        parked_events
+            .iter()
+            .all(|e| e["speed_kmh"].as_f64().unwrap_or(99.0) < 2.0)
+    );
+    assert!(report["run"]["road_segmentations"].as_u64().unwrap_or(0) >= 1);
+    let mask = image::open(out.join("road_mask.png"))?.to_luma8();
+    assert_eq!(mask.dimensions(), (1200, 800));
+    // The road mask covers the carriageway the cars drive on: every moving car's BEV ground point
+    // is on it.
+    let road = traffic_bev::RoadMask::from_image(&mask)?;
+    let iota = 0.1;
+    let (mut on, mut all) = (0, 0);
+    for r in &rows {
+        let (Ok(x), Ok(y), Ok(v)) = (
+            r[10].parse::<f64>(),
+            r[11].parse::<f64>(),
+            r[12].parse::<f64>(),
+        ) else {
+            continue;
+        };
+        if v > 10.0 {
+            all += 1;
+            on += usize::from(road.contains(traffic_calib::Point2::new(x / iota, y / iota)));
+        }
+    }
+    assert!(
+        all > 100 && on as f64 >= 0.98 * all as f64,
+        "{on} of {all} on the road"
+    );
+    assert!(html.contains("Road region") && html.contains("Calibration: camera view"));
     Ok(())
 }
 

@@ -104,5 +104,15 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "position     median BEV error {:.2} m",
         report.position_median_m
     );
+    for (name, e) in [
+        ("parked", &report.parked),
+        ("speeding", &report.speeding),
+        ("risk", &report.collision_risk),
+    ] {
+        println!(
+            "{name:<12} {} episodes vs {} scripted: precision {:.2}, recall {:.2}",
+            e.ours, e.truth, e.precision, e.recall
+        );
+    }
     super::run::print_summary(&report.run, false)
 }

@@ -63,6 +63,13 @@ pub struct RunArgs {
     /// Speed limit for the speeding state, km/h (default 30 mph).
     #[arg(long, value_name = "KMH")]
     speed_limit_kmh: Option<f64>,
+    /// Time at rest next to the road border before a vehicle counts as parked, seconds.
+    #[arg(long, default_value_t = 60.0, value_name = "SECONDS")]
+    parked_after_s: f64,
+    /// A known road mask on the satellite image (PNG, white = road, e.g. a previous run's
+    /// road_mask.png) instead of segmenting the road from the trajectories.
+    #[arg(long, value_name = "PNG")]
+    road_mask: Option<PathBuf>,
     /// Skip annotated.mp4 and bev.mp4.
     #[arg(long)]
     no_video: bool,
@@ -154,6 +161,28 @@ pub fn run(args: RunArgs) -> Result<()> {
         ),
         None => None,
     };
+    let road_mask = match &args.road_mask {
+        Some(p) => {
+            let grey = image::open(p)
+                .with_context(|| format!("road mask {}", p.display()))?
+                .to_luma8();
+            Some(
+                traffic_bev::RoadMask::from_image(&grey)
+                    .with_context(|| format!("road mask {}", p.display()))?,
+            )
+        }
+        None => None,
+    };
+    if !(args.parked_after_s.is_finite() && args.parked_after_s >= 0.0) {
+        bail!(
+            "--parked-after-s {}: give a time ≥ 0 seconds",
+            args.parked_after_s
+        );
+    }
+    let states = traffic_bev::StateConfig {
+        parked_after_s: args.parked_after_s,
+        ..traffic_bev::StateConfig::default()
+    };
     let detector: Box<dyn FrameDetector> = match &args.detections {
         Some(det) => Box::new(
             PrecomputedDetector::from_mot_file(det, RoadUserClass::Car)
@@ -173,6 +202,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         .videos(!args.no_video)
         .progress(progress)
         .frame_step(args.step)
+        .states(states)
         .stop_flag(stop_on_ctrl_c())
         .title(&format!("Traffic-Net report: {}", args.video))
         .report_line("video", &args.video);
@@ -181,6 +211,9 @@ pub fn run(args: RunArgs) -> Result<()> {
     }
     if let Some(s) = satellite {
         builder = builder.satellite(s);
+    }
+    if let Some(m) = road_mask {
+        builder = builder.road_mask(m);
     }
     if let Some(l) = args.speed_limit_kmh {
         builder = builder.speed_limit_kmh(l);

@@ -148,6 +148,29 @@ pub fn save_png(path: &Path, image: &image::RgbImage) -> Result<Vec<u8>, OutputE
     Ok(bytes)
 }
 
+/// Encodes `image` as PNG bytes, with the error type of the output files.
+pub fn encode_png(image: &image::RgbImage) -> Result<Vec<u8>, OutputError> {
+    png_bytes(image).map_err(|reason| OutputError::Encode {
+        path: PathBuf::from("(in-memory figure)"),
+        reason,
+    })
+}
+
+/// Writes a grey image (e.g. a mask) as a PNG file atomically.
+pub fn save_png_gray(path: &Path, image: &image::GrayImage) -> Result<(), OutputError> {
+    let mut bytes = Vec::new();
+    image
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
+        .map_err(|e| OutputError::Encode {
+            path: path.into(),
+            reason: e.to_string(),
+        })?;
+    write_atomic(path, &bytes)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

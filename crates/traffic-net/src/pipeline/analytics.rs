@@ -3,9 +3,12 @@
 
 use super::PipelineError;
 use crate::video::Frame;
+use image::RgbImage;
 use std::collections::{BTreeSet, HashMap, VecDeque};
+use std::time::{Duration, Instant};
 use traffic_bev::{
-    BevAnalyser, BevMapper, RoadUserState, StateConfig, TrackObservation, TrafficEvent,
+    BevAnalyser, BevMapper, RoadMask, RoadSegmenter, RoadUserState, StateConfig, TrackObservation,
+    TrafficEvent,
 };
 use traffic_calib::Calibration;
 use traffic_detect::{Detection, RoadUserClass};
@@ -36,6 +39,117 @@ const MOVING_SPEED_MPS: f64 = 1.0;
 /// Recent camera ground points and satellite positions of one track.
 pub(crate) type Tails = (VecDeque<[f64; 2]>, VecDeque<[f64; 2]>);
 
+/// Trajectory seeds needed before the road is first segmented.
+const MIN_ROAD_SEEDS: usize = 30;
+
+/// Video time between two road segmentations, at least, seconds.
+const MIN_ROAD_INTERVAL_S: f64 = 1.0;
+
+/// Radius of the median pre-filter of road growing (traffic-bev's default: 5×5, which wipes out
+/// lane and bay markings so the growth crosses them).
+const ROAD_MEDIAN_RADIUS: u32 = 2;
+
+/// Enclosed non-road patches up to this area are filled (painted arrows, crossing stripes, bay
+/// marks), so they do not count as road borders next to a stopped vehicle, m².
+const ROAD_MAX_HOLE_M2: f64 = 10.0;
+
+/// The road segmenter of the pipeline: traffic-bev's defaults, but the median pre-filter is
+/// applied here once per run to the (unchanging) satellite image instead of on every
+/// re-segmentation (it is ~90% of one segmentation's time).
+fn road_segmenter(metres_per_pixel: f64) -> Result<RoadSegmenter, traffic_bev::BevError> {
+    let hole_px = (ROAD_MAX_HOLE_M2 / (metres_per_pixel * metres_per_pixel)).round();
+    RoadSegmenter::builder()
+        .median_radius(0)
+        .max_hole_px(if hole_px.is_finite() {
+            hole_px as usize
+        } else {
+            0
+        })
+        .build()
+}
+
+/// Per-channel median over a (2r+1)² window truncated at the image edge: the same pre-filter
+/// as traffic-bev's `RoadSegmenter` (which keeps it private).
+fn median_filter(image: &RgbImage, radius: u32) -> RgbImage {
+    let (w, h) = image.dimensions();
+    let (wi, hi, r) = (i64::from(w), i64::from(h), i64::from(radius));
+    let raw = image.as_raw();
+    let mut out = vec![0u8; raw.len()];
+    let mut window = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+    for y in 0..hi {
+        for x in 0..wi {
+            for c in 0..3 {
+                window.clear();
+                for yy in (y - r).max(0)..=(y + r).min(hi - 1) {
+                    for xx in (x - r).max(0)..=(x + r).min(wi - 1) {
+                        window.push(raw[((yy * wi + xx) * 3 + c) as usize]);
+                    }
+                }
+                let mid = window.len() / 2;
+                out[((y * wi + x) * 3 + c) as usize] = *window.select_nth_unstable(mid).1;
+            }
+        }
+    }
+    RgbImage::from_raw(w, h, out).unwrap_or_else(|| image.clone())
+}
+
+/// Where the road mask comes from.
+pub(crate) enum RoadSource {
+    /// No road mask (no satellite image, or switched off).
+    None,
+    /// Given by the caller; never re-segmented.
+    Given(RoadMask),
+    /// Seeded region growing on the satellite image from the trajectory points.
+    Grow(RgbImage),
+}
+
+/// The road region grown from the moving vehicles' BEV trajectory points: first once enough
+/// seeds exist (so the parked state has a road border well before it can fire), then again
+/// whenever the seeds have doubled, and a last time at the end of the run — O(log n)
+/// segmentations of the satellite image per run.
+struct RoadGrowing {
+    segmenter: RoadSegmenter,
+    /// The satellite image, median-filtered on first use (`filtered`).
+    satellite: RgbImage,
+    filtered: bool,
+    seeds_used: usize,
+    last_time_s: f64,
+    segmentations: u32,
+    time: Duration,
+    error: Option<String>,
+}
+
+impl RoadGrowing {
+    fn due(&self, seeds: usize, time_s: f64) -> bool {
+        seeds >= MIN_ROAD_SEEDS
+            && seeds >= 2 * self.seeds_used
+            && (self.segmentations == 0 || time_s - self.last_time_s >= MIN_ROAD_INTERVAL_S)
+    }
+
+    fn segment(&mut self, bev: &mut BevAnalyser, time_s: f64) {
+        let t0 = Instant::now();
+        if !self.filtered {
+            self.satellite = median_filter(&self.satellite, ROAD_MEDIAN_RADIUS);
+            self.filtered = true;
+        }
+        let seeds = bev.road_seeds();
+        match self.segmenter.segment(&self.satellite, seeds) {
+            Ok(mask) => {
+                self.seeds_used = seeds.len();
+                bev.set_road(mask);
+            }
+            Err(e) => {
+                // Keep the seeds count so the next attempt waits for more of them.
+                self.seeds_used = seeds.len();
+                self.error.get_or_insert(e.to_string());
+            }
+        }
+        self.last_time_s = time_s;
+        self.segmentations += 1;
+        self.time += t0.elapsed();
+    }
+}
+
 pub(crate) struct Analytics {
     tracker: Tracker,
     bev: Option<BevAnalyser>,
@@ -48,18 +162,29 @@ pub(crate) struct Analytics {
     pub(crate) tails: HashMap<u64, Tails>,
     pub(crate) calibration: Option<Calibration>,
     timeseries_error: Option<String>,
+    road: Option<RoadGrowing>,
+    road_given: bool,
+    last_time_s: f64,
+}
+
+/// Settings of the analytics stage.
+pub(crate) struct AnalyticsConfig {
+    pub(crate) fps: f64,
+    pub(crate) states: StateConfig,
+    pub(crate) camera_size: [u32; 2],
+    pub(crate) road: RoadSource,
 }
 
 impl Analytics {
     pub(crate) fn new(
         tracker: Tracker,
         calibration: Option<&Calibration>,
-        fps: f64,
-        speed_limit_kmh: Option<f64>,
-        camera_size: [u32; 2],
+        config: AnalyticsConfig,
     ) -> Result<Self, PipelineError> {
-        let _ = camera_size;
         let cfg_err = |e: &dyn std::fmt::Display| PipelineError::Calibration(e.to_string());
+        let [width, height] = config.camera_size;
+        let mut road = None;
+        let mut road_given = false;
         let (bev, heat) = match calibration {
             Some(cal) => {
                 let mapper = BevMapper::new(
@@ -68,21 +193,52 @@ impl Analytics {
                     cal.metres_per_pixel,
                 )
                 .map_err(|e| cfg_err(&e))?;
-                let mut states = StateConfig::default();
-                if let Some(limit) = speed_limit_kmh {
-                    states =
-                        states
-                            .with_speed_limit_kmh(limit)
-                            .map_err(|e| PipelineError::Config {
-                                name: "speed-limit-kmh",
-                                reason: e.to_string(),
-                            })?;
+                config
+                    .states
+                    .validate()
+                    .map_err(|e| PipelineError::Config {
+                        name: "states",
+                        reason: e.to_string(),
+                    })?;
+                // With the image size the BEV stage predicts through boxes cut by the image
+                // edge instead of taking their (wrong) bottom centre as the ground point.
+                let mut builder = BevAnalyser::builder(mapper)
+                    .fps(config.fps)
+                    .image_size(width, height)
+                    .states(config.states);
+                match config.road {
+                    RoadSource::None => {}
+                    RoadSource::Given(mask) => {
+                        if mask.dimensions() != (cal.satellite_size[0], cal.satellite_size[1]) {
+                            return Err(PipelineError::Config {
+                                name: "road-mask",
+                                reason: format!(
+                                    "the mask is {}×{} but the calibration's satellite image is {}×{}",
+                                    mask.dimensions().0,
+                                    mask.dimensions().1,
+                                    cal.satellite_size[0],
+                                    cal.satellite_size[1]
+                                ),
+                            });
+                        }
+                        builder = builder.road(mask);
+                        road_given = true;
+                    }
+                    RoadSource::Grow(satellite) => {
+                        road = Some(RoadGrowing {
+                            segmenter: road_segmenter(cal.metres_per_pixel)
+                                .map_err(|e| cfg_err(&e))?,
+                            satellite,
+                            filtered: false,
+                            seeds_used: 0,
+                            last_time_s: 0.0,
+                            segmentations: 0,
+                            time: Duration::ZERO,
+                            error: None,
+                        });
+                    }
                 }
-                let bev = BevAnalyser::builder(mapper)
-                    .fps(fps)
-                    .states(states)
-                    .build()
-                    .map_err(|e| cfg_err(&e))?;
+                let bev = builder.build().map_err(|e| cfg_err(&e))?;
                 let heat = HeatMap::builder(cal.satellite_size[0], cal.satellite_size[1])
                     .metres_per_pixel(cal.metres_per_pixel)
                     .build()
@@ -105,6 +261,9 @@ impl Analytics {
             tails: HashMap::new(),
             calibration: calibration.cloned(),
             timeseries_error: None,
+            road,
+            road_given,
+            last_time_s: 0.0,
         })
     }
 
@@ -122,11 +281,17 @@ impl Analytics {
                     })
                     .collect();
                 let states = bev.update(&observations);
+                if let Some(road) = self.road.as_mut()
+                    && road.due(bev.road_seeds().len(), frame.time_s)
+                {
+                    road.segment(bev, frame.time_s);
+                }
                 (states, bev.drain_events())
             }
             None => (Vec::new(), Vec::new()),
         };
         self.events += events.len() as u64;
+        self.last_time_s = frame.time_s;
 
         // Trajectory tails for the videos.
         let live: BTreeSet<u64> = tracks.iter().map(|t| t.id).collect();
@@ -210,6 +375,26 @@ impl Analytics {
         self.bev.as_ref()
     }
 
+    /// Segments the road a last time with every seed of the run (if there are new ones) and
+    /// returns the mask in use, if any.
+    pub(crate) fn final_road(&mut self) -> Option<&RoadMask> {
+        let bev = self.bev.as_mut()?;
+        if let Some(road) = self.road.as_mut() {
+            let seeds = bev.road_seeds().len();
+            if seeds > road.seeds_used && seeds > 0 {
+                road.segment(bev, self.last_time_s);
+            }
+        }
+        bev.road()
+    }
+
+    /// Road segmentations run so far and their total time.
+    pub(crate) fn road_segmentations(&self) -> (u32, Duration) {
+        self.road
+            .as_ref()
+            .map_or((0, Duration::ZERO), |r| (r.segmentations, r.time))
+    }
+
     pub(crate) fn notes(&self) -> Vec<String> {
         let mut notes = Vec::new();
         if self.bev.is_none() {
@@ -225,6 +410,25 @@ impl Analytics {
                 "{} observations could not be mapped to the ground (above the horizon or outside the calibrated area)",
                 bev.rejected_observations()
             ));
+        }
+        if let Some(bev) = &self.bev {
+            match &self.road {
+                Some(r) => {
+                    if let Some(e) = &r.error {
+                        notes.push(format!("road segmentation: {e}"));
+                    }
+                    if r.segmentations == 0 && bev.road().is_none() {
+                        notes.push(format!(
+                            "no road mask: fewer than {MIN_ROAD_SEEDS} trajectory points of moving vehicles to seed the road segmentation; parked vehicles were judged without the road border"
+                        ));
+                    }
+                }
+                None if !self.road_given => notes.push(
+                    "no road mask (no satellite image given): parked vehicles were judged without the road border (give --satellite or --road-mask)"
+                        .to_string(),
+                ),
+                None => {}
+            }
         }
         if let Some(e) = &self.timeseries_error {
             notes.push(format!("time series incomplete: {e}"));

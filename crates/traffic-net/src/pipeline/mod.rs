@@ -102,6 +102,11 @@ pub struct RunSummary {
     pub tracks: u64,
     /// Traffic events (state entered / left).
     pub events: u64,
+    /// Road segmentations from the trajectories (seeded region growing) during the run.
+    pub road_segmentations: u32,
+    /// Total time of those segmentations, ms (included in `analytics_ms_per_frame`, except
+    /// the last one at the end of the run).
+    pub road_segmentation_ms: f64,
     /// Whether the run stopped early (Ctrl-C / stop flag).
     pub interrupted: bool,
     /// Files written.
@@ -122,6 +127,9 @@ pub struct PipelineBuilder {
     progress: Progress,
     stop: Arc<AtomicBool>,
     speed_limit_kmh: Option<f64>,
+    states: traffic_bev::StateConfig,
+    road_mask: Option<traffic_bev::RoadMask>,
+    road_segmentation: bool,
     step: u64,
     observer: Option<Observer>,
     title: String,
@@ -166,9 +174,28 @@ impl PipelineBuilder {
         self.stop = stop;
         self
     }
-    /// Speed limit for the speeding state, km/h (default: the BEV crate's, 30 mph).
+    /// Speed limit for the speeding state, km/h (default: the BEV crate's, 30 mph); overrides
+    /// the limit of [`PipelineBuilder::states`].
     pub fn speed_limit_kmh(mut self, limit_kmh: f64) -> Self {
         self.speed_limit_kmh = Some(limit_kmh);
+        self
+    }
+    /// Thresholds of the traffic states (default: the BEV crate's, e.g. parked after 60 s).
+    pub fn states(mut self, states: traffic_bev::StateConfig) -> Self {
+        self.states = states;
+        self
+    }
+    /// A known road mask on the satellite image (e.g. a previous run's `road_mask.png`); the road
+    /// is then not segmented from the trajectories.
+    pub fn road_mask(mut self, mask: traffic_bev::RoadMask) -> Self {
+        self.road_mask = Some(mask);
+        self
+    }
+    /// Whether to segment the road from the trajectories by seeded region growing on the
+    /// satellite image (default true; needs a calibration and a satellite image). The mask gives
+    /// the parked state its road border and stationary vehicles their reference heading.
+    pub fn road_segmentation(mut self, on: bool) -> Self {
+        self.road_segmentation = on;
         self
     }
     /// The source's frame step (every n-th frame is delivered), so motion uses the right dt.
@@ -225,12 +252,30 @@ impl PipelineBuilder {
             }
         }
         let fps = info.fps / self.step as f64;
+        let mut states = self.states;
+        if let Some(limit) = self.speed_limit_kmh {
+            if !(limit.is_finite() && limit > 0.0) {
+                return Err(PipelineError::Config {
+                    name: "speed-limit-kmh",
+                    reason: format!("{limit} is not a speed > 0 km/h"),
+                });
+            }
+            states.speed_limit_mps = limit / traffic_bev::MPS_TO_KMH;
+        }
+        let road = match (self.road_mask, &self.satellite) {
+            (Some(mask), _) => analytics::RoadSource::Given(mask),
+            (None, Some(sat)) if self.road_segmentation => analytics::RoadSource::Grow(sat.clone()),
+            _ => analytics::RoadSource::None,
+        };
         let analytics = analytics::Analytics::new(
             self.tracker.unwrap_or_default(),
             self.calibration.as_ref(),
-            fps,
-            self.speed_limit_kmh,
-            [info.width, info.height],
+            analytics::AnalyticsConfig {
+                fps,
+                states,
+                camera_size: [info.width, info.height],
+                road,
+            },
         )?;
         let outputs = match &self.out_dir {
             Some(dir) => Some(sinks::Sinks::create(
@@ -315,6 +360,9 @@ impl Pipeline {
             progress: Progress::default(),
             stop: Arc::new(AtomicBool::new(false)),
             speed_limit_kmh: None,
+            states: traffic_bev::StateConfig::default(),
+            road_mask: None,
+            road_segmentation: true,
             step: 1,
             observer: None,
             title: "Traffic-Net report".into(),
@@ -424,6 +472,8 @@ impl Pipeline {
             }));
         }
 
+        // The last road segmentation uses every trajectory point of the run.
+        let _ = analytics.final_road();
         let wall_s = started.elapsed().as_secs_f64();
         let detector_s = detector_time.as_secs_f64();
         let mut summary = RunSummary {
@@ -442,6 +492,8 @@ impl Pipeline {
             detections: analytics.detections(),
             tracks: analytics.confirmed_tracks(),
             events: analytics.event_count(),
+            road_segmentations: analytics.road_segmentations().0,
+            road_segmentation_ms: analytics.road_segmentations().1.as_secs_f64() * 1e3,
             interrupted,
             outputs: Vec::new(),
             notes: analytics.notes(),

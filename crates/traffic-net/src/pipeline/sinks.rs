@@ -42,6 +42,60 @@ impl OutputFiles {
     pub const TIMESERIES: &'static str = "timeseries.csv";
     /// The HTML report.
     pub const REPORT: &'static str = "report.html";
+    /// The road region on the satellite image (white = road), from seeded region growing.
+    pub const ROAD_MASK: &'static str = "road_mask.png";
+    /// The camera view warped onto the satellite image (how well the calibration fits).
+    pub const CALIBRATION_OVERLAY: &'static str = "calibration_overlay.png";
+}
+
+/// Frames averaged into the camera background of the calibration overlay.
+const BACKGROUND_SAMPLES: u32 = 70;
+
+/// A running mean of sampled frames: the camera background (moving road users fade out) that
+/// the calibration overlay warps onto the satellite image.
+struct BackgroundMean {
+    sum: Vec<f32>,
+    size: [u32; 2],
+    samples: u32,
+    stride: u64,
+    seen: u64,
+}
+
+impl BackgroundMean {
+    fn new(size: [u32; 2], fps: f64) -> Self {
+        Self {
+            sum: vec![0.0; size[0] as usize * size[1] as usize * 3],
+            size,
+            samples: 0,
+            // Two samples a second spread the 70 frames over 35 s of video.
+            stride: ((fps / 2.0).round() as u64).max(1),
+            seen: 0,
+        }
+    }
+
+    fn add(&mut self, image: &RgbImage) {
+        let k = self.seen;
+        self.seen += 1;
+        if self.samples >= BACKGROUND_SAMPLES
+            || !k.is_multiple_of(self.stride)
+            || image.dimensions() != (self.size[0], self.size[1])
+        {
+            return;
+        }
+        for (s, &v) in self.sum.iter_mut().zip(image.as_raw()) {
+            *s += f32::from(v);
+        }
+        self.samples += 1;
+    }
+
+    fn image(&self) -> Option<RgbImage> {
+        if self.samples == 0 {
+            return None;
+        }
+        let n = self.samples as f32;
+        let raw = self.sum.iter().map(|&s| (s / n).round() as u8).collect();
+        RgbImage::from_raw(self.size[0], self.size[1], raw)
+    }
 }
 
 /// Extra content for the report, given by the caller.
@@ -88,6 +142,8 @@ pub(crate) struct Sinks {
     last_image: Option<Arc<RgbImage>>,
     event_rows: Vec<Vec<String>>,
     metres_per_pixel: Option<f64>,
+    satellite_given: bool,
+    background: Option<BackgroundMean>,
 }
 
 /// Largest side of the BEV video; larger satellite images are drawn at this size.
@@ -103,6 +159,7 @@ impl Sinks {
         satellite: Option<&RgbImage>,
     ) -> Result<Self, PipelineError> {
         output::prepare_folder(dir)?;
+        let satellite_given = satellite.is_some();
         let tracks = TracksCsvWriter::create(&dir.join(OutputFiles::TRACKS))?;
         let mot = MotWriter::create(&dir.join(OutputFiles::MOT))?;
         let events = EventsWriter::create(&dir.join(OutputFiles::EVENTS))?;
@@ -195,6 +252,9 @@ impl Sinks {
             last_image: None,
             event_rows: Vec::new(),
             metres_per_pixel: calibration.map(|c| c.metres_per_pixel),
+            satellite_given: satellite_given && calibration.is_some(),
+            background: (satellite_given && calibration.is_some())
+                .then(|| BackgroundMean::new(camera_size, fps)),
         })
     }
 
@@ -276,6 +336,9 @@ impl Sinks {
             ]);
         }
         self.last_image = Some(Arc::clone(&a.frame.image));
+        if let Some(bg) = self.background.as_mut() {
+            bg.add(&a.frame.image);
+        }
         if let Some(tx) = &self.render_tx {
             let job = RenderJob {
                 image: Arc::clone(&a.frame.image),
@@ -344,49 +407,47 @@ impl Sinks {
             report.note(n);
         }
 
-        // Time series and plots.
-        let ts = &analytics.timeseries;
-        let ts_path = self.dir.join(OutputFiles::TIMESERIES);
-        let mut f = AtomicFile::create(&ts_path)?;
-        ts.write_csv(Interval::Second, f.writer())
-            .map_err(|source| OutputError::Write {
-                path: ts_path.clone(),
-                source,
-            })?;
-        written.push(f.commit()?);
-        let mut charts = vec![(
-            "counts.svg",
-            "Road users per second",
-            ts.counts_chart(Interval::Second),
-        )];
-        if analytics.bev().is_some() {
-            charts.push((
-                "speed.svg",
-                "Mean speed of moving vehicles",
-                ts.speed_chart(Interval::Second),
-            ));
-            charts.push((
-                "events.svg",
-                "Traffic events",
-                ts.events_chart(Interval::Second),
-            ));
-        }
-        for (name, caption, chart) in charts {
-            let svg = chart.to_svg();
-            let path = self.dir.join(name);
-            output::write_atomic(&path, svg.as_bytes())?;
-            written.push(path);
-            report.svg(caption, svg);
-        }
-
-        if let Some(overlay) = &extras.calibration_overlay {
-            let path = self.dir.join("calibration_overlay.png");
+        // The calibration overlay: given by the caller (with its point pairs), or the camera
+        // background of this run warped onto the satellite image.
+        let overlay = match (
+            &extras.calibration_overlay,
+            &self.satellite,
+            &analytics.calibration,
+        ) {
+            (Some(o), _, _) => Some(o.clone()),
+            (None, Some(sat), Some(cal)) if self.satellite_given => self
+                .background
+                .as_ref()
+                .and_then(BackgroundMean::image)
+                .map(|bg| traffic_calib::auto::calibration_overlay(&bg, sat, cal, &[])),
+            _ => None,
+        };
+        if let Some(overlay) = &overlay {
+            let path = self.dir.join(OutputFiles::CALIBRATION_OVERLAY);
             let png = output::save_png(&path, overlay)?;
             written.push(path);
             report.png(
-                "Calibration: camera view warped onto the satellite image",
+                "Calibration: camera view warped onto the satellite image (points: the pairs it was fitted to)",
                 png,
             );
+        }
+
+        // The road region the parked state and reference headings used.
+        let seeds = analytics.bev().map_or(0, |b| b.road_seeds().len());
+        if let Some(mask) = analytics.final_road() {
+            let path = self.dir.join(OutputFiles::ROAD_MASK);
+            output::save_png_gray(&path, &mask.to_image())?;
+            written.push(path);
+            if let Some(sat) = self.satellite.as_ref() {
+                let shown = render::road_overlay(sat, mask);
+                let png = output::encode_png(&shown)?;
+                report.png(
+                    &format!(
+                        "Road region: seeded region growing on the satellite image from {seeds} trajectory points"
+                    ),
+                    png,
+                );
+            }
         }
 
         // Heat maps on the satellite image and in the camera view.
@@ -436,6 +497,41 @@ impl Sinks {
                     report.png(&format!("Heat map: {} (camera view)", layer.title()), png);
                 }
             }
+        }
+
+        // Time series and plots.
+        let ts = &analytics.timeseries;
+        let ts_path = self.dir.join(OutputFiles::TIMESERIES);
+        let mut f = AtomicFile::create(&ts_path)?;
+        ts.write_csv(Interval::Second, f.writer())
+            .map_err(|source| OutputError::Write {
+                path: ts_path.clone(),
+                source,
+            })?;
+        written.push(f.commit()?);
+        let mut charts = vec![(
+            "counts.svg",
+            "Road users per second",
+            ts.counts_chart(Interval::Second),
+        )];
+        if analytics.bev().is_some() {
+            charts.push((
+                "speed.svg",
+                "Mean speed of moving vehicles",
+                ts.speed_chart(Interval::Second),
+            ));
+            charts.push((
+                "events.svg",
+                "Traffic events",
+                ts.events_chart(Interval::Second),
+            ));
+        }
+        for (name, caption, chart) in charts {
+            let svg = chart.to_svg();
+            let path = self.dir.join(name);
+            output::write_atomic(&path, svg.as_bytes())?;
+            written.push(path);
+            report.svg(caption, svg);
         }
 
         report.table_header(&[

@@ -153,6 +153,31 @@ pub fn draw_label(img: &mut RgbImage, x: f64, y: f64, text: &str, colour: Rgb<u8
     });
 }
 
+/// The satellite image with the road region tinted blue and its border drawn yellow.
+pub fn road_overlay(satellite: &RgbImage, road: &traffic_bev::RoadMask) -> RgbImage {
+    let mut img = satellite.clone();
+    let (w, h) = road.dimensions();
+    for y in 0..h.min(img.height()) {
+        for x in 0..w.min(img.width()) {
+            if road.is_road_px(x, y) {
+                blend(
+                    &mut img,
+                    i64::from(x),
+                    i64::from(y),
+                    Rgb([40, 90, 255]),
+                    0.45,
+                );
+            }
+        }
+    }
+    for &[x, y] in road.boundary() {
+        if x < img.width() && y < img.height() {
+            img.put_pixel(x, y, Rgb([255, 230, 0]));
+        }
+    }
+    img
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
