@@ -11,7 +11,7 @@ use traffic_bev::{StateConfig, TrafficEvent, TrafficState, Transition};
 use traffic_calib::auto::{PointMatch, calibration_overlay};
 use traffic_calib::{Calibration, ManualCalibration, Point2, Scale};
 use traffic_detect::BBox;
-use traffic_sim::{FrameTruth, SceneConfig, SimulatedDetector, Simulation};
+use traffic_sim::{FrameTruth, SceneConfig, SceneEvents, SimulatedDetector, Simulation};
 use traffic_track::MotAccumulator;
 
 /// Which preset scene the demo runs.
@@ -539,16 +539,112 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
     if let Some(dir) = &options.out_dir {
         builder = builder.output_dir(dir);
     }
+    let (final_acc, final_err, final_events) = (
+        Arc::clone(&accumulator),
+        Arc::clone(&errors),
+        scene_events.clone(),
+    );
+    let (fps, parked_after_s) = (sim.fps(), options.parked_after_s);
+    builder = builder.report_lines_at_end(move || {
+        let (Ok(acc), Ok(err)) = (final_acc.lock(), final_err.lock()) else {
+            return Vec::new();
+        };
+        let m = measure(&acc, &err, &final_events, frames, fps, parked_after_s);
+        let mut lines = vec![
+            (
+                "tracking vs truth".to_string(),
+                format!(
+                    "MOTA {:.3}, IDF1 {:.3}, {} identity switches",
+                    m.mota, m.idf1, m.id_switches
+                ),
+            ),
+            (
+                "speed error vs truth".to_string(),
+                format!(
+                    "{} samples: mean {:.2} km/h, 95th percentile {:.2} km/h",
+                    m.speed_samples, m.speed_mae_kmh, m.speed_p95_kmh
+                ),
+            ),
+            (
+                "heading / position error vs truth".to_string(),
+                format!(
+                    "median {:.1}° / median {:.2} m",
+                    m.heading_median_deg, m.position_median_m
+                ),
+            ),
+        ];
+        for (name, e) in [
+            ("parked", m.parked),
+            ("speeding", m.speeding),
+            ("collision risk", m.collision_risk),
+        ] {
+            lines.push((
+                format!("{name} episodes vs scripted"),
+                format!(
+                    "{} vs {}: precision {:.2}, recall {:.2}",
+                    e.ours, e.truth, e.precision, e.recall
+                ),
+            ));
+        }
+        lines
+    });
     let run = builder.build()?.run()?;
-    let m = accumulator
-        .lock()
-        .map(|a| a.metrics())
-        .map_err(|_| DemoError::Scene("metrics poisoned".into()))?;
-    let mut err = errors
-        .lock()
-        .map(|mut e| std::mem::take(&mut *e))
-        .map_err(|_| DemoError::Scene("errors poisoned".into()))?;
-    // Episodes against the scripted events.
+    let m = {
+        let acc = accumulator
+            .lock()
+            .map_err(|_| DemoError::Scene("metrics poisoned".into()))?;
+        let err = errors
+            .lock()
+            .map_err(|_| DemoError::Scene("errors poisoned".into()))?;
+        measure(&acc, &err, &scene_events, frames, fps, parked_after_s)
+    };
+    Ok(DemoReport {
+        run,
+        calibration_method: format!(
+            "manual: 8 hand-picked ground points with ±{} px noise, DLT + LM",
+            options.calibration_point_noise_px
+        ),
+        calibration_median_error_m: cal_median,
+        calibration_max_error_m: cal_max,
+        mota: m.mota,
+        idf1: m.idf1,
+        id_switches: m.id_switches,
+        speed_samples: m.speed_samples,
+        speed_mae_kmh: m.speed_mae_kmh,
+        speed_p95_kmh: m.speed_p95_kmh,
+        heading_median_deg: m.heading_median_deg,
+        position_median_m: m.position_median_m,
+        parked: m.parked,
+        speeding: m.speeding,
+        collision_risk: m.collision_risk,
+    })
+}
+
+/// The demo's numbers against the ground truth.
+struct Measured {
+    mota: f64,
+    idf1: f64,
+    id_switches: u64,
+    speed_samples: usize,
+    speed_mae_kmh: f64,
+    speed_p95_kmh: f64,
+    heading_median_deg: f64,
+    position_median_m: f64,
+    parked: EventScore,
+    speeding: EventScore,
+    collision_risk: EventScore,
+}
+
+fn measure(
+    acc: &MotAccumulator,
+    err: &Errors,
+    scene_events: &SceneEvents,
+    frames: u64,
+    fps: f64,
+    parked_after_s: f64,
+) -> Measured {
+    let m = acc.metrics();
+    // Episodes against the scripted events; a track is the truth object it matched most often.
     let identity: HashMap<u64, u64> = err
         .votes
         .iter()
@@ -560,11 +656,10 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         .collect();
     let last_frame = frames.saturating_sub(1);
     let ours = episodes(&err.events, last_frame);
-    let fps = sim.fps();
     let tolerance = fps.round() as u64;
     // A vehicle can only be found parked once it has rested `parked_after_s` (plus the speed
     // filter's warm-up, < 1 s) inside the clip.
-    let detectable_after = ((options.parked_after_s + 1.0) * fps).ceil() as u64;
+    let detectable_after = ((parked_after_s + 1.0) * fps).ceil() as u64;
     let parked_truth: Vec<(u64, u64, u64)> = scene_events
         .parked
         .iter()
@@ -583,45 +678,19 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         .filter(|e| e.start_frame <= last_frame)
         .map(|e| (e.pedestrian_id, e.start_frame, e.end_frame))
         .collect();
-    let parked = score_events(
-        &ours,
-        &parked_truth,
-        TrafficState::Parked,
-        &identity,
-        tolerance,
-    );
-    let speeding = score_events(
-        &ours,
-        &speeding_truth,
-        TrafficState::Speeding,
-        &identity,
-        tolerance,
-    );
-    let collision_risk = score_events(
-        &ours,
-        &risk_truth,
-        TrafficState::CollisionRisk,
-        &identity,
-        tolerance,
-    );
-    Ok(DemoReport {
-        run,
-        calibration_method: format!(
-            "manual: 8 hand-picked ground points with ±{} px noise, DLT + LM",
-            options.calibration_point_noise_px
-        ),
-        calibration_median_error_m: cal_median,
-        calibration_max_error_m: cal_max,
+    let score =
+        |truth: &[(u64, u64, u64)], state| score_events(&ours, truth, state, &identity, tolerance);
+    Measured {
         mota: m.mota,
         idf1: m.idf1,
         id_switches: m.num_switches,
         speed_samples: err.speed_abs_kmh.len(),
         speed_mae_kmh: mean(&err.speed_abs_kmh),
-        speed_p95_kmh: percentile(&mut err.speed_abs_kmh, 0.95),
-        heading_median_deg: percentile(&mut err.heading_abs_deg, 0.5),
-        position_median_m: percentile(&mut err.position_m, 0.5),
-        parked,
-        speeding,
-        collision_risk,
-    })
+        speed_p95_kmh: percentile(&mut err.speed_abs_kmh.clone(), 0.95),
+        heading_median_deg: percentile(&mut err.heading_abs_deg.clone(), 0.5),
+        position_median_m: percentile(&mut err.position_m.clone(), 0.5),
+        parked: score(&parked_truth, TrafficState::Parked),
+        speeding: score(&speeding_truth, TrafficState::Speeding),
+        collision_risk: score(&risk_truth, TrafficState::CollisionRisk),
+    }
 }

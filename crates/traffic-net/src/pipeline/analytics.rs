@@ -165,6 +165,12 @@ pub(crate) struct Analytics {
     road: Option<RoadGrowing>,
     road_given: bool,
     last_time_s: f64,
+    /// Last class of every confirmed track.
+    classes: HashMap<u64, RoadUserClass>,
+    /// Speeds of each vehicle while moving (not parked), km/h.
+    moving_speeds_kmh: HashMap<u64, Vec<f32>>,
+    /// Entered events per state name.
+    entered: std::collections::BTreeMap<&'static str, u64>,
 }
 
 /// Settings of the analytics stage.
@@ -264,6 +270,9 @@ impl Analytics {
             road,
             road_given,
             last_time_s: 0.0,
+            classes: HashMap::new(),
+            moving_speeds_kmh: HashMap::new(),
+            entered: Default::default(),
         })
     }
 
@@ -292,6 +301,26 @@ impl Analytics {
         };
         self.events += events.len() as u64;
         self.last_time_s = frame.time_s;
+        for t in &tracks {
+            self.classes.insert(t.id, t.class);
+        }
+        for s in &states {
+            if s.class.is_vehicle()
+                && !s.states.parked
+                && let Some(v) = s.speed
+                && v.mps >= MOVING_SPEED_MPS
+            {
+                self.moving_speeds_kmh
+                    .entry(s.id)
+                    .or_default()
+                    .push(v.kmh() as f32);
+            }
+        }
+        for e in &events {
+            if e.transition == traffic_bev::Transition::Entered {
+                *self.entered.entry(e.state.name()).or_default() += 1;
+            }
+        }
 
         // Trajectory tails for the videos.
         let live: BTreeSet<u64> = tracks.iter().map(|t| t.id).collect();
@@ -386,6 +415,57 @@ impl Analytics {
             }
         }
         bev.road()
+    }
+
+    /// Traffic figures for the report: road users per class, vehicle speeds, events per state.
+    pub(crate) fn traffic_summary(&self) -> Vec<(String, String)> {
+        let mut lines = Vec::new();
+        let mut per_class: std::collections::BTreeMap<&str, u64> = Default::default();
+        for c in self.classes.values() {
+            *per_class.entry(c.name()).or_default() += 1;
+        }
+        let text = |m: &std::collections::BTreeMap<&str, u64>| {
+            if m.is_empty() {
+                "none".to_string()
+            } else {
+                m.iter()
+                    .map(|(k, v)| format!("{k} {v}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            }
+        };
+        lines.push(("road users by class".to_string(), text(&per_class)));
+        if self.bev.is_some() {
+            // One speed per vehicle (its median while moving, after at least 10 frames), as
+            // spot-speed studies count vehicles, not frames.
+            let mut speeds: Vec<f64> = self
+                .moving_speeds_kmh
+                .values()
+                .filter(|v| v.len() >= 10)
+                .map(|v| {
+                    let mut v = v.clone();
+                    v.sort_by(f32::total_cmp);
+                    f64::from(v[v.len() / 2])
+                })
+                .collect();
+            speeds.sort_by(f64::total_cmp);
+            let value = if speeds.is_empty() {
+                "no vehicle moved for 10 frames".to_string()
+            } else {
+                let at = |q: f64| speeds[((speeds.len() - 1) as f64 * q).round() as usize];
+                format!(
+                    "{} vehicles: mean {:.1} km/h, median {:.1}, 85th percentile {:.1}, max {:.1}",
+                    speeds.len(),
+                    speeds.iter().sum::<f64>() / speeds.len() as f64,
+                    at(0.5),
+                    at(0.85),
+                    at(1.0)
+                )
+            };
+            lines.push(("vehicle speeds (median per vehicle)".to_string(), value));
+            lines.push(("events entered by state".to_string(), text(&self.entered)));
+        }
+        lines
     }
 
     /// Road segmentations run so far and their total time.

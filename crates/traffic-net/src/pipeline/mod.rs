@@ -64,6 +64,9 @@ pub enum PipelineError {
 /// A callback that sees every frame's analysis.
 type Observer = Box<dyn FnMut(&FrameAnalysis) + Send>;
 
+/// A callback that gives report lines once the last frame is analysed.
+pub(crate) type FinalLines = Box<dyn FnOnce() -> Vec<(String, String)> + Send>;
+
 /// How a run reports progress on standard error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Progress {
@@ -134,6 +137,7 @@ pub struct PipelineBuilder {
     observer: Option<Observer>,
     title: String,
     extra_report: Vec<(String, String)>,
+    final_report: Option<FinalLines>,
     calibration_overlay: Option<image::RgbImage>,
 }
 
@@ -218,6 +222,15 @@ impl PipelineBuilder {
         self.extra_report.push((key.into(), value.into()));
         self
     }
+    /// Called once after the last frame, before the report is written: more summary lines
+    /// (e.g. errors against ground truth measured by an [`PipelineBuilder::on_frame`] observer).
+    pub fn report_lines_at_end(
+        mut self,
+        lines: impl FnOnce() -> Vec<(String, String)> + Send + 'static,
+    ) -> Self {
+        self.final_report = Some(Box::new(lines));
+        self
+    }
     /// The calibration overlay image shown in the report (and written as `calibration_overlay.png`).
     pub fn calibration_overlay(mut self, overlay: image::RgbImage) -> Self {
         self.calibration_overlay = Some(overlay);
@@ -300,6 +313,7 @@ impl PipelineBuilder {
             report: sinks::ReportExtras {
                 title: self.title,
                 lines: self.extra_report,
+                final_lines: self.final_report,
                 calibration_overlay: self.calibration_overlay,
             },
         })
@@ -367,6 +381,7 @@ impl Pipeline {
             observer: None,
             title: "Traffic-Net report".into(),
             extra_report: Vec::new(),
+            final_report: None,
             calibration_overlay: None,
         }
     }
@@ -502,7 +517,7 @@ impl Pipeline {
         summary.analytics_ms_per_frame = analytics_time.as_secs_f64() * 1e3 / frames as f64;
         summary.render_ms_per_frame = render_time.as_secs_f64() * 1e3 / frames as f64;
         if let Some(s) = sinks {
-            summary.outputs = s.finish(&mut analytics, &summary, &detector_name, &report)?;
+            summary.outputs = s.finish(&mut analytics, &summary, &detector_name, report)?;
         }
         Ok(summary)
     }

@@ -102,6 +102,7 @@ impl BackgroundMean {
 pub(crate) struct ReportExtras {
     pub(crate) title: String,
     pub(crate) lines: Vec<(String, String)>,
+    pub(crate) final_lines: Option<super::FinalLines>,
     pub(crate) calibration_overlay: Option<RgbImage>,
 }
 
@@ -359,7 +360,7 @@ impl Sinks {
         analytics: &mut Analytics,
         summary: &RunSummary,
         detector_name: &str,
-        extras: &ReportExtras,
+        extras: ReportExtras,
     ) -> Result<Vec<PathBuf>, PipelineError> {
         let mut written = Vec::new();
         self.render_tx = None;
@@ -396,12 +397,20 @@ impl Sinks {
                     summary.end_to_end_fps, summary.detector_fps
                 ),
             );
+        for (k, v) in analytics.traffic_summary() {
+            report.summary(&k, v);
+        }
         if summary.interrupted {
             report
                 .note("the run was interrupted; the outputs cover the frames processed until then");
         }
         for (k, v) in &extras.lines {
             report.summary(k, v);
+        }
+        if let Some(lines) = extras.final_lines {
+            for (k, v) in lines() {
+                report.summary(&k, v);
+            }
         }
         for n in &summary.notes {
             report.note(n);
@@ -424,7 +433,8 @@ impl Sinks {
         };
         if let Some(overlay) = &overlay {
             let path = self.dir.join(OutputFiles::CALIBRATION_OVERLAY);
-            let png = output::save_png(&path, overlay)?;
+            output::save_png(&path, overlay)?;
+            let png = figure_png(overlay)?;
             written.push(path);
             report.png(
                 "Calibration: camera view warped onto the satellite image (points: the pairs it was fitted to)",
@@ -440,7 +450,7 @@ impl Sinks {
             written.push(path);
             if let Some(sat) = self.satellite.as_ref() {
                 let shown = render::road_overlay(sat, mask);
-                let png = output::encode_png(&shown)?;
+                let png = figure_png(&shown)?;
                 report.png(
                     &format!(
                         "Road region: seeded region growing on the satellite image from {seeds} trajectory points"
@@ -483,7 +493,8 @@ impl Sinks {
                     traffic_heatmap::render::Corner::TopRight,
                 );
                 let path = self.dir.join(format!("heatmap_{}.png", layer.name()));
-                let png = output::save_png(&path, &bev)?;
+                output::save_png(&path, &bev)?;
+                let png = figure_png(&bev)?;
                 written.push(path);
                 report.png(&format!("Heat map: {} (BEV)", layer.title()), png);
                 if let (Some(view), Some(frame)) = (camera_view.as_ref(), self.last_image.as_ref())
@@ -492,7 +503,8 @@ impl Sinks {
                     let path = self
                         .dir
                         .join(format!("heatmap_camera_{}.png", layer.name()));
-                    let png = output::save_png(&path, &cam)?;
+                    output::save_png(&path, &cam)?;
+                    let png = figure_png(&cam)?;
                     written.push(path);
                     report.png(&format!("Heat map: {} (camera view)", layer.title()), png);
                 }
@@ -552,6 +564,26 @@ impl Sinks {
         written.push(path);
         Ok(written)
     }
+}
+
+/// Longest side of an image embedded in the report; the PNG files keep full size.
+const MAX_FIGURE_SIDE: u32 = 800;
+
+/// PNG bytes of `image` for the report, scaled down to [`MAX_FIGURE_SIDE`] so the
+/// self-contained HTML stays a few MB.
+fn figure_png(image: &RgbImage) -> Result<Vec<u8>, OutputError> {
+    let side = image.width().max(image.height());
+    if side <= MAX_FIGURE_SIDE {
+        return output::encode_png(image);
+    }
+    let scale = f64::from(MAX_FIGURE_SIDE) / f64::from(side);
+    let small = image::imageops::resize(
+        image,
+        ((f64::from(image.width()) * scale).round() as u32).max(1),
+        ((f64::from(image.height()) * scale).round() as u32).max(1),
+        image::imageops::FilterType::Triangle,
+    );
+    output::encode_png(&small)
 }
 
 fn state_text(s: &RoadUserState) -> String {
