@@ -8,7 +8,7 @@ use clap::Args;
 use image::RgbImage;
 use serde::Deserialize;
 use traffic_calib::auto::{
-    AutoCalibOptions, CameraInput, auto_calibrate_detailed, calibration_overlay,
+    AutoCalibOptions, CameraInput, PointMatch, auto_calibrate_detailed, calibration_overlay,
 };
 use traffic_calib::{ManualCalibration, Point2, Scale};
 use traffic_net::video::{self, VideoOptions};
@@ -124,7 +124,21 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
                 worst,
                 worst * iota
             );
-            (fit.calibration, first.clone(), Vec::new())
+            // The given pairs, drawn on the overlay like inlier matches.
+            let pairs = cam
+                .iter()
+                .zip(&sat)
+                .zip(&fit.residuals_px)
+                .map(|((&camera, &satellite), &error_px)| PointMatch {
+                    camera,
+                    camera_undistorted: fit.calibration.distortion.undistort(camera),
+                    satellite,
+                    error_px,
+                    descriptor_distance: 0.0,
+                    inlier: true,
+                })
+                .collect();
+            (fit.calibration, first.clone(), pairs)
         }
         None => {
             let mut b = AutoCalibOptions::builder().seed(args.seed);
@@ -150,14 +164,26 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
             (auto.calibration, auto.background, auto.matches)
         }
     };
-    if let Some(path) = &args.overlay {
-        let overlay = calibration_overlay(&background, &satellite, &calibration, &matches);
-        traffic_net::output::save_png(path, &overlay)?;
+    // Everything is computed before the first file is written, and each is written atomically;
+    // if the calibration cannot be written the overlay is taken back.
+    let overlay = args.overlay.as_ref().map(|path| {
+        (
+            path,
+            calibration_overlay(&background, &satellite, &calibration, &matches),
+        )
+    });
+    if let Some((path, image)) = &overlay {
+        traffic_net::output::save_png(path, image)?;
+    }
+    if let Err(e) = calibration.save(&args.out) {
+        if let Some((path, _)) = &overlay {
+            let _ = std::fs::remove_file(path);
+        }
+        return Err(e).with_context(|| format!("writing {}", args.out.display()));
+    }
+    if let Some((path, _)) = &overlay {
         eprintln!("wrote {}", path.display());
     }
-    calibration
-        .save(&args.out)
-        .with_context(|| format!("writing {}", args.out.display()))?;
     println!("wrote {}", args.out.display());
     Ok(())
 }
