@@ -16,6 +16,9 @@ const BEN8T: &str = concat!(
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
+/// A camera pixel and its satellite pixel.
+type Pair = ([f64; 2], [f64; 2]);
+
 fn traffic_net(args: &[&str]) -> std::io::Result<Output> {
     Command::new(BIN).args(args).output()
 }
@@ -35,7 +38,7 @@ fn scene() -> Result<Simulation, Box<dyn std::error::Error>> {
 }
 
 /// Ground points spread over the lower two thirds of the view and their exact satellite pixels.
-fn exact_pairs(sim: &Simulation) -> Result<Vec<([f64; 2], [f64; 2])>, Box<dyn std::error::Error>> {
+fn exact_pairs(sim: &Simulation) -> Result<Vec<Pair>, Box<dyn std::error::Error>> {
     let g = sim.camera_to_satellite();
     let [w, h] = sim.camera_size();
     let mut pairs = Vec::new();
@@ -55,7 +58,7 @@ fn exact_pairs(sim: &Simulation) -> Result<Vec<([f64; 2], [f64; 2])>, Box<dyn st
     Ok(pairs)
 }
 
-fn points_json(pairs: &[([f64; 2], [f64; 2])], metres_per_pixel: f64) -> String {
+fn points_json(pairs: &[Pair], metres_per_pixel: f64) -> String {
     let pairs: Vec<serde_json::Value> = pairs
         .iter()
         .map(|(c, s)| serde_json::json!({"camera": c, "satellite": s}))
@@ -158,7 +161,7 @@ fn hand_clicked_pairs_of_a_street_photo_fit_within_their_click_error() -> TestRe
     };
     let (street, sat) = (coords("street_view_points"), coords("satellite_points"));
     assert_eq!(street.len(), 7);
-    let pairs: Vec<([f64; 2], [f64; 2])> = street.into_iter().zip(sat).collect();
+    let pairs: Vec<Pair> = street.into_iter().zip(sat).collect();
     let dir = tempfile::tempdir()?;
     let points = dir.path().join("pairs.json");
     std::fs::write(&points, points_json(&pairs, 0.3))?;
