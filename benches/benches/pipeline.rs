@@ -6,7 +6,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
-use traffic_calib::{Calibration, CalibrationMethod, Homography, Point2, RadialDistortion};
+use traffic_calib::Calibration;
 use traffic_net::pipeline::{FnDetector, OnnxFrameDetector, Pipeline, Progress};
 use traffic_net::video::{self, VideoOptions};
 
@@ -20,30 +20,13 @@ const MODEL: &str = concat!(
 );
 const FRAMES: u64 = 48;
 
-/// The hand-made street calibration of the traffic-net tests (kerb and centre line).
+/// The hand-made street calibration of the traffic-net tests and README (kerb and centre line;
+/// `traffic-net calibrate --points` of the points file beside it).
 fn calibration() -> Calibration {
-    let camera = [
-        Point2::new(278.0, 300.0),
-        Point2::new(545.0, 300.0),
-        Point2::new(375.0, 170.0),
-        Point2::new(215.0, 170.0),
-    ];
-    let satellite = [
-        Point2::new(50.0, 420.0),
-        Point2::new(105.0, 420.0),
-        Point2::new(105.0, 170.0),
-        Point2::new(50.0, 170.0),
-    ];
-    let g = Homography::from_correspondences(&camera, &satellite).expect("fixed points fit");
-    Calibration::new(
-        g,
-        RadialDistortion::none(640, 352),
-        0.1,
-        [640, 352],
-        [300, 500],
-        CalibrationMethod::Manual,
-    )
-    .expect("valid calibration")
+    Calibration::from_json_str(include_str!(
+        "../../crates/traffic-net/tests/data/street_pole_640x352.calib.json"
+    ))
+    .expect("the committed street calibration parses")
 }
 
 fn options() -> VideoOptions {

@@ -14,6 +14,15 @@ const MODEL: &str = concat!(
     "/../../../shared/models/yolox_nano.onnx"
 );
 
+const STREET_POINTS: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/data/street_pole_640x352.points.json"
+);
+const STREET_CALIBRATION: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/data/street_pole_640x352.calib.json"
+);
+
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
 fn traffic_net(args: &[&str]) -> std::io::Result<Output> {
@@ -24,32 +33,34 @@ fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).to_string()
 }
 
-/// A hand-made calibration of the street video: the left kerb and the yellow centre line at two
-/// image rows, taken as a 5.5 m wide, 25 m long rectangle on a 0.1 m/px satellite image.
+/// The hand-made calibration of the street video (tests/data/street_pole_640x352.points.json:
+/// the left kerb and the yellow centre line at two image rows, taken as a 5.5 m wide, 25 m long
+/// rectangle on a 300×500, 0.1 m/px satellite frame), made with `traffic-net calibrate
+/// --points` and written to `path`; `camera_size` other than 640×352 makes a calibration for
+/// the wrong camera.
 fn street_calibration(path: &Path, camera_size: [u32; 2]) -> TestResult {
-    use traffic_calib::{Calibration, CalibrationMethod, Homography, Point2, RadialDistortion};
-    let camera = [
-        Point2::new(278.0, 300.0),
-        Point2::new(545.0, 300.0),
-        Point2::new(375.0, 170.0),
-        Point2::new(215.0, 170.0),
-    ];
-    let satellite = [
-        Point2::new(50.0, 420.0),
-        Point2::new(105.0, 420.0),
-        Point2::new(105.0, 170.0),
-        Point2::new(50.0, 170.0),
-    ];
-    let g = Homography::from_correspondences(&camera, &satellite)?;
-    let cal = Calibration::new(
-        g,
-        RadialDistortion::none(camera_size[0], camera_size[1]),
-        0.1,
-        camera_size,
-        [300, 500],
-        CalibrationMethod::Manual,
-    )?;
-    cal.save(path)?;
+    let dir = tempfile::tempdir()?;
+    let satellite = dir.path().join("satellite.png");
+    image::RgbImage::from_pixel(300, 500, image::Rgb([60, 60, 60])).save(&satellite)?;
+    let r = traffic_net(&[
+        "calibrate",
+        "--satellite",
+        &satellite.to_string_lossy(),
+        "--video",
+        STREET,
+        "--background-frames",
+        "1",
+        "--points",
+        STREET_POINTS,
+        "--out",
+        &path.to_string_lossy(),
+    ])?;
+    assert!(r.status.success(), "{}", text(&r.stderr));
+    if camera_size != [640, 352] {
+        let mut cal = traffic_calib::Calibration::load(path)?;
+        cal.camera_size = camera_size;
+        cal.save(path)?;
+    }
     Ok(())
 }
 
@@ -270,6 +281,28 @@ fn run_on_the_street_video_tracks_the_passing_cars() -> TestResult {
     });
     assert!(moving, "no passing car at 8–120 km/h: {per_id:?}");
     assert!(out.join("annotated.mp4").is_file() && out.join("report.html").is_file());
+    Ok(())
+}
+
+#[test]
+fn the_committed_street_calibration_is_what_calibrate_makes_of_its_points() -> TestResult {
+    // The benchmarks and the README use the committed file; it must not drift from its points.
+    let dir = tempfile::tempdir()?;
+    let made = dir.path().join("calib.json");
+    street_calibration(&made, [640, 352])?;
+    let made = traffic_calib::Calibration::load(&made)?;
+    let committed = traffic_calib::Calibration::load(STREET_CALIBRATION)?;
+    assert_eq!(made.camera_size, committed.camera_size);
+    assert_eq!(made.satellite_size, committed.satellite_size);
+    assert_eq!(made.metres_per_pixel, committed.metres_per_pixel);
+    let (a, b) = (
+        made.camera_to_satellite.matrix(),
+        committed.camera_to_satellite.matrix(),
+    );
+    assert!((a - b).abs().max() < 1e-9, "{a} vs {b}");
+    // And it maps the kerb corner (278, 300) to satellite (50, 420): 5.0 m, 42.0 m.
+    let m = committed.camera_to_metres(traffic_calib::Point2::new(278.0, 300.0))?;
+    assert!((m.x - 5.0).abs() < 1e-9 && (m.y - 42.0).abs() < 1e-9, "{m}");
     Ok(())
 }
 
