@@ -472,3 +472,117 @@ fn track_and_eval_reproduce_the_reference_sort_numbers() -> TestResult {
     assert_eq!(m["num_switches"].as_u64(), Some(6));
     Ok(())
 }
+
+#[test]
+fn run_with_a_satellite_grows_the_road_finds_the_parked_car_and_reuses_the_mask() -> TestResult {
+    // A traffic-sim clip as a video file, its exact calibration and satellite image, and the
+    // simulated detector's boxes as a MOTChallenge det.txt: `run` as a user runs it.
+    let mut config = traffic_sim::SceneConfig::urban_straight();
+    config.camera.image_size = [480, 270];
+    let sim = traffic_sim::Simulation::new(config, 7)?;
+    let dir = tempfile::tempdir()?;
+    let video = dir.path().join("clip.mp4");
+    let calib = dir.path().join("calib.json");
+    let satellite = dir.path().join("satellite.png");
+    let det = dir.path().join("det.txt");
+    sim.calibration().save(&calib)?;
+    sim.satellite_image().save(&satellite)?;
+    let mut detector = traffic_sim::SimulatedDetector::builder()
+        .miss_rate(0.05)
+        .jitter_px(1.0)
+        .image_size(480, 270)
+        .seed(7)
+        .build();
+    let mut writer = traffic_net::video::VideoWriter::create(&video, 480, 270, sim.fps())?;
+    let mut rows = String::new();
+    for k in 0..180 {
+        let frame = sim.frame(k)?;
+        writer.write(&frame.camera_image)?;
+        for d in detector.detect(&frame.truth) {
+            let b = d.bbox;
+            rows.push_str(&format!(
+                "{},-1,{:.2},{:.2},{:.2},{:.2},{:.3},-1,-1,-1\n",
+                k + 1,
+                b.x1,
+                b.y1,
+                b.width(),
+                b.height(),
+                d.score
+            ));
+        }
+    }
+    assert!(writer.finish()?);
+    std::fs::write(&det, rows)?;
+    let run = |out: &Path, extra: &[&str]| -> std::io::Result<Output> {
+        let mut args = vec![
+            "run".to_string(),
+            "--video".into(),
+            video.to_string_lossy().into(),
+            "--calibration".into(),
+            calib.to_string_lossy().into(),
+            "--satellite".into(),
+            satellite.to_string_lossy().into(),
+            "--detections".into(),
+            det.to_string_lossy().into(),
+            "--parked-after-s".into(),
+            "3".into(),
+            "--no-video".into(),
+            "--json".into(),
+            "--out".into(),
+            out.to_string_lossy().into(),
+        ];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        Command::new(BIN).args(&args).output()
+    };
+    let first = dir.path().join("first");
+    let r = run(&first, &[])?;
+    assert!(r.status.success(), "{}", text(&r.stderr));
+    let summary: serde_json::Value = serde_json::from_str(text(&r.stdout).trim())?;
+    assert!(
+        summary["summary"]["road_segmentations"]
+            .as_u64()
+            .unwrap_or(0)
+            >= 1,
+        "{summary}"
+    );
+    let overlay = image::open(first.join("calibration_overlay.png"))?;
+    assert_eq!((overlay.width(), overlay.height()), (1200, 800));
+    let html = std::fs::read_to_string(first.join("report.html"))?;
+    assert!(html.contains("Road region") && html.contains("Calibration: camera view"));
+    // The car parked at the near kerb from the start (scene truth: BEV (48.5, 44.6) m) is found
+    // parked there, standing still.
+    let parked_here = |out: &Path| -> Result<bool, Box<dyn std::error::Error>> {
+        Ok(std::fs::read_to_string(out.join("events.jsonl"))?
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .any(|e| {
+                let p = |i: usize| e["position_m"][i].as_f64().unwrap_or(f64::NAN);
+                e["state"] == "parked"
+                    && e["transition"] == "entered"
+                    && (p(0) - 48.46).hypot(p(1) - 44.6) < 1.5
+                    && e["speed_kmh"].as_f64().unwrap_or(99.0) < 2.0
+            }))
+    };
+    assert!(parked_here(&first)?, "no parked car at the near kerb");
+    // A second run with the first run's road mask segments nothing and keeps that mask.
+    let second = dir.path().join("second");
+    let mask = first.join("road_mask.png");
+    let r = run(&second, &["--road-mask", &mask.to_string_lossy()])?;
+    assert!(r.status.success(), "{}", text(&r.stderr));
+    let summary: serde_json::Value = serde_json::from_str(text(&r.stdout).trim())?;
+    assert_eq!(summary["summary"]["road_segmentations"].as_u64(), Some(0));
+    assert_eq!(
+        std::fs::read(second.join("road_mask.png"))?,
+        std::fs::read(&mask)?
+    );
+    assert!(parked_here(&second)?);
+    // A mask of another size than the calibration's satellite image is refused up front.
+    let small = dir.path().join("small_mask.png");
+    image::GrayImage::new(100, 100).save(&small)?;
+    let third = dir.path().join("third");
+    let r = run(&third, &["--road-mask", &small.to_string_lossy()])?;
+    assert!(!r.status.success());
+    assert!(text(&r.stderr).contains("road-mask"), "{}", text(&r.stderr));
+    assert!(!third.exists());
+    Ok(())
+}
