@@ -487,10 +487,14 @@ mod tests {
             err.contains("calibration.json") && err.contains("version 9"),
             "{err}"
         );
-        let err = Calibration::load(dir.join("absent.json"))
-            .unwrap_err()
+        let err = Calibration::load(dir.join("absent.json")).unwrap_err();
+        let cause = std::error::Error::source(&err)
+            .expect("the io error is the source")
             .to_string();
-        assert!(err.contains("absent.json"), "{err}");
+        let message = err.to_string();
+        assert!(message.contains("absent.json"), "{message}");
+        // The cause is printed once in a chain: by the source, not again in the message.
+        assert!(!message.contains(&cause), "{message} repeats {cause}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -123,8 +123,9 @@ pub enum CalibError {
         /// Newest version this build understands.
         supported: u32,
     },
-    /// Reading or writing a file failed.
-    #[error("{action} {}: {source}", path.display())]
+    /// Reading or writing a file failed. The I/O error is the `source` (not repeated in the
+    /// message, so an error-chain printer shows it once).
+    #[error("{action} {} failed", path.display())]
     Io {
         /// "reading" or "writing".
         action: &'static str,

@@ -3,6 +3,7 @@
 use image::{GrayImage, RgbImage};
 
 use super::features::{AsiftOptions, Features, SiftOptions, asift, sift};
+use super::ipm;
 use super::matching::{MatchOptions, match_features};
 use super::prepare::{
     BackgroundOptions, extract_background, grey_std_dev, histogram_matching_lut, to_grey,
@@ -11,7 +12,7 @@ use super::{AutoCalibError, Gate};
 
 use crate::{
     Calibration, CalibrationMethod, CalibrationQuality, Homography, Point2, RadialDistortion,
-    RansacConfig, ransac_homography,
+    RansacConfig, RansacResult, ransac_homography,
 };
 
 /// The camera side of [`auto_calibrate`]: raw frames (a background is extracted from them) or an
@@ -115,6 +116,11 @@ pub struct AutoCalibOptions {
     manual_pairs: Vec<ManualPair>,
     manual_seed_radius_px: f64,
     guided_matching: bool,
+    coarse_max_side_px: u32,
+    fallback_asift: Option<AsiftOptions>,
+    ipm_passes: usize,
+    ipm_search_radius_px: f64,
+    dense_step_px: u32,
 }
 
 impl Default for AutoCalibOptions {
@@ -122,13 +128,16 @@ impl Default for AutoCalibOptions {
         Self {
             background: BackgroundOptions::default(),
             histogram: HistogramMatching::Grey,
-            asift: AsiftOptions::default(),
+            // A roadside camera sees the ground foreshortened along the image's vertical:
+            // compressing horizontally (rotations near 0°) undoes it, so the cheap first stage
+            // simulates only those views (8 instead of 28).
+            asift: AsiftOptions {
+                max_rotation_deg: 20.0,
+                ..AsiftOptions::default()
+            },
             // The satellite image is often coarser than the camera's near field: upsampling finds
             // the small-scale keypoints the camera resolves.
-            satellite_sift: SiftOptions {
-                upsample: true,
-                ..SiftOptions::default()
-            },
+            satellite_sift: SiftOptions::default(),
             matching: MatchOptions::default(),
             ransac_threshold_px: 3.0,
             ransac_max_iterations: 20_000,
@@ -141,6 +150,11 @@ impl Default for AutoCalibOptions {
             manual_pairs: Vec::new(),
             manual_seed_radius_px: 40.0,
             guided_matching: true,
+            coarse_max_side_px: 640,
+            fallback_asift: Some(AsiftOptions::default()),
+            ipm_passes: 1,
+            ipm_search_radius_px: 12.0,
+            dense_step_px: 6,
         }
     }
 }
@@ -237,9 +251,41 @@ impl AutoCalibOptionsBuilder {
         self.0.manual_seed_radius_px = seed_radius_px;
         self
     }
-    /// Guided matching after the first fit (default on): more, better-spread inliers.
+    /// Guided matching after the first fit when the IPM stage is off (default on).
     pub fn guided_matching(mut self, on: bool) -> Self {
         self.0.guided_matching = on;
+        self
+    }
+    /// Stage 1 runs ASIFT on the camera image downscaled to this many pixels on its longer
+    /// side (default 640; 0 = full resolution). It only has to find a first `G`: the IPM stage
+    /// then works at full resolution.
+    pub fn coarse_max_side_px(mut self, px: u32) -> Self {
+        self.0.coarse_max_side_px = px;
+        self
+    }
+    /// The ASIFT views tried at full resolution when stage 1 finds too few inliers (default:
+    /// all 28 views of tilts up to 4; `None`: no second try).
+    pub fn fallback_asift(mut self, a: Option<AsiftOptions>) -> Self {
+        self.0.fallback_asift = a;
+        self
+    }
+    /// Passes of the IPM stage (default 1, 0 = off): the camera background warped into the
+    /// satellite frame with the current `G`, SIFT matched near `G`'s predictions, `G` refitted.
+    pub fn ipm_passes(mut self, n: usize) -> Self {
+        self.0.ipm_passes = n;
+        self
+    }
+    /// Dense patch matching in the final IPM warp (default 6): in every `step_px` × `step_px`
+    /// cell of the satellite image the camera sees, its most corner-like pixel is located in
+    /// the warped camera view by normalised cross-correlation (15×15 patch, ZNCC ≥ 0.8). 0 = off.
+    pub fn dense_step_px(mut self, step_px: u32) -> Self {
+        self.0.dense_step_px = step_px;
+        self
+    }
+    /// How far from where the current `G` puts it the first IPM pass looks for a keypoint's
+    /// partner, satellite pixels (default 12; later passes use at most 2 τ_z).
+    pub fn ipm_search_radius_px(mut self, r: f64) -> Self {
+        self.0.ipm_search_radius_px = r;
         self
     }
     /// Checks the options.
@@ -257,6 +303,10 @@ impl AutoCalibOptionsBuilder {
         positive("ransac_threshold_px", o.ransac_threshold_px)?;
         positive("metres_per_pixel", o.metres_per_pixel)?;
         positive("manual seed_radius_px", o.manual_seed_radius_px)?;
+        positive("ipm_search_radius_px", o.ipm_search_radius_px)?;
+        if let Some(f) = &o.fallback_asift {
+            f.views()?;
+        }
         if !(o.matching.ratio > 0.0 && o.matching.ratio <= 1.0) {
             return Err(AutoCalibError::InvalidOption(format!(
                 "matching ratio must be in (0, 1], got {}",
@@ -300,7 +350,7 @@ pub struct PointMatch {
     pub satellite: Point2<f64>,
     /// Transfer error |G·camera_undistorted − satellite| under the result, satellite pixels.
     pub error_px: f64,
-    /// Descriptor distance of the pair.
+    /// Descriptor distance of the pair (NaN for a dense patch match, which has no descriptor).
     pub descriptor_distance: f32,
     /// Whether the final fit counts it as an inlier.
     pub inlier: bool,
@@ -319,16 +369,23 @@ pub struct AutoReport {
     pub inliers: usize,
     /// `inliers / tentative_matches`.
     pub inlier_ratio: f64,
-    /// Inliers of the final fit, after guided matching (equal to `inliers` without it).
+    /// Inliers of the final fit, after the IPM stage or guided matching (equal to `inliers`
+    /// without them).
     pub final_inliers: usize,
-    /// Convex-hull area of the inliers / area of the camera image (or ROI).
+    /// Convex-hull area of the final inliers / area of the camera image (or ROI).
     pub spread: f64,
     /// Median inlier transfer error, satellite pixels.
     pub median_error_px: f64,
     /// Largest transfer error of the manual pairs (NaN without manual pairs).
     pub manual_max_error_px: f64,
-    /// RANSAC iterations.
+    /// RANSAC iterations (of the final fit).
     pub ransac_iterations: usize,
+    /// Tentative matches the IPM stage found in the warped camera view (0 without it).
+    pub ipm_matches: usize,
+    /// Tentative dense patch matches (ZNCC) in the final warp (0 without them).
+    pub dense_matches: usize,
+    /// Whether the cheap first ASIFT found too little and the fallback view set ran.
+    pub used_fallback: bool,
 }
 
 /// The full result of [`auto_calibrate_detailed`].
@@ -427,91 +484,70 @@ pub fn auto_calibrate_detailed(
     };
 
     let (cam_features, sat_features) = rayon::join(
-        || asift(&camera_prepared, &options.asift),
+        || camera_asift(&camera_prepared, &options.asift, options.coarse_max_side_px),
         || sift(&satellite_grey, &options.satellite_sift),
     );
-    let mut cam_features: Features = cam_features.map_err(|e| rename(e, "camera background"))?;
     let mut sat_features: Features = sat_features.map_err(|e| rename(e, "satellite image"))?;
-    if let Some(r) = options.camera_roi {
-        cam_features.retain(|k| r.contains(k.x, k.y));
-    }
     if let Some(r) = options.satellite_roi {
         sat_features.retain(|k| r.contains(k.x, k.y));
     }
-    for (what, f) in [
-        ("camera background", &cam_features),
-        ("satellite image", &sat_features),
-    ] {
-        if f.len() < MIN_KEYPOINTS {
-            return Err(AutoCalibError::TooFewFeatures {
-                what,
-                found: f.len(),
-                min: MIN_KEYPOINTS,
-            });
-        }
+    if sat_features.len() < MIN_KEYPOINTS {
+        return Err(AutoCalibError::TooFewFeatures {
+            what: "satellite image",
+            found: sat_features.len(),
+            min: MIN_KEYPOINTS,
+        });
     }
-
-    let raw = match_features(&cam_features, &sat_features, &options.matching);
-    let mut matches: Vec<PointMatch> = raw
-        .iter()
-        .map(|m| {
-            let k = cam_features.keypoints()[m.query];
-            let s = sat_features.keypoints()[m.train];
-            let camera = Point2::new(k.x, k.y);
-            PointMatch {
-                camera,
-                camera_undistorted: distortion.undistort(camera),
-                satellite: Point2::new(s.x, s.y),
-                descriptor_distance: m.distance,
-                error_px: f64::INFINITY,
-                inlier: false,
-            }
-        })
-        .collect();
-    // SIFT reports a keypoint once per dominant orientation: keep one pair per location.
-    dedup_pairs(&mut matches);
-
     let manual_und: Vec<(Point2<f64>, Point2<f64>)> = options
         .manual_pairs
         .iter()
         .map(|p| (distortion.undistort(p.camera), p.satellite))
         .collect();
-    if manual_und.len() >= 4 {
-        let (src, dst): (Vec<_>, Vec<_>) = manual_und.iter().copied().unzip();
-        let seed = Homography::from_correspondences(&src, &dst)?;
-        let r = options.manual_seed_radius_px;
-        matches.retain(|m| seed.transfer_error(m.camera_undistorted, m.satellite) < r);
-    }
-    const MIN_MATCHES: usize = 8;
-    if matches.len() < MIN_MATCHES {
-        return Err(AutoCalibError::TooFewMatches {
-            found: matches.len(),
-            min: MIN_MATCHES,
-        });
-    }
-
-    let src: Vec<Point2<f64>> = matches.iter().map(|m| m.camera_undistorted).collect();
-    let dst: Vec<Point2<f64>> = matches.iter().map(|m| m.satellite).collect();
     let config = RansacConfig::new()
         .threshold(options.ransac_threshold_px)
         .max_iterations(options.ransac_max_iterations)
         .seed(options.seed);
-    let first = ransac_homography(&src, &dst, &config)?;
+
+    // Stage 1: ASIFT of the (downscaled) camera view against the satellite, only to find a
+    // first G; the full view set at full resolution if the cheap one finds too little.
+    let cam_features = cam_features.map_err(|e| rename(e, "camera background"))?;
+    let mut used_fallback = false;
+    let (cam_features, global) = match global_stage(
+        cam_features,
+        &sat_features,
+        &distortion,
+        &manual_und,
+        &config,
+        options,
+    ) {
+        Ok(found) => found,
+        Err(e) if is_weak_evidence(&e) && options.fallback_asift.is_some() => {
+            used_fallback = true;
+            let fallback = options.fallback_asift.as_ref().unwrap_or(&options.asift);
+            let cam = camera_asift(&camera_prepared, fallback, 0)
+                .map_err(|e| rename(e, "camera background"))?;
+            global_stage(
+                cam,
+                &sat_features,
+                &distortion,
+                &manual_und,
+                &config,
+                options,
+            )?
+        }
+        Err(e) => return Err(e),
+    };
+    let Global {
+        matches: global_matches,
+        result: first,
+    } = global;
     let first_inliers = first.inlier_count;
-    let first_ratio = first_inliers as f64 / matches.len() as f64;
-    let tentative = matches.len();
-    for (m, (&inl, &e)) in matches
-        .iter_mut()
-        .zip(first.inliers.iter().zip(&first.residuals))
-    {
-        m.inlier = inl;
-        m.error_px = e;
-    }
-    // The evidence gates judge the unguided matches: guided ones are inliers by construction.
-    check_evidence(first_inliers, tentative, first_ratio, &options.gates)?;
+    let tentative = global_matches.len();
+    let first_ratio = first_inliers as f64 / tentative as f64;
     let mut g = first.model.clone();
     let mut result = first;
-    if options.guided_matching {
+    let mut matches = global_matches.clone();
+    if options.guided_matching && options.ipm_passes == 0 {
         let guided = guided_matches(
             &g,
             &matches,
@@ -528,14 +564,147 @@ pub fn auto_calibrate_detailed(
                 g = second.model.clone();
                 matches = guided;
                 result = second;
-                for (m, (&inl, &e)) in matches
-                    .iter_mut()
-                    .zip(result.inliers.iter().zip(&result.residuals))
-                {
-                    m.inlier = inl;
-                    m.error_px = e;
-                }
+                set_flags(&mut matches, &result);
             }
+        }
+    }
+
+    // Stage 2 (IPM): warp the camera into the satellite frame with the current G and match
+    // nadir against nadir near G's predictions; repeat with the improved G.
+    let mut ipm_matches = 0;
+    for pass in 0..options.ipm_passes {
+        let radius = if pass == 0 {
+            options.ipm_search_radius_px
+        } else {
+            options
+                .ipm_search_radius_px
+                .min(2.0 * options.ransac_threshold_px)
+        };
+        let Some(side) = matches
+            .iter()
+            .find(|m| m.inlier)
+            .map(|m| g.depth_sign(m.camera_undistorted))
+        else {
+            break;
+        };
+        let Some(warp) = ipm::warp_to_satellite(
+            &camera_prepared,
+            &g,
+            &distortion,
+            side,
+            options.camera_roi,
+            options.satellite_roi,
+            satellite.width(),
+            satellite.height(),
+        ) else {
+            break;
+        };
+        let warped = ipm::warp_features(&warp, &options.satellite_sift)
+            .map_err(|e| rename(e, "camera background warped to the satellite frame"))?;
+        let local = ipm::local_matches(&warped, &sat_features, radius, options.matching.ratio);
+        let mut candidates: Vec<PointMatch> = local
+            .iter()
+            .filter_map(|m| {
+                let (camera, camera_undistorted) =
+                    ipm::camera_point(&g, &distortion, &warped.keypoints()[m.query])?;
+                if options
+                    .camera_roi
+                    .is_some_and(|r| !r.contains(camera.x, camera.y))
+                {
+                    return None;
+                }
+                let s = sat_features.keypoints()[m.train];
+                Some(PointMatch {
+                    camera,
+                    camera_undistorted,
+                    satellite: Point2::new(s.x, s.y),
+                    descriptor_distance: m.distance,
+                    error_px: f64::INFINITY,
+                    inlier: false,
+                })
+            })
+            .collect();
+        let found = candidates.len();
+        // The global matches at satellite keypoints the warp did not match stay candidates.
+        let key = |p: &Point2<f64>| ((p.x * 2.0).round() as i64, (p.y * 2.0).round() as i64);
+        let taken: std::collections::HashSet<(i64, i64)> =
+            candidates.iter().map(|m| key(&m.satellite)).collect();
+        candidates.extend(
+            global_matches
+                .iter()
+                .filter(|m| !taken.contains(&key(&m.satellite)))
+                .copied(),
+        );
+        dedup_pairs(&mut candidates);
+        if candidates.len() < MIN_MATCHES {
+            break;
+        }
+        let src: Vec<Point2<f64>> = candidates.iter().map(|m| m.camera_undistorted).collect();
+        let dst: Vec<Point2<f64>> = candidates.iter().map(|m| m.satellite).collect();
+        let refined = ransac_homography(&src, &dst, &config)?;
+        if refined.inlier_count < result.inlier_count {
+            break;
+        }
+        g = refined.model.clone();
+        matches = candidates;
+        result = refined;
+        set_flags(&mut matches, &result);
+        ipm_matches = found;
+    }
+
+    // Dense patch matching in the final warp: a correspondence per textured satellite cell.
+    let mut dense_count = 0;
+    if options.dense_step_px > 0
+        && let Some(side) = matches
+            .iter()
+            .find(|m| m.inlier)
+            .map(|m| g.depth_sign(m.camera_undistorted))
+        && let Some(warp) = ipm::warp_to_satellite(
+            &camera_prepared,
+            &g,
+            &distortion,
+            side,
+            options.camera_roi,
+            options.satellite_roi,
+            satellite.width(),
+            satellite.height(),
+        )
+    {
+        let search = options.ransac_threshold_px.ceil() as u32 + 1;
+        let dense = ipm::dense_matches(&satellite_grey, &warp, options.dense_step_px, search);
+        let mut candidates: Vec<PointMatch> = dense
+            .iter()
+            .filter_map(|m| {
+                let camera_undistorted = g.apply_inverse(m.warp).ok()?;
+                let camera = distortion.distort(camera_undistorted).ok()?;
+                if options
+                    .camera_roi
+                    .is_some_and(|r| !r.contains(camera.x, camera.y))
+                {
+                    return None;
+                }
+                Some(PointMatch {
+                    camera,
+                    camera_undistorted,
+                    satellite: m.satellite,
+                    descriptor_distance: f32::NAN,
+                    error_px: f64::INFINITY,
+                    inlier: false,
+                })
+            })
+            .collect();
+        let found = candidates.len();
+        candidates.extend(matches.iter().copied());
+        dedup_pairs(&mut candidates);
+        let src: Vec<Point2<f64>> = candidates.iter().map(|m| m.camera_undistorted).collect();
+        let dst: Vec<Point2<f64>> = candidates.iter().map(|m| m.satellite).collect();
+        let refined = ransac_homography(&src, &dst, &config)?;
+        if refined.inlier_count >= result.inlier_count {
+            g = refined.model.clone();
+            matches = candidates;
+            result = refined;
+            set_flags(&mut matches, &result);
+            dense_count = found;
         }
     }
 
@@ -584,6 +753,9 @@ pub fn auto_calibrate_detailed(
         median_error_px,
         manual_max_error_px,
         ransac_iterations: result.iterations,
+        ipm_matches,
+        dense_matches: dense_count,
+        used_fallback,
     };
     check_gates(
         &g,
@@ -610,6 +782,122 @@ pub fn auto_calibrate_detailed(
         matches,
         report,
     })
+}
+
+const MIN_MATCHES: usize = 8;
+
+/// The stage-1 result: tentative matches (inlier flags and residuals set) and their RANSAC.
+struct Global {
+    matches: Vec<PointMatch>,
+    result: RansacResult<Homography>,
+}
+
+fn set_flags(matches: &mut [PointMatch], result: &RansacResult<Homography>) {
+    for (m, (&inl, &e)) in matches
+        .iter_mut()
+        .zip(result.inliers.iter().zip(&result.residuals))
+    {
+        m.inlier = inl;
+        m.error_px = e;
+    }
+}
+
+/// ASIFT of the camera image, on a copy downscaled to `max_side_px` on its longer side when it
+/// is larger (0: full resolution); keypoints in the full image's pixels.
+fn camera_asift(
+    camera: &GrayImage,
+    options: &AsiftOptions,
+    max_side_px: u32,
+) -> Result<Features, AutoCalibError> {
+    let (w, h) = camera.dimensions();
+    let long = w.max(h);
+    if max_side_px == 0 || long <= max_side_px {
+        return asift(camera, options);
+    }
+    let f = f64::from(max_side_px) / f64::from(long);
+    let sw = ((f64::from(w) * f).round() as u32).max(1);
+    let sh = ((f64::from(h) * f).round() as u32).max(1);
+    let small = image::imageops::resize(camera, sw, sh, image::imageops::FilterType::Triangle);
+    let mut features = asift(&small, options)?;
+    features.scale_positions(f64::from(w) / f64::from(sw), f64::from(h) / f64::from(sh));
+    Ok(features)
+}
+
+/// Whether an error only says the evidence was thin (worth a more thorough try).
+fn is_weak_evidence(e: &AutoCalibError) -> bool {
+    matches!(
+        e,
+        AutoCalibError::TooFewFeatures {
+            what: "camera background",
+            ..
+        } | AutoCalibError::TooFewMatches { .. }
+            | AutoCalibError::GateFailed {
+                gate: Gate::MinInliers | Gate::InlierRatio,
+                ..
+            }
+    )
+}
+
+/// Stage 1: global ratio-test + mutual matching of the camera features against the satellite,
+/// manual seeding, RANSAC, and the evidence gates.
+fn global_stage(
+    mut cam_features: Features,
+    sat_features: &Features,
+    distortion: &RadialDistortion,
+    manual_und: &[(Point2<f64>, Point2<f64>)],
+    config: &RansacConfig,
+    options: &AutoCalibOptions,
+) -> Result<(Features, Global), AutoCalibError> {
+    if let Some(r) = options.camera_roi {
+        cam_features.retain(|k| r.contains(k.x, k.y));
+    }
+    if cam_features.len() < MIN_KEYPOINTS {
+        return Err(AutoCalibError::TooFewFeatures {
+            what: "camera background",
+            found: cam_features.len(),
+            min: MIN_KEYPOINTS,
+        });
+    }
+    let raw = match_features(&cam_features, sat_features, &options.matching);
+    let mut matches: Vec<PointMatch> = raw
+        .iter()
+        .map(|m| {
+            let k = cam_features.keypoints()[m.query];
+            let s = sat_features.keypoints()[m.train];
+            let camera = Point2::new(k.x, k.y);
+            PointMatch {
+                camera,
+                camera_undistorted: distortion.undistort(camera),
+                satellite: Point2::new(s.x, s.y),
+                descriptor_distance: m.distance,
+                error_px: f64::INFINITY,
+                inlier: false,
+            }
+        })
+        .collect();
+    // SIFT reports a keypoint once per dominant orientation: keep one pair per location.
+    dedup_pairs(&mut matches);
+    if manual_und.len() >= 4 {
+        let (src, dst): (Vec<_>, Vec<_>) = manual_und.iter().copied().unzip();
+        let seed = Homography::from_correspondences(&src, &dst)?;
+        let r = options.manual_seed_radius_px;
+        matches.retain(|m| seed.transfer_error(m.camera_undistorted, m.satellite) < r);
+    }
+    if matches.len() < MIN_MATCHES {
+        return Err(AutoCalibError::TooFewMatches {
+            found: matches.len(),
+            min: MIN_MATCHES,
+        });
+    }
+    let src: Vec<Point2<f64>> = matches.iter().map(|m| m.camera_undistorted).collect();
+    let dst: Vec<Point2<f64>> = matches.iter().map(|m| m.satellite).collect();
+    let result = ransac_homography(&src, &dst, config)?;
+    set_flags(&mut matches, &result);
+    let ratio = result.inlier_count as f64 / matches.len() as f64;
+    // The evidence gates judge these unguided matches: later stages search near G's
+    // predictions, so their matches agree with G by construction.
+    check_evidence(result.inlier_count, matches.len(), ratio, &options.gates)?;
+    Ok((cam_features, Global { matches, result }))
 }
 
 fn rename(e: AutoCalibError, what: &'static str) -> AutoCalibError {

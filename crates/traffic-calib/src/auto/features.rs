@@ -86,6 +86,15 @@ impl Features {
         self.keypoints = out_k;
         self.descriptors = out_d;
     }
+    /// Scales keypoint positions by `fx`, `fy` and sizes by their mean (features of a resized
+    /// image back to the original's pixels; pixel centres at integers in both).
+    pub(crate) fn scale_positions(&mut self, fx: f64, fy: f64) {
+        for k in &mut self.keypoints {
+            k.x = (k.x + 0.5) * fx - 0.5;
+            k.y = (k.y + 0.5) * fy - 0.5;
+            k.size *= 0.5 * (fx + fy);
+        }
+    }
     fn extend(&mut self, other: Features) {
         self.keypoints.extend(other.keypoints);
         self.descriptors.extend(other.descriptors);

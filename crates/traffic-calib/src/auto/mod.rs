@@ -23,6 +23,7 @@
 mod calibrate;
 mod error;
 pub mod features;
+mod ipm;
 pub mod matching;
 mod overlay;
 pub mod prepare;
