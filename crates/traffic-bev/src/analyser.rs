@@ -1,11 +1,12 @@
 //! The per-frame stage: tracks in, metric road-user states and events out.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 
 use serde::{Deserialize, Serialize};
 use traffic_calib::Point2;
 use traffic_detect::{BBox, RoadUserClass};
 
+use crate::camera::CameraModel;
 use crate::cuboid::{Cuboid, CuboidBuilder};
 use crate::error::{check_non_negative, check_positive};
 use crate::heading::{AngleBounceFilter, heading_deg, wrap_deg};
@@ -56,6 +57,48 @@ impl From<&traffic_track::Track> for TrackObservation {
             ground_point_px: track.ground_point(),
             observed: track.time_since_update == 0,
         }
+    }
+}
+
+impl TrackObservation {
+    /// Observations for one frame's tracks, each with the box of the detection it was updated
+    /// with this frame (the unsmoothed box whose edges the cuboid fit reads; the tracker's own
+    /// box mixes prediction and detection, so an edge hidden in one frame moves all four).
+    ///
+    /// A track updated this frame (`time_since_update == 0`) takes the detection of highest IoU
+    /// with its box (each detection used once, greedily by IoU, at least `min_iou`); a coasting
+    /// track, or one with no such detection, keeps the tracker's box.
+    pub fn from_tracks_and_detections(
+        tracks: &[traffic_track::Track],
+        detections: &[traffic_detect::Detection],
+        min_iou: f64,
+    ) -> Vec<TrackObservation> {
+        let mut out: Vec<TrackObservation> = tracks.iter().map(TrackObservation::from).collect();
+        let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+        for (i, t) in tracks.iter().enumerate() {
+            if t.time_since_update != 0 {
+                continue;
+            }
+            for (j, d) in detections.iter().enumerate() {
+                let iou = t.bbox.iou(&d.bbox);
+                if iou >= min_iou {
+                    pairs.push((iou, i, j));
+                }
+            }
+        }
+        pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let (mut track_done, mut det_done) =
+            (vec![false; tracks.len()], vec![false; detections.len()]);
+        for (_, i, j) in pairs {
+            if track_done[i] || det_done[j] {
+                continue;
+            }
+            track_done[i] = true;
+            det_done[j] = true;
+            out[i].bbox = detections[j].bbox;
+            out[i].ground_point_px = detections[j].bbox.ground_point();
+        }
+        out
     }
 }
 
@@ -121,9 +164,37 @@ pub struct BevAnalyserBuilder {
     max_road_seeds: usize,
     image_size: Option<[u32; 2]>,
     border_margin_px: f64,
+    camera: CameraSetting,
+    box_outlier_px: f64,
+}
+
+/// Whether the analyser reads boxes through a 3D camera model.
+#[derive(Debug, Clone)]
+enum CameraSetting {
+    /// Recovered from the mapper's `G` when possible.
+    Auto,
+    Given(Box<CameraModel>),
+    Off,
 }
 
 impl BevAnalyserBuilder {
+    /// The camera behind the calibration, used to read each 2D box as a projected cuboid and so
+    /// solve for the footprint centre (see [`CameraModel::fit_box`]). By default it is recovered
+    /// from the mapper with [`CameraModel::from_mapper`] when `G` allows; `None` turns the 3D
+    /// reading off (then the bottom centre of the box is the reference point, as in the paper).
+    pub fn camera_model(mut self, camera: Option<CameraModel>) -> Self {
+        self.camera = match camera {
+            Some(c) => CameraSetting::Given(Box::new(c)),
+            None => CameraSetting::Off,
+        };
+        self
+    }
+    /// Residual above which one box edge counts as an outlier (occluded by something not
+    /// tracked) and is left out of the cuboid fit, pixels (default 4).
+    pub fn box_outlier_px(mut self, outlier_px: f64) -> Self {
+        self.box_outlier_px = outlier_px;
+        self
+    }
     /// Size of the camera image. With it, a box cut by the left, right or bottom image edge
     /// (within `border_margin_px`) is not used as a position: its bottom centre is not where the
     /// road user stands, and a vehicle entering the view would otherwise seem to crawl and then
@@ -191,7 +262,13 @@ impl BevAnalyserBuilder {
         check_non_negative("min_heading_speed_mps", self.min_heading_speed_mps)?;
         check_positive("tangent_radius_m", self.tangent_radius_m)?;
         check_non_negative("border_margin_px", self.border_margin_px)?;
+        check_positive("box_outlier_px", self.box_outlier_px)?;
         self.states.validate()?;
+        let camera = match self.camera {
+            CameraSetting::Auto => CameraModel::from_mapper(&self.mapper).ok(),
+            CameraSetting::Given(c) => Some(*c),
+            CameraSetting::Off => None,
+        };
         let motion = MotionConfig {
             dt_s: 1.0 / self.fps,
             ..self.motion.unwrap_or_default()
@@ -211,6 +288,8 @@ impl BevAnalyserBuilder {
             max_road_seeds: self.max_road_seeds,
             image_size: self.image_size,
             border_margin_px: self.border_margin_px,
+            camera,
+            box_outlier_px: self.box_outlier_px,
             tracks: HashMap::new(),
             frame: 0,
             events: Vec::new(),
@@ -233,7 +312,35 @@ struct TrackMemory {
     seen_this_frame: bool,
     observed_this_frame: bool,
     last: Option<RoadUserState>,
+    /// The filter runs on footprint centres from cuboid fits (not on bottom-centre points).
+    centre_mode: bool,
+    /// While on bottom-centre points: this track's boxes so far (`None` = no usable box that
+    /// frame), replayed through the cuboid fit once the heading is known.
+    history: VecDeque<Option<BoxObservation>>,
+    /// Heading of the latest cuboid fit, degrees.
+    fit_heading_deg: Option<f64>,
 }
+
+/// A box as the cuboid fit takes it.
+#[derive(Debug, Clone)]
+struct BoxObservation {
+    bbox: BBox,
+    class: RoadUserClass,
+    edge_weights: [f64; 4],
+    /// Boxes of nearer road users overlapping this one.
+    occluders: Vec<[f64; 4]>,
+    /// The image less its border margin, when the image size is known.
+    image_region: Option<[f64; 4]>,
+}
+
+/// Frames of box history kept for the replay (at least the speed warm-up).
+const MAX_HISTORY: usize = 40;
+/// Squared Mahalanobis distance above which a cuboid-fit centre is rejected (a miss).
+const GATE_DISTANCE2: f64 = 25.0;
+/// Consecutive misses after which the gate opens again (the track re-synchronises).
+const GATE_MAX_MISSES: u32 = 5;
+/// Updates on bottom-centre points before the heading may be trusted for cuboid fits.
+const HEADING_UPDATES: u32 = 5;
 
 /// The BEV stage of the pipeline: feed it each frame's tracks, get each road user's metric
 /// position, speed, heading, cuboid and states; state changes collect in an event stream.
@@ -252,6 +359,8 @@ pub struct BevAnalyser {
     max_road_seeds: usize,
     image_size: Option<[u32; 2]>,
     border_margin_px: f64,
+    camera: Option<CameraModel>,
+    box_outlier_px: f64,
     tracks: HashMap<u64, TrackMemory>,
     frame: u64,
     events: Vec<TrafficEvent>,
@@ -276,7 +385,14 @@ impl BevAnalyser {
             max_road_seeds: 200_000,
             image_size: None,
             border_margin_px: 2.0,
+            camera: CameraSetting::Auto,
+            box_outlier_px: 4.0,
         }
+    }
+
+    /// The camera model the analyser reads boxes with, if any.
+    pub fn camera(&self) -> Option<&CameraModel> {
+        self.camera.as_ref()
     }
 
     /// The mapper in use.
@@ -327,8 +443,9 @@ impl BevAnalyser {
             t.seen_this_frame = false;
             t.observed_this_frame = false;
         }
-        for obs in observations {
-            self.absorb(obs, time_s);
+        let context = self.box_context(observations);
+        for (obs, (weights, occluders)) in observations.iter().zip(context) {
+            self.absorb(obs, weights, occluders);
         }
         // Unseen tracks: predict or drop.
         let max_missed = self.motion.max_predicted_frames;
@@ -337,6 +454,9 @@ impl BevAnalyser {
             // Tracks seen without a usable observation were already predicted in `absorb`.
             if !t.seen_this_frame {
                 t.filter.predict_missed();
+                if !t.centre_mode {
+                    push_history(&mut t.history, None);
+                }
             }
             if t.filter.missed() > max_missed {
                 dropped.push(id);
@@ -365,8 +485,109 @@ impl BevAnalyser {
         out
     }
 
-    fn absorb(&mut self, obs: &TrackObservation, time_s: f64) {
-        let _ = time_s;
+    /// Per observation: the weight of each box edge (left, top, right, bottom; 0 for an edge on
+    /// the image border, i.e. cut) and the boxes of nearer road users overlapping it (which may
+    /// hide some of its edges).
+    fn box_context(&self, observations: &[TrackObservation]) -> Vec<([f64; 4], Vec<[f64; 4]>)> {
+        let m = self.border_margin_px;
+        observations
+            .iter()
+            .enumerate()
+            .map(|(i, o)| {
+                let b = o.bbox;
+                let mut w = [1.0; 4];
+                if let Some([iw, ih]) = self.image_size {
+                    let (iw, ih) = (f64::from(iw), f64::from(ih));
+                    for (e, cut) in [b.x1 <= m, b.y1 <= m, b.x2 >= iw - m, b.y2 >= ih - m]
+                        .into_iter()
+                        .enumerate()
+                    {
+                        if cut {
+                            w[e] = 0.0;
+                        }
+                    }
+                }
+                let occluders = observations
+                    .iter()
+                    .enumerate()
+                    .filter(|&(j, other)| {
+                        let c = other.bbox;
+                        // On a ground plane the nearer road user stands lower in the image.
+                        j != i
+                            && c.y2 > b.y2
+                            && c.x1 <= b.x2
+                            && c.x2 >= b.x1
+                            && c.y1 <= b.y2
+                            && c.y2 >= b.y1
+                    })
+                    .map(|(_, other)| {
+                        let c = other.bbox;
+                        [c.x1, c.y1, c.x2, c.y2]
+                    })
+                    .collect();
+                (w, occluders)
+            })
+            .collect()
+    }
+
+    fn absorb(&mut self, obs: &TrackObservation, edge_weights: [f64; 4], occluders: Vec<[f64; 4]>) {
+        let box_obs = BoxObservation {
+            bbox: obs.bbox,
+            class: obs.class,
+            edge_weights,
+            occluders,
+            image_region: self.image_size.map(|[w, h]| {
+                let m = self.border_margin_px;
+                [m, m, f64::from(w) - m, f64::from(h) - m]
+            }),
+        };
+        if let (Some(camera), Some(t)) = (&self.camera, self.tracks.get_mut(&obs.id)) {
+            if t.seen_this_frame {
+                return; // a duplicate id in one frame: keep the first
+            }
+            if t.centre_mode {
+                t.seen_this_frame = true;
+                t.class = obs.class;
+                t.bbox = obs.bbox;
+                let (heading, heading_sigma) = heading_prior(t, self.min_heading_speed_mps);
+                let fit = if obs.observed {
+                    fit_centre(
+                        camera,
+                        &self.cuboids,
+                        &box_obs,
+                        (heading, heading_sigma),
+                        t.filter.predicted_position_m(),
+                        self.pixel_sigma,
+                        self.box_outlier_px,
+                    )
+                } else {
+                    None
+                };
+                match fit {
+                    Some((centre, r, fitted_heading)) => {
+                        let mut trial = t.filter.clone();
+                        trial.predict();
+                        // Gate: a fit far outside the prediction (a wrong edge the fit could not
+                        // tell) is a miss, unless the track has been missing for a while.
+                        let plausible = trial
+                            .innovation_distance2(centre, r)
+                            .is_some_and(|d2| d2 <= GATE_DISTANCE2)
+                            || t.filter.missed() >= GATE_MAX_MISSES;
+                        if plausible && trial.update_with_covariance(centre, r).is_ok() {
+                            t.filter = trial;
+                            t.observed_this_frame = true;
+                            t.fit_heading_deg = Some(fitted_heading);
+                        } else {
+                            t.filter.predict_missed();
+                        }
+                    }
+                    None => {
+                        t.filter.predict_missed();
+                    }
+                }
+                return;
+            }
+        }
         let g = Point2::new(obs.ground_point_px[0], obs.ground_point_px[1]);
         let cut = self.image_size.is_some_and(|[w, h]| {
             let m = self.border_margin_px;
@@ -417,6 +638,19 @@ impl BevAnalyser {
                         t.filter.predict_missed();
                     }
                 }
+                push_history(&mut t.history, obs.observed.then_some(box_obs));
+                if let Some(camera) = &self.camera {
+                    switch_to_centres(
+                        t,
+                        camera,
+                        &self.mapper,
+                        &self.cuboids,
+                        &self.motion,
+                        self.pixel_sigma,
+                        self.box_outlier_px,
+                        self.min_heading_speed_mps,
+                    );
+                }
             }
             None => {
                 let (Some((m, _)), Some(r)) = (mapped, covariance) else {
@@ -440,6 +674,9 @@ impl BevAnalyser {
                         seen_this_frame: true,
                         observed_this_frame: true,
                         last: None,
+                        centre_mode: false,
+                        history: VecDeque::from([Some(box_obs)]),
+                        fit_heading_deg: None,
                     },
                 );
             }
@@ -491,6 +728,54 @@ impl BevAnalyser {
         }
         let pedestrian = !t.class.is_vehicle();
         let cuboid_heading = heading.or(pedestrian.then_some(0.0));
+        if let (true, Some(camera)) = (t.centre_mode, &self.camera) {
+            // The filter runs on footprint centres: the cuboid stands there.
+            // The cuboid takes the heading its fit found (consistent with its centre).
+            let cuboid = cuboid_heading.and_then(|h| {
+                let h = t.fit_heading_deg.unwrap_or(h);
+                self.cuboids
+                    .build_with_camera(camera, ground_m, h, t.class)
+                    .ok()
+            });
+            // The reference point: the bottom centre of the cuboid's image, on the ground.
+            let reference_m = cuboid
+                .and_then(|c| {
+                    let xs = c.image_corners().map(|p| p[0]);
+                    let bottom = c
+                        .image_corners()
+                        .iter()
+                        .map(|p| p[1])
+                        .fold(f64::MIN, f64::max);
+                    let left = xs.iter().copied().fold(f64::MAX, f64::min);
+                    let right = xs.iter().copied().fold(f64::MIN, f64::max);
+                    self.mapper
+                        .camera_to_metres(Point2::new(0.5 * (left + right), bottom))
+                        .ok()
+                })
+                .map_or(ground_m, |p| [p.x, p.y]);
+            let satellite = ground_sat;
+            let road_border_distance_m = self.road.as_ref().and_then(|r| {
+                r.nearest_boundary(satellite)
+                    .map(|(_, d)| d * self.mapper.metres_per_pixel())
+            });
+            return Some(RoadUserState {
+                id,
+                class: t.class,
+                frame,
+                time_s,
+                position_m: ground_m,
+                ground_point_m: reference_m,
+                satellite_px: [satellite.x, satellite.y],
+                velocity_mps: velocity,
+                speed,
+                heading_deg: heading,
+                heading_source: heading.and(t.heading_source),
+                cuboid,
+                road_border_distance_m,
+                states: StateFlags::default(),
+                predicted: !t.observed_this_frame,
+            });
+        }
         let cuboid = cuboid_heading.and_then(|h| {
             let g_img = self
                 .mapper
@@ -606,7 +891,8 @@ impl BevAnalyser {
         for (k, s) in users.iter().enumerate() {
             if s.class.is_vehicle() {
                 if let Some(v) = s.speed {
-                    enter[k][TrafficState::Speeding.index()] = v.mps > cfg.speed_limit_mps;
+                    enter[k][TrafficState::Speeding.index()] =
+                        v.mps - cfg.speeding_confidence_sigmas * v.sigma_mps > cfg.speed_limit_mps;
                     exit[k][TrafficState::Speeding.index()] =
                         v.mps < cfg.speed_limit_mps - cfg.speeding_exit_margin_mps;
                 }
@@ -691,6 +977,12 @@ impl BevAnalyser {
             enter[k][TrafficState::Congested.index()] = c_enter[k];
             exit[k][TrafficState::Congested.index()] = !c_stay[k];
         }
+        // A frame without an observation can keep a state but not start one.
+        for (k, s) in users.iter().enumerate() {
+            if s.predicted {
+                enter[k] = [false; 4];
+            }
+        }
         // Step the hysteresis and emit events.
         for (k, s) in users.iter_mut().enumerate() {
             let Some(t) = self.tracks.get_mut(&s.id) else {
@@ -737,6 +1029,145 @@ impl BevAnalyser {
                 });
             }
         }
+    }
+}
+
+fn push_history(history: &mut VecDeque<Option<BoxObservation>>, entry: Option<BoxObservation>) {
+    history.push_back(entry);
+    while history.len() > MAX_HISTORY {
+        history.pop_front();
+    }
+}
+
+/// The heading prior of a track's next cuboid fit and its one-sigma uncertainty, degrees: the
+/// filtered heading, as uncertain as the direction of the filtered velocity.
+fn heading_prior(t: &TrackMemory, min_heading_speed_mps: f64) -> (f64, f64) {
+    let v = t.filter.velocity_mps();
+    let heading = t
+        .abf
+        .heading_deg()
+        .unwrap_or_else(|| heading_deg(v[0], v[1]));
+    let speed = v[0].hypot(v[1]);
+    if speed < min_heading_speed_mps.max(1e-6) {
+        return (heading, 5.0); // at rest: the heading held from the motion
+    }
+    // Velocity variance across the direction of motion.
+    let p = t.filter.velocity_covariance();
+    let (ux, uy) = (-v[1] / speed, v[0] / speed);
+    let across = ux * ux * p[0][0] + 2.0 * ux * uy * p[0][1] + uy * uy * p[1][1];
+    let sigma = across.max(0.0).sqrt().atan2(speed).to_degrees();
+    (heading, sigma.clamp(1.0, 30.0))
+}
+
+/// The footprint centre of a box through the cuboid fit, with its covariance (m²) and the
+/// fitted heading (degrees).
+fn fit_centre(
+    camera: &CameraModel,
+    cuboids: &CuboidBuilder,
+    obs: &BoxObservation,
+    (heading_deg, heading_sigma_deg): (f64, f64),
+    initial_centre_m: [f64; 2],
+    sigma_px: f64,
+    outlier_px: f64,
+) -> Option<([f64; 2], [[f64; 2]; 2], f64)> {
+    let size = cuboids.size_priors().get(obs.class);
+    let b = obs.bbox;
+    let fit = camera
+        .fit_box(&crate::camera::BoxFitRequest {
+            bbox: [b.x1, b.y1, b.x2, b.y2],
+            size_m: [size.length_m, size.width_m, size.height_m],
+            heading_deg,
+            heading_sigma_deg,
+            initial_centre_m,
+            edge_weights: obs.edge_weights,
+            occluders: &obs.occluders,
+            image_region: obs.image_region,
+            sigma_px,
+            outlier_px,
+        })
+        .ok()?;
+    let mut r = fit.covariance_m2;
+    // A small floor keeps a near-degenerate fit from pinning the filter.
+    r[0][0] += 1e-4;
+    r[1][1] += 1e-4;
+    Some((fit.centre_m, r, fit.heading_deg))
+}
+
+/// Once a track on bottom-centre points has a trustworthy heading, re-runs its motion filter
+/// from the start of its box history on cuboid-fit footprint centres, and keeps it on them.
+#[allow(clippy::too_many_arguments)]
+fn switch_to_centres(
+    t: &mut TrackMemory,
+    camera: &CameraModel,
+    mapper: &BevMapper,
+    cuboids: &CuboidBuilder,
+    motion: &MotionConfig,
+    sigma_px: f64,
+    outlier_px: f64,
+    min_heading_speed_mps: f64,
+) {
+    if t.centre_mode || t.filter.updates() < HEADING_UPDATES {
+        return;
+    }
+    let speed = t.filter.speed();
+    if speed.mps < min_heading_speed_mps.max(1e-6) || speed.sigma_mps > 0.25 * speed.mps {
+        return;
+    }
+    let (heading, heading_sigma) = heading_prior(t, min_heading_speed_mps);
+    let mut filter: Option<MotionFilter> = None;
+    for entry in &t.history {
+        match filter.as_mut() {
+            None => {
+                let Some(obs) = entry else { continue };
+                let g = obs.bbox.ground_point();
+                let Ok(start) = mapper.camera_to_metres(Point2::new(g[0], g[1])) else {
+                    continue;
+                };
+                if let Some((centre, r, _)) = fit_centre(
+                    camera,
+                    cuboids,
+                    obs,
+                    (heading, heading_sigma),
+                    [start.x, start.y],
+                    sigma_px,
+                    outlier_px,
+                ) {
+                    filter = MotionFilter::with_covariance(motion, centre, r).ok();
+                }
+            }
+            Some(f) => {
+                let fit = entry.as_ref().and_then(|obs| {
+                    fit_centre(
+                        camera,
+                        cuboids,
+                        obs,
+                        (heading, heading_sigma),
+                        f.predicted_position_m(),
+                        sigma_px,
+                        outlier_px,
+                    )
+                });
+                match fit {
+                    Some((centre, r, _)) => {
+                        f.predict();
+                        if f.update_with_covariance(centre, r).is_err() {
+                            f.predict_missed();
+                        }
+                    }
+                    None => {
+                        f.predict_missed();
+                    }
+                }
+            }
+        }
+    }
+    // Replay may lose the latest frame; keep the bottom-centre filter unless it is current.
+    if let Some(f) = filter.filter(|f| f.missed() <= t.filter.missed()) {
+        t.filter = f;
+        t.centre_mode = true;
+        t.history.clear();
+        t.centre_offset_m = None;
+        t.abf = AngleBounceFilter::with_heading(heading);
     }
 }
 

@@ -6,7 +6,7 @@ use traffic_detect::RoadUserClass;
 
 use crate::error::check_positive;
 use crate::heading::heading_direction;
-use crate::{BevError, BevMapper};
+use crate::{BevError, BevMapper, CameraModel};
 
 /// Typical footprint and height of one class, metres.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -256,6 +256,37 @@ impl CuboidBuilder {
             floor_image,
             roof_image: floor_image.map(|p| [p[0], p[1] - h3d]),
         }
+    }
+
+    /// The cuboid of a road user centred at `centre_m`, aligned with `heading_deg`, projected
+    /// through a camera model: the roof is the true image of the top face at the class's prior
+    /// height (instead of the paper's `β·h_b` shift of the floor).
+    pub fn build_with_camera(
+        &self,
+        camera: &CameraModel,
+        centre_m: [f64; 2],
+        heading_deg: f64,
+        class: RoadUserClass,
+    ) -> Result<Cuboid, BevError> {
+        let size = self.priors.get(class);
+        let floor_m = floor_corners_m(centre_m, heading_deg, size.length_m, size.width_m);
+        let (mut floor_image, mut roof_image) = ([[0.0; 2]; 4], [[0.0; 2]; 4]);
+        for k in 0..4 {
+            let [x, y] = floor_m[k];
+            let f = camera.project([x, y, 0.0])?;
+            let r = camera.project([x, y, size.height_m])?;
+            floor_image[k] = [f.x, f.y];
+            roof_image[k] = [r.x, r.y];
+        }
+        Ok(Cuboid {
+            centre_m,
+            heading_deg,
+            length_m: size.length_m,
+            width_m: size.width_m,
+            floor_m,
+            floor_image,
+            roof_image,
+        })
     }
 
     /// The cuboid of a road user centred at `centre_m`, aligned with `heading_deg`, whose 2D box

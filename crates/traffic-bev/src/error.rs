@@ -53,6 +53,9 @@ pub enum BevError {
         /// Image height.
         height: u32,
     },
+    /// The calibration is not the ground plane of a pinhole camera this crate can recover.
+    #[error("no camera model: {0}")]
+    NotACamera(String),
     /// A fit did not have enough data.
     #[error("{0}")]
     NotEnoughData(String),

@@ -64,6 +64,7 @@
 //! ```
 
 mod analyser;
+mod camera;
 mod cuboid;
 mod error;
 mod heading;
@@ -76,6 +77,7 @@ mod states;
 pub use analyser::{
     BevAnalyser, BevAnalyserBuilder, HeadingSource, RoadUserState, TrackObservation,
 };
+pub use camera::{BoxFit, BoxFitRequest, CameraModel};
 pub use cuboid::{ClassSize, Cuboid, CuboidBuilder, SizePriors, floor_corners_m};
 pub use error::BevError;
 pub use heading::{AngleBounceFilter, abf_weight, heading_deg, heading_direction, wrap_deg};

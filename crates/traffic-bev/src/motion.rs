@@ -189,6 +189,16 @@ impl MotionFilter {
             self.transition * self.covariance * self.transition.transpose() + self.process_noise;
     }
 
+    /// The position one frame ahead (`A x`), without changing the filter.
+    pub fn predicted_position_m(&self) -> [f64; 2] {
+        let a = &self.transition;
+        let x = &self.state;
+        [
+            x[0] + a[(0, 2)] * x[2] + a[(0, 4)] * x[4],
+            x[1] + a[(1, 3)] * x[3] + a[(1, 5)] * x[5],
+        ]
+    }
+
     /// Predicts one frame without an observation (a miss); returns the number of consecutive
     /// misses so far.
     pub fn predict_missed(&mut self) -> u32 {
@@ -241,6 +251,26 @@ impl MotionFilter {
         Ok(())
     }
 
+    /// The squared Mahalanobis distance of an observed position (metres, with its 2×2
+    /// covariance) from the current (already predicted) state; `None` if it cannot be formed.
+    /// Above ~16 (four sigmas) the observation is unlikely to belong to this track.
+    pub fn innovation_distance2(
+        &self,
+        position_m: [f64; 2],
+        covariance_m2: [[f64; 2]; 2],
+    ) -> Option<f64> {
+        let p = &self.covariance;
+        let s = Matrix2::new(
+            p[(0, 0)] + covariance_m2[0][0],
+            p[(0, 1)] + covariance_m2[0][1],
+            p[(1, 0)] + covariance_m2[1][0],
+            p[(1, 1)] + covariance_m2[1][1],
+        );
+        let innovation = Vector2::new(position_m[0] - self.state[0], position_m[1] - self.state[1]);
+        let d2 = (innovation.transpose() * s.try_inverse()? * innovation)[0];
+        d2.is_finite().then_some(d2)
+    }
+
     /// Filtered position, metres.
     pub fn position_m(&self) -> [f64; 2] {
         [self.state[0], self.state[1]]
@@ -259,6 +289,12 @@ impl MotionFilter {
     /// The full state `[x, y, vx, vy, ax, ay]`.
     pub fn state(&self) -> [f64; 6] {
         self.state.into()
+    }
+
+    /// The 2×2 velocity covariance, (m/s)².
+    pub fn velocity_covariance(&self) -> [[f64; 2]; 2] {
+        let p = &self.covariance;
+        [[p[(2, 2)], p[(2, 3)]], [p[(3, 2)], p[(3, 3)]]]
     }
 
     /// The 2×2 position covariance, m².

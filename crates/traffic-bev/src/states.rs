@@ -120,6 +120,11 @@ pub struct StateConfig {
     pub speed_limit_mps: f64,
     /// Speeding ends below `speed_limit_mps − speeding_exit_margin_mps`.
     pub speeding_exit_margin_mps: f64,
+    /// Speeding starts only when the speed exceeds the limit by this many of its own one-sigma
+    /// uncertainties (`speed − k·σ > limit`), so a noisy estimate near the limit (a far or new
+    /// track) raises no event; 0 compares the bare speed (default 1).
+    #[serde(default = "default_speeding_sigmas")]
+    pub speeding_confidence_sigmas: f64,
     /// "Speed ≈ 0": below this a vehicle counts as stationary, m/s.
     pub stationary_speed_mps: f64,
     /// A stationary vehicle starts moving above this speed, m/s.
@@ -154,6 +159,7 @@ impl Default for StateConfig {
         Self {
             speed_limit_mps: 30.0 * mph,
             speeding_exit_margin_mps: 1.0 / MPS_TO_KMH * 2.0,
+            speeding_confidence_sigmas: default_speeding_sigmas(),
             stationary_speed_mps: 0.5,
             moving_speed_mps: 1.5,
             parked_after_s: 60.0,
@@ -168,6 +174,10 @@ impl Default for StateConfig {
             exit_frames: 5,
         }
     }
+}
+
+fn default_speeding_sigmas() -> f64 {
+    1.0
 }
 
 impl StateConfig {
@@ -190,6 +200,10 @@ impl StateConfig {
         check_positive("speed_limit_mps", self.speed_limit_mps)?;
         for (name, v) in [
             ("speeding_exit_margin_mps", self.speeding_exit_margin_mps),
+            (
+                "speeding_confidence_sigmas",
+                self.speeding_confidence_sigmas,
+            ),
             ("stationary_speed_mps", self.stationary_speed_mps),
             ("parked_after_s", self.parked_after_s),
             ("parked_border_distance_m", self.parked_border_distance_m),

@@ -74,7 +74,9 @@ fn run(mut scene: SceneConfig, seconds: f64, seed: u64) -> Run {
         let truth = sim.truth(f).unwrap();
         let detections = detector.detect(&truth);
         let tracks = tracker.update(&detections);
-        let obs: Vec<TrackObservation> = tracks.iter().map(TrackObservation::from).collect();
+        // Each track with the box of the detection it was updated with (the tracker's own
+        // box smooths the edges the cuboid fit reads).
+        let obs = TrackObservation::from_tracks_and_detections(&tracks, &detections, 0.3);
         let bboxes: HashMap<u64, traffic_detect::BBox> =
             tracks.iter().map(|t| (t.id, t.bbox)).collect();
         let out = bev.update(&obs);
@@ -121,46 +123,14 @@ struct Scores {
     events: HashMap<TrafficState, (f64, f64, usize, usize)>,
 }
 
-/// Today's levels, as regression bounds (with a margin); the issue's goals are in
-/// `urban_straight_issue_goals` below, not all met yet.
+/// The goals of issue 6 §7 on the urban street (30 s, seed 11): speed over vehicles moving
+/// faster than 10 km/h, mean |error| ≤ 1 km/h and 95th percentile ≤ 3 km/h; heading median ≤ 5°; worst
+/// floor corner within 5% of the vehicle length (median); road mask IoU ≥ 0.9; parked,
+/// speeding and collision-risk episodes with precision and recall ≥ 0.95.
 #[test]
-fn urban_straight_regression_bounds() {
-    let s = score_urban_straight();
-    assert!(s.speed_samples > 500, "{} speed samples", s.speed_samples);
-    assert!(
-        s.speed_mean_kmh <= 2.5,
-        "mean speed error {} km/h",
-        s.speed_mean_kmh
-    );
-    assert!(
-        s.speed_p95_kmh <= 9.0,
-        "p95 speed error {} km/h",
-        s.speed_p95_kmh
-    );
-    assert!(
-        s.heading_median_deg <= 5.0,
-        "median heading error {}°",
-        s.heading_median_deg
-    );
-    assert!(
-        s.corner_median <= 0.08,
-        "median floor corner error {} of the length",
-        s.corner_median
-    );
-    assert!(s.road_iou >= 0.9, "road IoU {}", s.road_iou);
-    let (p, r, _, _) = s.events[&TrafficState::Parked];
-    assert!(p >= 0.95 && r >= 0.95, "parked precision {p} recall {r}");
-    let (_, r, _, _) = s.events[&TrafficState::Speeding];
-    assert!(r >= 0.95, "speeding recall {r}");
-}
-
-/// The goals of issue 6 §7. Ignored until met: long and tall vehicles seen obliquely bias the
-/// speed (their 2D box's horizontal middle includes the roof, which the footprint fit ignores),
-/// which also makes false speeding episodes; collision-risk recall is low.
-#[test]
-#[ignore = "issue 6 §7 goals not met yet: speed mean/p95, cuboid corners, speeding precision, risk recall"]
 fn urban_straight_issue_goals() {
     let s = score_urban_straight();
+    assert!(s.speed_samples > 500, "{} speed samples", s.speed_samples);
     assert!(
         s.speed_mean_kmh <= 1.0,
         "mean speed error {} km/h",
@@ -171,27 +141,53 @@ fn urban_straight_issue_goals() {
         "p95 speed error {} km/h",
         s.speed_p95_kmh
     );
-    assert!(s.heading_median_deg <= 5.0);
+    assert!(
+        s.heading_median_deg <= 5.0,
+        "median heading error {}°",
+        s.heading_median_deg
+    );
     assert!(
         s.corner_median <= 0.05,
-        "median floor corner error {}",
+        "median floor corner error {} of the length",
         s.corner_median
     );
-    assert!(s.road_iou >= 0.9);
-    for (state, (p, r, _, _)) in &s.events {
+    assert!(s.road_iou >= 0.9, "road IoU {}", s.road_iou);
+    for (state, (p, r, ours, truth)) in &s.events {
         assert!(
             *p >= 0.95 && *r >= 0.95,
-            "{}: precision {p} recall {r}",
+            "{}: precision {p} recall {r} ({ours} episodes, {truth} true)",
             state.name()
         );
     }
+    assert!(
+        s.events[&TrafficState::Speeding].3 >= 2 && s.events[&TrafficState::CollisionRisk].3 >= 3
+    );
 }
 
 fn score_urban_straight() -> Scores {
     let r = run(SceneConfig::urban_straight(), 30.0, 11);
     let (mut speed_err, mut heading_err, mut corner_err) = (Vec::new(), Vec::new(), Vec::new());
+    let mut z_scores = Vec::new();
     for (out, truth) in &r.frames {
         for s in out {
+            if let (Some(v), Ok(want)) = (s.speed, std::env::var("BEV_TRACK"))
+                && want.split(',').any(|w| w == s.id.to_string())
+            {
+                // Diagnostics: BEV_TRACK=id,id prints these tracks frame by frame.
+                let tid = r.identity.get(&s.id);
+                let o = truth.objects.iter().find(|o| Some(&o.id) == tid);
+                eprintln!(
+                    "track {} f{} est {:.1}±{:.1} pred {} pos {:.2?} matched {} truth {:?}",
+                    s.id,
+                    truth.frame,
+                    v.kmh(),
+                    v.sigma_kmh(),
+                    s.predicted,
+                    s.position_m,
+                    r.matches.contains_key(&(truth.frame, s.id)),
+                    o.map(|o| (o.speed_mps * 3.6, o.occlusion, o.truncation, o.position_m))
+                );
+            }
             let Some(&tid) = r.matches.get(&(truth.frame, s.id)) else {
                 continue;
             };
@@ -207,9 +203,10 @@ fn score_urban_straight() -> Scores {
             }
             if let Some(v) = s.speed {
                 speed_err.push((v.kmh() - o.speed_mps * 3.6).abs());
+                z_scores.push(((v.mps - o.speed_mps) / v.sigma_mps.max(1e-9)).abs());
                 if std::env::var("BEV_DIAG").is_ok() && (v.kmh() - o.speed_mps * 3.6).abs() > 8.0 {
                     eprintln!(
-                        "diag f{} id{} tid{} est {:.1}±{:.1} truth {:.1} pred {} occ {:.2} class {:?} pos {:?} truthpos {:?}",
+                        "diag f{} id{} tid{} est {:.1}±{:.1} truth {:.1} pred {} occ {:.2} class {:?} pos {:.2?} truthpos {:.2?} centre_mode {:?}",
                         truth.frame,
                         s.id,
                         tid,
@@ -220,7 +217,8 @@ fn score_urban_straight() -> Scores {
                         o.occlusion,
                         o.class,
                         s.position_m,
-                        o.position_m
+                        o.position_m,
+                        s.cuboid.map(|c| c.roof_image[0][0] != c.floor_image[0][0])
                     );
                 }
             }
@@ -245,6 +243,13 @@ fn score_urban_straight() -> Scores {
         }
     }
     let n = speed_err.len();
+    let within = |k: f64| z_scores.iter().filter(|&&z| z <= k).count() as f64 / n as f64;
+    eprintln!(
+        "sim urban_straight: speed errors within 1σ {:.2}, 2σ {:.2}, 3σ {:.2} of the reported σ",
+        within(1.0),
+        within(2.0),
+        within(3.0)
+    );
     let mean = speed_err.iter().sum::<f64>() / n as f64;
     let p95 = percentile(&mut speed_err, 0.95);
     let heading_median = percentile(&mut heading_err, 0.5);
@@ -389,6 +394,27 @@ fn summarise_events(r: &Run) -> HashMap<TrafficState, (f64, f64, usize, usize)> 
         } else {
             tp_truth as f64 / theirs.len() as f64
         };
+        if std::env::var("BEV_DIAG").is_ok() {
+            for m in &mine {
+                eprintln!(
+                    "  ours {} track {} truth {:?} frames {}..{}",
+                    state.name(),
+                    m.1,
+                    r.identity.get(&m.1),
+                    m.2,
+                    m.3
+                );
+            }
+            for t in &theirs {
+                eprintln!(
+                    "  truth {} id {} frames {}..{}",
+                    state.name(),
+                    t.1,
+                    t.2,
+                    t.3
+                );
+            }
+        }
         eprintln!(
             "events {}: ours {} truth {} precision {precision:.3} recall {recall:.3}",
             state.name(),
