@@ -118,6 +118,9 @@ pub struct DemoReport {
     pub heading_median_deg: f64,
     /// Median BEV position error, metres.
     pub position_median_m: f64,
+    /// Intersection over union of the road region grown from the trajectories with the scene's
+    /// true carriageway (NaN when no road mask was grown).
+    pub road_iou: f64,
     /// Parked episodes against the scene's parked vehicles (those in view and at rest long
     /// enough within the clip to be detectable).
     pub parked: EventScore,
@@ -588,7 +591,12 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         }
         lines
     });
-    let run = builder.build()?.run()?;
+    let outcome = builder.build()?.run_full()?;
+    let run = outcome.summary;
+    let road_iou = outcome
+        .road_mask
+        .as_ref()
+        .map_or(f64::NAN, |mask| carriageway_iou(&sim, mask));
     let m = {
         let acc = accumulator
             .lock()
@@ -614,10 +622,57 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         speed_p95_kmh: m.speed_p95_kmh,
         heading_median_deg: m.heading_median_deg,
         position_median_m: m.position_median_m,
+        road_iou,
         parked: m.parked,
         speeding: m.speeding,
         collision_risk: m.collision_risk,
     })
+}
+
+/// Intersection over union of `mask` with the scene's true carriageway (lanes and parking lanes
+/// of every road, from the scene description), on the satellite grid.
+fn carriageway_iou(sim: &Simulation, mask: &traffic_bev::RoadMask) -> f64 {
+    let (w, h) = mask.dimensions();
+    let iota = sim.metres_per_pixel();
+    // Per road segment: start, unit direction, length, half widths (forward = right of travel
+    // with y down, backward = left).
+    let mut segments = Vec::new();
+    for road in &sim.config().roads {
+        for pair in road.centreline_m.windows(2) {
+            let (a, b) = (pair[0], pair[1]);
+            let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+            if len > 0.0 {
+                let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+                segments.push((
+                    a,
+                    u,
+                    len,
+                    road.half_width_forward_m(),
+                    road.half_width_backward_m(),
+                ));
+            }
+        }
+    }
+    let (mut inter, mut union) = (0u64, 0u64);
+    for y in 0..h {
+        for x in 0..w {
+            let p = [(f64::from(x) + 0.5) * iota, (f64::from(y) + 0.5) * iota];
+            let truth = segments.iter().any(|&(a, u, len, fwd, bwd)| {
+                let (dx, dy) = (p[0] - a[0], p[1] - a[1]);
+                let along = dx * u[0] + dy * u[1];
+                let side = u[0] * dy - u[1] * dx;
+                (0.0..=len).contains(&along) && side <= fwd && -side <= bwd
+            });
+            let ours = mask.is_road_px(x, y);
+            inter += u64::from(truth && ours);
+            union += u64::from(truth || ours);
+        }
+    }
+    if union == 0 {
+        f64::NAN
+    } else {
+        inter as f64 / union as f64
+    }
 }
 
 /// The demo's numbers against the ground truth.

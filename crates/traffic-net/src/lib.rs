@@ -32,4 +32,4 @@ pub mod render;
 pub mod report;
 pub mod video;
 
-pub use pipeline::{Pipeline, PipelineBuilder, PipelineError, RunSummary};
+pub use pipeline::{Pipeline, PipelineBuilder, PipelineError, RunOutcome, RunSummary};

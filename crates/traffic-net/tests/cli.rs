@@ -191,6 +191,8 @@ fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
             .all(|e| e["speed_kmh"].as_f64().unwrap_or(99.0) < 2.0)
     );
     assert!(report["run"]["road_segmentations"].as_u64().unwrap_or(0) >= 1);
+    // The BEV issue's bar for the road region: IoU >= 0.9 with the true carriageway.
+    assert!(f("road_iou") >= 0.9, "road IoU {}", f("road_iou"));
     let mask = image::open(out.join("road_mask.png"))?.to_luma8();
     assert_eq!(mask.dimensions(), (1200, 800));
     // The road mask covers the carriageway the cars drive on: every moving car's BEV ground point

@@ -104,6 +104,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "position     median BEV error {:.2} m",
         report.position_median_m
     );
+    println!(
+        "road         region grown from the trajectories: IoU {:.3} with the true carriageway",
+        report.road_iou
+    );
     for (name, e) in [
         ("parked", &report.parked),
         ("speeding", &report.speeding),

@@ -128,6 +128,12 @@ pub fn print_summary(summary: &RunSummary, json: bool) -> Result<()> {
             ""
         }
     );
+    if summary.road_segmentations > 0 {
+        println!(
+            "road region segmented {} times from the trajectories ({:.0} ms in all)",
+            summary.road_segmentations, summary.road_segmentation_ms
+        );
+    }
     for n in &summary.notes {
         println!("note: {n}");
     }

@@ -118,6 +118,15 @@ pub struct RunSummary {
     pub notes: Vec<String>,
 }
 
+/// What [`Pipeline::run_full`] returns.
+pub struct RunOutcome {
+    /// What the run did.
+    pub summary: RunSummary,
+    /// The road mask in use at the end (none without a calibration, or without a satellite
+    /// image and a given mask, or with too few trajectory points).
+    pub road_mask: Option<traffic_bev::RoadMask>,
+}
+
 /// Configures a [`Pipeline`]; start with [`Pipeline::builder`].
 pub struct PipelineBuilder {
     source: Box<dyn FrameSource>,
@@ -389,6 +398,12 @@ impl Pipeline {
     /// Runs to the end of the source (or until the stop flag is set) and finalises the outputs.
     /// On error nothing is left under the final output names.
     pub fn run(self) -> Result<RunSummary, PipelineError> {
+        self.run_full().map(|outcome| outcome.summary)
+    }
+
+    /// [`Pipeline::run`] that also hands back the road mask the run ended with (given, or grown
+    /// from the trajectories), e.g. to score it against ground truth.
+    pub fn run_full(self) -> Result<RunOutcome, PipelineError> {
         let Pipeline {
             mut source,
             mut detector,
@@ -519,7 +534,8 @@ impl Pipeline {
         if let Some(s) = sinks {
             summary.outputs = s.finish(&mut analytics, &summary, &detector_name, report)?;
         }
-        Ok(summary)
+        let road_mask = analytics.bev().and_then(|b| b.road()).cloned();
+        Ok(RunOutcome { summary, road_mask })
     }
 }
 
