@@ -319,6 +319,8 @@ struct TrackMemory {
     history: VecDeque<Option<BoxObservation>>,
     /// Heading of the latest cuboid fit, degrees.
     fit_heading_deg: Option<f64>,
+    /// This frame's cuboid fit was over-determined and not cut by the image border.
+    checked_this_frame: bool,
 }
 
 /// A box as the cuboid fit takes it.
@@ -335,6 +337,8 @@ struct BoxObservation {
 
 /// Frames of box history kept for the replay (at least the speed warm-up).
 const MAX_HISTORY: usize = 40;
+/// Box edges a cuboid fit must keep to count as an observation.
+const MIN_FIT_EDGES: usize = 2;
 /// Squared Mahalanobis distance above which a cuboid-fit centre is rejected (a miss).
 const GATE_DISTANCE2: f64 = 25.0;
 /// Consecutive misses after which the gate opens again (the track re-synchronises).
@@ -442,6 +446,7 @@ impl BevAnalyser {
         for t in self.tracks.values_mut() {
             t.seen_this_frame = false;
             t.observed_this_frame = false;
+            t.checked_this_frame = false;
         }
         let context = self.box_context(observations);
         for (obs, (weights, occluders)) in observations.iter().zip(context) {
@@ -564,7 +569,7 @@ impl BevAnalyser {
                     None
                 };
                 match fit {
-                    Some((centre, r, fitted_heading)) => {
+                    Some((centre, r, fitted_heading, checked)) => {
                         let mut trial = t.filter.clone();
                         trial.predict();
                         // Gate: a fit far outside the prediction (a wrong edge the fit could not
@@ -577,6 +582,7 @@ impl BevAnalyser {
                             t.filter = trial;
                             t.observed_this_frame = true;
                             t.fit_heading_deg = Some(fitted_heading);
+                            t.checked_this_frame = checked;
                         } else {
                             t.filter.predict_missed();
                         }
@@ -677,6 +683,7 @@ impl BevAnalyser {
                         centre_mode: false,
                         history: VecDeque::from([Some(box_obs)]),
                         fit_heading_deg: None,
+                        checked_this_frame: false,
                     },
                 );
             }
@@ -721,6 +728,7 @@ impl BevAnalyser {
         }
         if self.road_seeds.len() < self.max_road_seeds
             && t.observed_this_frame
+            && (!t.centre_mode || t.checked_this_frame)
             && moving
             && t.class.is_vehicle()
         {
@@ -1060,7 +1068,7 @@ fn heading_prior(t: &TrackMemory, min_heading_speed_mps: f64) -> (f64, f64) {
 }
 
 /// The footprint centre of a box through the cuboid fit, with its covariance (m²) and the
-/// fitted heading (degrees).
+/// fitted heading (degrees), and whether the fit was over-determined and uncut.
 fn fit_centre(
     camera: &CameraModel,
     cuboids: &CuboidBuilder,
@@ -1069,7 +1077,7 @@ fn fit_centre(
     initial_centre_m: [f64; 2],
     sigma_px: f64,
     outlier_px: f64,
-) -> Option<([f64; 2], [[f64; 2]; 2], f64)> {
+) -> Option<([f64; 2], [[f64; 2]; 2], f64, bool)> {
     let size = cuboids.size_priors().get(obs.class);
     let b = obs.bbox;
     let fit = camera
@@ -1086,11 +1094,18 @@ fn fit_centre(
             outlier_px,
         })
         .ok()?;
+    let edges = fit.edges_used.iter().filter(|&&u| u).count();
+    if edges < MIN_FIT_EDGES {
+        return None;
+    }
     let mut r = fit.covariance_m2;
     // A small floor keeps a near-degenerate fit from pinning the filter.
     r[0][0] += 1e-4;
     r[1][1] += 1e-4;
-    Some((fit.centre_m, r, fit.heading_deg))
+    // Two edges fix two unknowns with nothing left to check them by; with three or more, and
+    // none on the image border, the centre is trusted as a road seed too.
+    let checked = edges >= 3 && obs.edge_weights.iter().all(|&w| w > 0.0);
+    Some((fit.centre_m, r, fit.heading_deg, checked))
 }
 
 /// Once a track on bottom-centre points has a trustworthy heading, re-runs its motion filter
@@ -1123,7 +1138,7 @@ fn switch_to_centres(
                 let Ok(start) = mapper.camera_to_metres(Point2::new(g[0], g[1])) else {
                     continue;
                 };
-                if let Some((centre, r, _)) = fit_centre(
+                if let Some((centre, r, _, _)) = fit_centre(
                     camera,
                     cuboids,
                     obs,
@@ -1148,7 +1163,7 @@ fn switch_to_centres(
                     )
                 });
                 match fit {
-                    Some((centre, r, _)) => {
+                    Some((centre, r, _, _)) => {
                         f.predict();
                         if f.update_with_covariance(centre, r).is_err() {
                             f.predict_missed();

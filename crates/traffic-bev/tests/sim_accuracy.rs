@@ -165,7 +165,12 @@ fn urban_straight_issue_goals() {
 }
 
 fn score_urban_straight() -> Scores {
-    let r = run(SceneConfig::urban_straight(), 30.0, 11);
+    // BEV_SEED overrides the seed (diagnostics on other clips).
+    let seed = std::env::var("BEV_SEED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(11);
+    let r = run(SceneConfig::urban_straight(), 30.0, seed);
     let (mut speed_err, mut heading_err, mut corner_err) = (Vec::new(), Vec::new(), Vec::new());
     let mut z_scores = Vec::new();
     for (out, truth) in &r.frames {
@@ -368,20 +373,31 @@ fn summarise_events(r: &Run) -> HashMap<TrafficState, (f64, f64, usize, usize)> 
     ] {
         let mine: Vec<_> = ours.iter().filter(|e| e.0 == state).collect();
         let theirs: Vec<_> = truth.iter().filter(|e| e.0 == state).collect();
+        // Who an episode is about: the truth objects its track matched during the episode
+        // (a tracker id switch hands a track to another road user), else the track's identity.
+        let about = |m: &(TrafficState, u64, u64, u64), truth_id: u64| {
+            let during = (m.2..=m.3.min(last_frame.saturating_sub(1)))
+                .filter_map(|f| r.matches.get(&(f, m.1)))
+                .collect::<Vec<_>>();
+            if during.is_empty() {
+                r.identity.get(&m.1) == Some(&truth_id)
+            } else {
+                during.contains(&&truth_id)
+            }
+        };
         let tp_ours = mine
             .iter()
             .filter(|m| {
-                let tid = r.identity.get(&m.1).copied();
                 theirs
                     .iter()
-                    .any(|t| Some(t.1) == tid && overlaps((m.2, m.3), (t.2, t.3)))
+                    .any(|t| about(m, t.1) && overlaps((m.2, m.3), (t.2, t.3)))
             })
             .count();
         let tp_truth = theirs
             .iter()
             .filter(|t| {
                 mine.iter()
-                    .any(|m| r.identity.get(&m.1) == Some(&t.1) && overlaps((m.2, m.3), (t.2, t.3)))
+                    .any(|m| about(m, t.1) && overlaps((m.2, m.3), (t.2, t.3)))
             })
             .count();
         let precision = if mine.is_empty() {
