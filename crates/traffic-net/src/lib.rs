@@ -25,6 +25,38 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+//! The pipeline as a library: any [`video::FrameSource`] and any [`pipeline::FrameDetector`]
+//! (here three blank frames and a detector that always sees the same car), tracked and counted:
+//!
+//! ```
+//! use std::sync::Arc;
+//! use traffic_detect::{BBox, Detection, RoadUserClass};
+//! use traffic_net::pipeline::{FnDetector, Pipeline, Progress};
+//! use traffic_net::video::{Frame, FrameSource, VideoError, VideoInfo};
+//!
+//! struct Blank { info: VideoInfo, next: u64 }
+//! impl FrameSource for Blank {
+//!     fn info(&self) -> &VideoInfo { &self.info }
+//!     fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
+//!         if self.next == 5 { return Ok(None); }
+//!         self.next += 1;
+//!         let image = Arc::new(image::RgbImage::new(self.info.width, self.info.height));
+//!         Ok(Some(Frame { index: self.next - 1, time_s: (self.next - 1) as f64 / 25.0, image }))
+//!     }
+//!     fn name(&self) -> String { "blank".into() }
+//! }
+//!
+//! let info = VideoInfo { width: 64, height: 48, fps: 25.0, frame_count: Some(5), duration_s: None };
+//! let car = Detection::new(BBox::new(10.0, 10.0, 30.0, 25.0), 0.9, RoadUserClass::Car);
+//! let detector = FnDetector::new("fixed", move |_frame| Ok(vec![car.clone()]));
+//! let summary = Pipeline::builder(Box::new(Blank { info, next: 0 }), Box::new(detector))
+//!     .progress(Progress::Quiet)
+//!     .build()?
+//!     .run()?;
+//! assert_eq!((summary.frames, summary.detections, summary.tracks), (5, 5, 1));
+//! # Ok::<(), traffic_net::PipelineError>(())
+//! ```
+
 pub mod demo;
 pub mod output;
 pub mod pipeline;
