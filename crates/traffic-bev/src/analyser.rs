@@ -569,7 +569,12 @@ impl BevAnalyser {
                     None
                 };
                 match fit {
-                    Some((centre, r, fitted_heading, checked)) => {
+                    Some(CentreFit {
+                        centre_m: centre,
+                        covariance_m2: r,
+                        heading_deg: fitted_heading,
+                        checked,
+                    }) => {
                         let mut trial = t.filter.clone();
                         trial.predict();
                         // Gate: a fit far outside the prediction (a wrong edge the fit could not
@@ -1077,7 +1082,7 @@ fn fit_centre(
     initial_centre_m: [f64; 2],
     sigma_px: f64,
     outlier_px: f64,
-) -> Option<([f64; 2], [[f64; 2]; 2], f64, bool)> {
+) -> Option<CentreFit> {
     let size = cuboids.size_priors().get(obs.class);
     let b = obs.bbox;
     let fit = camera
@@ -1105,7 +1110,21 @@ fn fit_centre(
     // Two edges fix two unknowns with nothing left to check them by; with three or more, and
     // none on the image border, the centre is trusted as a road seed too.
     let checked = edges >= 3 && obs.edge_weights.iter().all(|&w| w > 0.0);
-    Some((fit.centre_m, r, fit.heading_deg, checked))
+    Some(CentreFit {
+        centre_m: fit.centre_m,
+        covariance_m2: r,
+        heading_deg: fit.heading_deg,
+        checked,
+    })
+}
+
+/// A cuboid-fit observation for the motion filter.
+struct CentreFit {
+    centre_m: [f64; 2],
+    covariance_m2: [[f64; 2]; 2],
+    heading_deg: f64,
+    /// Over-determined (three or more edges) and not cut by the image border.
+    checked: bool,
 }
 
 /// Once a track on bottom-centre points has a trustworthy heading, re-runs its motion filter
@@ -1138,7 +1157,11 @@ fn switch_to_centres(
                 let Ok(start) = mapper.camera_to_metres(Point2::new(g[0], g[1])) else {
                     continue;
                 };
-                if let Some((centre, r, _, _)) = fit_centre(
+                if let Some(CentreFit {
+                    centre_m: centre,
+                    covariance_m2: r,
+                    ..
+                }) = fit_centre(
                     camera,
                     cuboids,
                     obs,
@@ -1163,7 +1186,11 @@ fn switch_to_centres(
                     )
                 });
                 match fit {
-                    Some((centre, r, _, _)) => {
+                    Some(CentreFit {
+                        centre_m: centre,
+                        covariance_m2: r,
+                        ..
+                    }) => {
                         f.predict();
                         if f.update_with_covariance(centre, r).is_err() {
                             f.predict_missed();
