@@ -1,5 +1,6 @@
 //! A small synthetic world for the SG-IPM tests: a procedural satellite texture and a pinhole
-//! camera with radial distortion that renders it, so the true `G` is known exactly.
+//! camera with radial distortion that renders it, so the true `G` is known exactly. Pixel
+//! coordinates are continuous (pixel i covers [i, i + 1)), as in traffic-sim and `G`.
 //!
 //! Included by the other `auto_*` tests (`#[path]`); it has no tests of its own.
 #![allow(dead_code, clippy::needless_range_loop, clippy::too_many_arguments)]
@@ -357,12 +358,15 @@ pub fn render_camera(
     let sky = [150.0, 170.0, 200.0];
     for y in 0..h {
         for x in 0..w {
-            let (xf, yf) = (x as f64, y as f64);
+            // Continuous pixel coordinates: pixel (x, y) covers [x, x+1) × [y, y+1), so its
+            // centre is (x + ½, y + ½) on both images (the sampler indexes centres at integers).
+            let (xf, yf) = (x as f64 + 0.5, y as f64 + 0.5);
             let value = match (map(xf, yf), map(xf + 1.0, yf), map(xf, yf + 1.0)) {
                 (Some(s), Some(sx), Some(sy)) => {
                     let ax = [sx[0] - s[0], sx[1] - s[1]];
                     let ay = [sy[0] - s[0], sy[1] - s[1]];
-                    pyr.sample(s, ax, ay).unwrap_or([90.0, 90.0, 90.0])
+                    pyr.sample([s[0] - 0.5, s[1] - 0.5], ax, ay)
+                        .unwrap_or([90.0, 90.0, 90.0])
                 }
                 _ => sky,
             };

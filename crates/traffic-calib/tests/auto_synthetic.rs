@@ -8,7 +8,7 @@ mod auto_scene;
 
 use auto_scene::{CameraPose, Degradation, grid_errors, render_camera, satellite_texture};
 use traffic_calib::CalibrationMethod;
-use traffic_calib::auto::{AutoCalibOptions, CameraInput, auto_calibrate_detailed};
+use traffic_calib::auto::{AutoCalibOptions, CameraInput, SiftOptions, auto_calibrate_detailed};
 
 const SAT: u32 = 512;
 const CAM_W: u32 = 480;
@@ -27,7 +27,15 @@ fn check_pose(name: &str, pose: CameraPose, k1: f64, seed: u64) {
         &Degradation::default(),
         seed,
     );
+    // The 0.2 m/px satellite is coarser than the camera's near field: upsampling it finds the
+    // small-scale keypoints the camera resolves. The 480×320 camera is small: stage 1 runs at
+    // 320 px (fewer fine-scale keypoints that have no partner on the satellite).
     let options = AutoCalibOptions::builder()
+        .satellite_sift(SiftOptions {
+            upsample: true,
+            ..SiftOptions::default()
+        })
+        .coarse_max_side_px(320)
         .distortion(view.distortion)
         .metres_per_pixel(METRES_PER_PX)
         .build()
@@ -47,13 +55,16 @@ fn check_pose(name: &str, pose: CameraPose, k1: f64, seed: u64) {
     let max = *errs.last().unwrap();
     let r = &result.report;
     println!(
-        "{name}: grid {} pts median {median:.3} px max {max:.3} px | kp cam {} sat {} | matches {} inliers {} ({:.0}%) final {} spread {:.2} med.err {:.2}",
+        "{name}: grid {} pts median {median:.3} px max {max:.3} px | kp cam {} sat {} | matches {} inliers {} ({:.0}%) fallback {} | ipm {} dense {} final {} spread {:.2} med.err {:.2}",
         errs.len(),
         r.camera_keypoints,
         r.satellite_keypoints,
         r.tentative_matches,
         r.inliers,
         100.0 * r.inlier_ratio,
+        r.used_fallback,
+        r.ipm_matches,
+        r.dense_matches,
         r.final_inliers,
         r.spread,
         r.median_error_px

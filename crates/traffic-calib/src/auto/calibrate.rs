@@ -339,7 +339,9 @@ impl AutoCalibOptionsBuilder {
     }
 }
 
-/// One tentative correspondence offered to RANSAC.
+/// One tentative correspondence offered to RANSAC. Coordinates are continuous pixel
+/// coordinates, those of `G`: pixel (i, j) covers [i, i+1) × [j, j+1), its centre is
+/// (i + ½, j + ½) (SIFT keypoints, reported with centres at integers, are shifted by ½).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PointMatch {
     /// Observed camera pixel of the keypoint.
@@ -489,7 +491,7 @@ pub fn auto_calibrate_detailed(
     );
     let mut sat_features: Features = sat_features.map_err(|e| rename(e, "satellite image"))?;
     if let Some(r) = options.satellite_roi {
-        sat_features.retain(|k| r.contains(k.x, k.y));
+        sat_features.retain(|k| r.contains(k.x + 0.5, k.y + 0.5));
     }
     if sat_features.len() < MIN_KEYPOINTS {
         return Err(AutoCalibError::TooFewFeatures {
@@ -617,7 +619,7 @@ pub fn auto_calibrate_detailed(
                 Some(PointMatch {
                     camera,
                     camera_undistorted,
-                    satellite: Point2::new(s.x, s.y),
+                    satellite: continuous(&s),
                     descriptor_distance: m.distance,
                     error_px: f64::INFINITY,
                     inlier: false,
@@ -675,7 +677,8 @@ pub fn auto_calibrate_detailed(
         let mut candidates: Vec<PointMatch> = dense
             .iter()
             .filter_map(|m| {
-                let camera_undistorted = g.apply_inverse(m.warp).ok()?;
+                let half = nalgebra::Vector2::new(0.5, 0.5);
+                let camera_undistorted = g.apply_inverse(m.warp + half).ok()?;
                 let camera = distortion.distort(camera_undistorted).ok()?;
                 if options
                     .camera_roi
@@ -686,7 +689,7 @@ pub fn auto_calibrate_detailed(
                 Some(PointMatch {
                     camera,
                     camera_undistorted,
-                    satellite: m.satellite,
+                    satellite: m.satellite + nalgebra::Vector2::new(0.5, 0.5),
                     descriptor_distance: f32::NAN,
                     error_px: f64::INFINITY,
                     inlier: false,
@@ -786,6 +789,12 @@ pub fn auto_calibrate_detailed(
 
 const MIN_MATCHES: usize = 8;
 
+/// A keypoint's position (pixel centres at integers, as SIFT reports them) in the continuous
+/// pixel coordinates of `G` and the rest of the crate: pixel (i, j) covers [i, i+1) × [j, j+1).
+fn continuous(k: &super::features::Keypoint) -> Point2<f64> {
+    Point2::new(k.x + 0.5, k.y + 0.5)
+}
+
 /// The stage-1 result: tentative matches (inlier flags and residuals set) and their RANSAC.
 struct Global {
     matches: Vec<PointMatch>,
@@ -849,7 +858,7 @@ fn global_stage(
     options: &AutoCalibOptions,
 ) -> Result<(Features, Global), AutoCalibError> {
     if let Some(r) = options.camera_roi {
-        cam_features.retain(|k| r.contains(k.x, k.y));
+        cam_features.retain(|k| r.contains(k.x + 0.5, k.y + 0.5));
     }
     if cam_features.len() < MIN_KEYPOINTS {
         return Err(AutoCalibError::TooFewFeatures {
@@ -864,11 +873,11 @@ fn global_stage(
         .map(|m| {
             let k = cam_features.keypoints()[m.query];
             let s = sat_features.keypoints()[m.train];
-            let camera = Point2::new(k.x, k.y);
+            let camera = continuous(&k);
             PointMatch {
                 camera,
                 camera_undistorted: distortion.undistort(camera),
-                satellite: Point2::new(s.x, s.y),
+                satellite: continuous(&s),
                 descriptor_distance: m.distance,
                 error_px: f64::INFINITY,
                 inlier: false,
@@ -1009,11 +1018,14 @@ fn guided_matches(
     // best[j] = (descriptor distance, camera keypoint) for satellite keypoint j.
     let mut best: std::collections::HashMap<usize, (f32, usize)> = std::collections::HashMap::new();
     for (i, k) in cam.keypoints().iter().enumerate() {
-        let q = distortion.undistort(Point2::new(k.x, k.y));
+        let q = distortion.undistort(continuous(k));
         if g.depth_sign(q) != ground_side {
             continue;
         }
-        let Ok(s) = g.apply(q) else { continue };
+        // Back to the keypoints' convention (centres at integers) for the grid.
+        let Ok(s) = g.apply(q).map(|s| Point2::new(s.x - 0.5, s.y - 0.5)) else {
+            continue;
+        };
         let (cx, cy) = ((s.x / cell).floor() as i64, (s.y / cell).floor() as i64);
         let mut cand: Option<(f32, usize)> = None;
         for dy in -1..=1 {
@@ -1052,11 +1064,11 @@ fn guided_matches(
     for (j, (d, i)) in best {
         let k = cam.keypoints()[i];
         let sk = sat.keypoints()[j];
-        let camera = Point2::new(k.x, k.y);
+        let camera = continuous(&k);
         out.push(PointMatch {
             camera,
             camera_undistorted: distortion.undistort(camera),
-            satellite: Point2::new(sk.x, sk.y),
+            satellite: continuous(&sk),
             descriptor_distance: d,
             error_px: f64::INFINITY,
             inlier: false,

@@ -84,7 +84,8 @@ pub(crate) struct Warp {
 }
 
 /// Warps the camera grey image into the satellite frame with `g` (undistorted camera →
-/// satellite) and the lens distortion; `None` when the camera sees too little of it.
+/// satellite, continuous pixel coordinates) and the lens distortion; `None` when the camera
+/// sees too little of it. Crop pixel (i, j) shows satellite pixel (x0 + i, y0 + j).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn warp_to_satellite(
     camera: &GrayImage,
@@ -121,9 +122,10 @@ pub(crate) fn warp_to_satellite(
     // value < 0: not seen.
     let mut values = vec![-1f32; sw * sh];
     values.par_chunks_mut(sw).enumerate().for_each(|(y, row)| {
-        let yf = y as f64;
+        // Continuous coordinates of the pixel centre (G's convention).
+        let yf = y as f64 + 0.5;
         for (x, out) in row.iter_mut().enumerate() {
-            let xf = x as f64;
+            let xf = x as f64 + 0.5;
             if satellite_roi.is_some_and(|r| !r.contains(xf, yf)) {
                 continue;
             }
@@ -149,10 +151,13 @@ pub(crate) fn warp_to_satellite(
             let Ok(p) = distortion.distort(q) else {
                 continue;
             };
-            if !(p.x >= 0.0 && p.y >= 0.0 && p.x <= cwf && p.y <= chf) {
+            if camera_roi.is_some_and(|r| !r.contains(p.x, p.y)) {
                 continue;
             }
-            if camera_roi.is_some_and(|r| !r.contains(p.x, p.y)) {
+            // The camera planes index pixel centres at integers.
+            let p = Point2::new(p.x - 0.5, p.y - 0.5);
+            // (A hair of slack: the edge pixels' centres must not drop out by rounding.)
+            if !(p.x >= -1e-6 && p.y >= -1e-6 && p.x <= cwf + 1e-6 && p.y <= chf + 1e-6) {
                 continue;
             }
             // Pyramid level whose pixel matches one satellite pixel; blend the two nearest.
@@ -222,8 +227,9 @@ pub(crate) fn warp_to_satellite(
     })
 }
 
-/// SIFT keypoints of a warp in satellite pixel coordinates, without those whose neighbourhood
-/// reaches the unseen fill (its edge is not ground texture).
+/// SIFT keypoints of a warp in satellite pixel coordinates (centres at integers, like
+/// [`sift`]'s), without those whose neighbourhood reaches the unseen fill (its edge is not
+/// ground texture).
 pub(crate) fn warp_features(
     warp: &Warp,
     sift_options: &SiftOptions,
@@ -337,14 +343,14 @@ pub(crate) fn local_matches(
     out
 }
 
-/// The camera side of a warped keypoint: the undistorted pixel `G⁻¹` maps it to and the
-/// observed pixel that shows it.
+/// The camera side of a warped keypoint (satellite pixel, centres at integers): the observed
+/// and the undistorted camera point (continuous coordinates) `G⁻¹` maps it to.
 pub(crate) fn camera_point(
     g: &Homography,
     distortion: &RadialDistortion,
     k: &Keypoint,
 ) -> Option<(Point2<f64>, Point2<f64>)> {
-    let und = g.apply_inverse(Point2::new(k.x, k.y)).ok()?;
+    let und = g.apply_inverse(Point2::new(k.x + 0.5, k.y + 0.5)).ok()?;
     let obs = distortion.distort(und).ok()?;
     Some((obs, und))
 }
@@ -357,7 +363,8 @@ const MIN_NCC: f32 = 0.8;
 const MIN_PATCH_STD: f32 = 4.0;
 
 /// A dense correspondence: satellite pixel `satellite` shows the warp's point `warp` (both in
-/// satellite pixels; the warp point maps back to the camera through `G⁻¹`).
+/// satellite pixels, centres at integers; the warp point maps back to the camera through
+/// `G⁻¹`).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct DenseMatch {
     pub satellite: Point2<f64>,

@@ -56,7 +56,7 @@ pub fn calibration_overlay(
         .enumerate()
         .for_each(|(y, row)| {
             for x in 0..sw as usize {
-                let s = Point2::new(x as f64, y as f64);
+                let s = Point2::new(x as f64 + 0.5, y as f64 + 0.5);
                 let seen = inv.apply(s).ok().and_then(|q| {
                     if g.depth_sign(q) != ground_side {
                         return None;
@@ -66,7 +66,8 @@ pub fn calibration_overlay(
                     } else {
                         d.distort(q).ok()
                     };
-                    p.and_then(|p| bilinear(background, p.x, p.y))
+                    // Continuous coordinates → the sampler's centres at integers.
+                    p.and_then(|p| bilinear(background, p.x - 0.5, p.y - 0.5))
                 });
                 let px = &mut row[3 * x..3 * x + 3];
                 match seen {
@@ -85,13 +86,13 @@ pub fn calibration_overlay(
         });
     let _ = sh;
     for m in matches {
-        let (sx, sy) = (m.satellite.x as f32, m.satellite.y as f32);
+        let (sx, sy) = (m.satellite.x as f32 - 0.5, m.satellite.y as f32 - 0.5);
         if m.inlier {
             if let Ok(p) = g.apply(m.camera_undistorted) {
                 draw_line_segment_mut(
                     &mut out,
                     (sx, sy),
-                    (p.x as f32, p.y as f32),
+                    (p.x as f32 - 0.5, p.y as f32 - 0.5),
                     Rgb([255, 230, 0]),
                 );
             }

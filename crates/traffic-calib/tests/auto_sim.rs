@@ -1,0 +1,100 @@
+//! SG-IPM on the traffic-sim scenes: the rendered camera background (road users absent) against
+//! the scene's satellite image, truth from `Simulation::calibration()`. These views are oblique
+//! (ground at 22°–30° below the horizon, 8–10 m high cameras) and have repetitive road
+//! texture, where plain SIFT finds few matches.
+
+use traffic_calib::auto::{AutoCalibOptions, CameraInput, auto_calibrate_detailed};
+use traffic_calib::{Calibration, Homography, Point2};
+use traffic_sim::{SceneConfig, Simulation};
+
+/// Errors (satellite px) of `estimate` against the truth on a 10-px grid of satellite points
+/// the camera sees inside its image (10 px margin) at no more than 2 satellite px per camera px
+/// (RMS stretch): the ground the camera resolves at least half as finely as the satellite.
+fn grid_errors(truth: &Calibration, estimate: &Homography) -> Vec<f64> {
+    let g = &truth.camera_to_satellite;
+    let [cw, ch] = truth.camera_size;
+    let [sw, sh] = truth.satellite_size;
+    let bottom = truth
+        .distortion
+        .undistort(Point2::new(f64::from(cw) / 2.0, f64::from(ch) - 1.0));
+    let ground_side = g.depth_sign(bottom);
+    let mut errs = Vec::new();
+    for sy in (0..sh).step_by(10) {
+        for sx in (0..sw).step_by(10) {
+            let s = Point2::new(f64::from(sx), f64::from(sy));
+            let Ok(q) = g.apply_inverse(s) else { continue };
+            if g.depth_sign(q) != ground_side {
+                continue;
+            }
+            let Ok(p) = truth.distortion.distort(q) else {
+                continue;
+            };
+            if p.x < 10.0 || p.y < 10.0 || p.x > f64::from(cw) - 10.0 || p.y > f64::from(ch) - 10.0
+            {
+                continue;
+            }
+            let Ok(j) = g.jacobian(q) else { continue };
+            if j.norm() / std::f64::consts::SQRT_2 > 2.0 {
+                continue;
+            }
+            errs.push(estimate.apply(q).map_or(f64::INFINITY, |e| (e - s).norm()));
+        }
+    }
+    errs
+}
+
+fn check_scene(name: &str, config: SceneConfig) {
+    let sim = Simulation::new(config, 7).unwrap();
+    let truth = sim.calibration();
+    let options = AutoCalibOptions::builder()
+        .distortion(sim.distortion())
+        .metres_per_pixel(sim.metres_per_pixel())
+        .build()
+        .unwrap();
+    let result = auto_calibrate_detailed(
+        CameraInput::Background(sim.background_image()),
+        sim.satellite_image(),
+        &options,
+    )
+    .unwrap_or_else(|e| panic!("{name}: {e}"));
+    let mut errs = grid_errors(&truth, &result.calibration.camera_to_satellite);
+    assert!(errs.len() >= 30, "{name}: only {} grid points", errs.len());
+    errs.sort_by(f64::total_cmp);
+    let (median, max) = (errs[errs.len() / 2], errs[errs.len() - 1]);
+    let r = &result.report;
+    println!(
+        "{name}: grid {} pts median {median:.3} px max {max:.3} px | kp cam {} sat {} | matches {} inliers {} ({:.0}%) fallback {} | ipm {} dense {} final {} spread {:.2} med.err {:.2}",
+        errs.len(),
+        r.camera_keypoints,
+        r.satellite_keypoints,
+        r.tentative_matches,
+        r.inliers,
+        100.0 * r.inlier_ratio,
+        r.used_fallback,
+        r.ipm_matches,
+        r.dense_matches,
+        r.final_inliers,
+        r.spread,
+        r.median_error_px
+    );
+    assert!(
+        median <= 1.0,
+        "{name}: median grid error {median:.3} px > 1 px"
+    );
+    assert!(max <= 3.0, "{name}: max grid error {max:.3} px > 3 px");
+}
+
+#[test]
+fn urban_straight() {
+    check_scene("urban_straight", SceneConfig::urban_straight());
+}
+
+#[test]
+fn intersection() {
+    check_scene("intersection", SceneConfig::intersection());
+}
+
+#[test]
+fn curved_with_barrel_distortion() {
+    check_scene("curved", SceneConfig::curved());
+}
