@@ -143,22 +143,21 @@ fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
         report["speed_samples"].as_u64().unwrap_or(0) > 300,
         "{report}"
     );
-    // Measured on this clip: MAE 2.55 km/h, p95 6.8 km/h, position median 0.41 m. The BEV issue's
-    // metrology goal (MAE <= 1 km/h, p95 <= 3 km/h) is not met by traffic-bev on its own sim
-    // test either (p95 ~7 km/h there: long vehicles seen obliquely, occlusion glitches); these
-    // bounds are the measured levels with a margin.
+    // Measured on this clip (detection boxes into traffic-bev's 3D box reading): MAE 2.14 km/h,
+    // p95 5.5 km/h, position median 0.25 m. The BEV issue's metrology goal (MAE <= 1 km/h,
+    // p95 <= 3 km/h) is not met end to end yet; these bounds are the measured levels with a margin.
     assert!(
-        f("speed_mae_kmh") <= 3.5,
+        f("speed_mae_kmh") <= 3.0,
         "speed MAE {}",
         f("speed_mae_kmh")
     );
     assert!(
-        f("speed_p95_kmh") <= 9.0,
+        f("speed_p95_kmh") <= 7.5,
         "speed p95 {}",
         f("speed_p95_kmh")
     );
     assert!(
-        f("position_median_m") <= 0.75,
+        f("position_median_m") <= 0.5,
         "position median {}",
         f("position_median_m")
     );
@@ -171,13 +170,16 @@ fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
 
     // Traffic states against the scene's scripted events. Two cars are parked in view from the
     // start; with the road grown from the trajectories (road_mask.png) the near one is found
-    // parked. The far one is missed: a passing van occludes its box bottom, the BEV heading
-    // follows that jump and its footprint centre lands > 1 m from the kerb (traffic-bev).
+    // parked. The far one is missed on this seed: a passing vehicle occludes it at frames
+    // 143–148, its BEV speed estimate rises to 2.1 m/s, above the 1.5 m/s that ends "at rest",
+    // and the 5 s parked timer restarts (traffic-bev). The one scripted speeder is found, with no
+    // false speeding episode.
     let score = |k: &str, m: &str| report[k][m].as_f64().unwrap_or(f64::NAN);
     assert_eq!(report["parked"]["truth"].as_u64(), Some(2), "{report}");
     assert!(score("parked", "precision") >= 1.0, "{report}");
     assert!(score("parked", "recall") >= 0.5, "{report}");
     assert!(score("speeding", "recall") >= 1.0, "{report}");
+    assert!(score("speeding", "precision") >= 1.0, "{report}");
     let parked_events: Vec<serde_json::Value> = std::fs::read_to_string(out.join("events.jsonl"))?
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())

@@ -282,13 +282,10 @@ impl Analytics {
         self.confirmed.extend(tracks.iter().map(|t| t.id));
         let (states, events) = match self.bev.as_mut() {
             Some(bev) => {
-                let observations: Vec<TrackObservation> = tracks
-                    .iter()
-                    .map(|t| TrackObservation {
-                        observed: t.time_since_update == 0,
-                        ..TrackObservation::new(t.id, t.class, t.bbox)
-                    })
-                    .collect();
+                // Each updated track with the box of its detection (the tracker's box blends
+                // prediction and detection, which blurs the box edges the BEV stage reads).
+                let observations =
+                    TrackObservation::from_tracks_and_detections(&tracks, &detections, 0.3);
                 let states = bev.update(&observations);
                 if let Some(road) = self.road.as_mut()
                     && road.due(bev.road_seeds().len(), frame.time_s)
