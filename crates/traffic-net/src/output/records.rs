@@ -31,10 +31,16 @@ pub struct TrackRow {
     pub heading_deg: Option<f64>,
     /// Traffic states, `+`-joined (`moving`, `parked`, `speeding+congested`, …); empty if unknown.
     pub state: String,
+    /// Centre of the road user's ground footprint (3D box floor) in metres, when its box was
+    /// fitted; the position traffic figures should use (the ground point is its box's bottom
+    /// centre, which for a vehicle seen obliquely lies on its near side).
+    pub centre_m: Option<[f64; 2]>,
+    /// Distance from the footprint centre to the nearest road border, metres (with a road mask).
+    pub road_border_m: Option<f64>,
 }
 
 /// The `tracks.csv` header (column names in order).
-pub const TRACKS_CSV_HEADER: &str = "frame,time_s,id,class,x1,y1,x2,y2,ground_x_px,ground_y_px,bev_x_m,bev_y_m,speed_kmh,speed_sigma_kmh,heading_deg,state";
+pub const TRACKS_CSV_HEADER: &str = "frame,time_s,id,class,x1,y1,x2,y2,ground_x_px,ground_y_px,bev_x_m,bev_y_m,speed_kmh,speed_sigma_kmh,heading_deg,state,centre_x_m,centre_y_m,road_border_m";
 
 fn opt(v: Option<f64>, decimals: usize) -> String {
     v.filter(|v| v.is_finite())
@@ -66,7 +72,7 @@ impl TracksCsvWriter {
         };
         // Class names and states are snake_case words joined by '+': no quoting needed.
         let line = format!(
-            "{},{:.4},{},{},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{},{},{},{},{},{}\n",
+            "{},{:.4},{},{},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2},{},{},{},{},{},{},{},{},{}\n",
             row.frame,
             row.time_s,
             row.id,
@@ -82,7 +88,10 @@ impl TracksCsvWriter {
             opt(row.speed_kmh, 2),
             opt(row.speed_sigma_kmh, 2),
             opt(row.heading_deg, 1),
-            row.state
+            row.state,
+            opt(row.centre_m.map(|c| c[0]), 3),
+            opt(row.centre_m.map(|c| c[1]), 3),
+            opt(row.road_border_m, 2),
         );
         self.rows += 1;
         self.file.write_all(line.as_bytes())
@@ -195,6 +204,23 @@ mod tests {
             speed_sigma_kmh: None,
             heading_deg: None,
             state: String::new(),
+            centre_m: None,
+            road_border_m: None,
+        })?;
+        w.write(&TrackRow {
+            frame: 4,
+            time_s: 0.25,
+            id: 7,
+            class: "car".into(),
+            box_xyxy: [10.0, 20.0, 50.0, 60.0],
+            ground_px: [30.0, 60.0],
+            bev_m: Some([1.5, 2.25]),
+            speed_kmh: Some(36.0),
+            speed_sigma_kmh: Some(0.5),
+            heading_deg: Some(-90.0),
+            state: "moving".into(),
+            centre_m: Some([1.5, 0.0]),
+            road_border_m: Some(1.25),
         })?;
         w.commit()?;
         let text = std::fs::read_to_string(&path)?;
@@ -202,7 +228,11 @@ mod tests {
         assert_eq!(lines[0], TRACKS_CSV_HEADER);
         assert_eq!(
             lines[1],
-            "3,0.1250,7,car,10.00,20.00,50.00,60.00,30.00,60.00,,,,,,"
+            "3,0.1250,7,car,10.00,20.00,50.00,60.00,30.00,60.00,,,,,,,,,"
+        );
+        assert_eq!(
+            lines[2],
+            "4,0.2500,7,car,10.00,20.00,50.00,60.00,30.00,60.00,1.500,2.250,36.00,0.50,-90.0,moving,1.500,0.000,1.25"
         );
         assert_eq!(
             lines[1].split(',').count(),

@@ -285,6 +285,8 @@ impl Sinks {
                 speed_sigma_kmh: s.and_then(|s| s.speed).map(|v| v.sigma_kmh()),
                 heading_deg: s.and_then(|s| s.heading_deg),
                 state: s.map(state_text).unwrap_or_default(),
+                centre_m: s.and_then(|s| s.cuboid).map(|c| c.centre_m),
+                road_border_m: s.and_then(|s| s.road_border_distance_m),
             })?;
             self.mot.write(a.frame.index, t.id, b)?;
             if self.render_tx.is_some() {
