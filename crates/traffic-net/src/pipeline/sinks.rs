@@ -604,8 +604,12 @@ fn state_text(s: &RoadUserState) -> String {
         parts.push("congested");
     }
     if parts.is_empty() {
-        let moving = s.speed.is_some_and(|v| v.mps >= 1.0);
-        parts.push(if moving { "moving" } else { "stationary" });
+        // Before the speed has settled the road user is neither moving nor stationary: unknown.
+        match s.speed {
+            Some(v) if v.mps >= 1.0 => parts.push("moving"),
+            Some(_) => parts.push("stationary"),
+            None => {}
+        }
     }
     parts.join("+")
 }
