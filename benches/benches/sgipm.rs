@@ -1,7 +1,8 @@
-//! SG-IPM benchmarks: SIFT on 1280×720, ASIFT matching of a 1280×720 camera view against a
-//! 1024×1024 satellite image, descriptor NN search (product form vs plain loop), and the whole
-//! `auto_calibrate`. Before timing, one run prints its inlier figures and writes the image pair
-//! and its true G to `target/sgipm_bench/` for `benches/scripts/sgipm_opencv.py` (the OpenCV
+//! SG-IPM benchmarks: SIFT on 1280×720 and on the 1024×1024 satellite image, the coarse ASIFT
+//! of stage 1, ASIFT matching of a 1280×720 camera view against a 1024×1024 satellite image,
+//! descriptor NN search, and the whole `auto_calibrate` (stage 1 + IPM + dense). Before timing,
+//! one run prints its inlier figures and writes the image pair and its true G (continuous pixel
+//! coordinates) to `target/sgipm_bench/` for `benches/scripts/sgipm_opencv.py` (the OpenCV
 //! AffineFeature + USAC_MAGSAC side-by-side).
 
 #[path = "../../crates/traffic-calib/tests/auto_scene.rs"]
@@ -110,12 +111,16 @@ fn one_shot(p: &Pair) {
         Ok(r) => {
             let rep = &r.report;
             println!(
-                "sgipm one-shot: {secs:.2} s, camera kp {}, satellite kp {}, tentative {}, inliers {} ({:.1}%), correct inliers {}, median err {:.2} px, pair written to {}",
+                "sgipm one-shot: {secs:.2} s, camera kp {} (stage 1), satellite kp {}, stage-1 tentative {}, inliers {} ({:.1}%), fallback {}, IPM SIFT matches {}, dense matches {}, final inliers {}, correct inliers {}, median err {:.2} px, pair written to {}",
                 rep.camera_keypoints,
                 rep.satellite_keypoints,
                 rep.tentative_matches,
                 rep.inliers,
                 100.0 * rep.inlier_ratio,
+                rep.used_fallback,
+                rep.ipm_matches,
+                rep.dense_matches,
+                rep.final_inliers,
                 correct_inliers(p, &r.matches),
                 rep.median_error_px,
                 dir.display()
@@ -125,75 +130,45 @@ fn one_shot(p: &Pair) {
     }
 }
 
-/// The straightforward NN loop the product form replaces (exact, one query at a time, split
-/// over the available cores like the product form).
-fn loop_nn(q: &traffic_calib::auto::Features, t: &traffic_calib::auto::Features) -> usize {
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let chunk = q.len().div_ceil(threads).max(1);
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..q.len())
-            .step_by(chunk)
-            .map(|start| {
-                scope.spawn(move || {
-                    (start..(start + chunk).min(q.len()))
-                        .filter(|&i| {
-                            let a = q.descriptor(i);
-                            let (mut b1, mut b2) = (f32::MAX, f32::MAX);
-                            for j in 0..t.len() {
-                                let d: f32 = a
-                                    .iter()
-                                    .zip(t.descriptor(j))
-                                    .map(|(x, y)| (x - y) * (x - y))
-                                    .sum();
-                                if d < b1 {
-                                    b2 = b1;
-                                    b1 = d;
-                                } else if d < b2 {
-                                    b2 = d;
-                                }
-                            }
-                            b1 < 0.64 * b2
-                        })
-                        .count()
-                })
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().unwrap_or(0)).sum()
-    })
-}
-
 fn benches(c: &mut Criterion) {
     let p = scene();
     one_shot(&p);
     let cam = to_grey(&p.view.image);
     let sat = to_grey(&p.satellite);
     let sift_opts = SiftOptions::default();
-    let asift_opts = AsiftOptions::default();
+    // Stage 1 of auto_calibrate: the 8 views near rotation 0° on the camera downscaled to 640.
+    let coarse = AsiftOptions {
+        max_rotation_deg: 20.0,
+        ..AsiftOptions::default()
+    };
+    let cam_small = image::imageops::resize(&cam, 640, 360, image::imageops::FilterType::Triangle);
 
     let mut g = c.benchmark_group("sgipm");
     g.sample_size(10);
     g.bench_function("sift_1280x720", |b| {
         b.iter(|| sift(&cam, &sift_opts).expect("sift"))
     });
-    g.bench_function("asift_1280x720", |b| {
-        b.iter(|| asift(&cam, &asift_opts).expect("asift"))
+    g.bench_function("sift_satellite_1024x1024", |b| {
+        b.iter(|| sift(&sat, &sift_opts).expect("sift"))
     });
-    let cf = asift(&cam, &asift_opts).expect("asift");
+    g.bench_function("asift_coarse_640x360_8_views", |b| {
+        b.iter(|| asift(&cam_small, &coarse).expect("asift"))
+    });
+    let cf = asift(&cam_small, &coarse).expect("asift");
     let sf = sift(&sat, &sift_opts).expect("sift");
     println!(
-        "descriptors: camera {} (ASIFT), satellite {} (SIFT)",
+        "descriptors: camera {} (ASIFT, 8 views at 640x360), satellite {} (SIFT)",
         cf.len(),
         sf.len()
     );
     g.bench_function("match_product_form", |b| {
         b.iter(|| match_features(&cf, &sf, &MatchOptions::default()))
     });
-    g.bench_function("match_plain_loop_one_direction", |b| {
-        b.iter(|| loop_nn(&cf, &sf))
-    });
     g.bench_function("asift_match_1280x720_vs_1024x1024", |b| {
         b.iter(|| {
-            let cf = asift(&cam, &asift_opts).expect("asift");
+            let small =
+                image::imageops::resize(&cam, 640, 360, image::imageops::FilterType::Triangle);
+            let cf = asift(&small, &coarse).expect("asift");
             let sf = sift(&sat, &sift_opts).expect("sift");
             match_features(&cf, &sf, &MatchOptions::default())
         })

@@ -31,6 +31,10 @@ def main():
     if os.path.exists(truth_path):
         with open(truth_path) as f:
             truth = np.array(json.load(f)["camera_to_satellite"], dtype=np.float64)
+        # truth.json is in continuous pixel coordinates (pixel i covers [i, i+1)); OpenCV's
+        # keypoints put pixel centres at integers: G_cv = T(-1/2) G T(+1/2).
+        shift = lambda d: np.array([[1.0, 0.0, d], [0.0, 1.0, d], [0.0, 0.0, 1.0]])
+        truth = shift(-0.5) @ truth @ shift(0.5)
 
     t0 = time.perf_counter()
     af = cv2.AffineFeature.create(cv2.SIFT.create())

@@ -7,7 +7,8 @@
 use image::imageops::FilterType;
 use traffic_calib::Point2;
 use traffic_calib::auto::{
-    AutoCalibError, AutoCalibOptions, CameraInput, ManualPair, auto_calibrate_detailed,
+    AutoCalibError, AutoCalibOptions, CameraInput, ManualPair, QualityGates,
+    auto_calibrate_detailed,
 };
 
 const DIR: &str = concat!(
@@ -91,6 +92,62 @@ fn judge(label: &str, options: &AutoCalibOptions) {
             }
         }
     }
+}
+
+/// ι of the satellite image, estimated by hand from its zebra crossing (1 m stripe period ≈ 13 px)
+/// and parking bays (≈ 2.4 m ≈ 35 px): about 0.07 m per pixel (±15 %). Only used to express
+/// residuals in metres.
+const METRES_PER_PX_ESTIMATE: f64 = 0.07;
+
+/// With the gates switched off, what does the automatic method find? Its G against the 7
+/// hand-picked pairs (independent truth) shows whether refusing it is right.
+#[test]
+fn the_refused_result_is_indeed_wrong_at_the_hand_picked_pairs() {
+    let (street, sat) = images();
+    let open = QualityGates {
+        min_inliers: 4,
+        min_inlier_ratio: 0.0,
+        min_spread: 0.0,
+        max_median_error_px: f64::INFINITY,
+        max_manual_error_px: f64::INFINITY,
+    };
+    let options = AutoCalibOptions::builder().gates(open).build().unwrap();
+    let r = match auto_calibrate_detailed(CameraInput::Background(&street), &sat, &options) {
+        Ok(r) => r,
+        // Nothing to judge: a G that cannot even be formed is refused all the more.
+        Err(e) => {
+            println!("no G at all without gates: {e}");
+            return;
+        }
+    };
+    let g = &r.calibration.camera_to_satellite;
+    let mut res: Vec<f64> = pairs()
+        .iter()
+        .map(|p| g.transfer_error(p.camera, p.satellite))
+        .collect();
+    println!(
+        "ungated: {:?}\n  residuals at the 7 pairs: {res:.0?} px = {:.1?} m",
+        r.report,
+        res.iter()
+            .map(|e| e * METRES_PER_PX_ESTIMATE)
+            .collect::<Vec<_>>()
+    );
+    res.sort_by(f64::total_cmp);
+    // The hand-picked pairs' own homography fits them within 10–45 px; a G that misses the
+    // median pair by far more than that is wrong, and the default gates must refuse it.
+    assert!(
+        res[3] > 100.0,
+        "the ungated G agrees with the hand-picked pairs ({res:.0?}): should the gates accept it?"
+    );
+    let refused = auto_calibrate_detailed(
+        CameraInput::Background(&street),
+        &sat,
+        &AutoCalibOptions::default(),
+    );
+    assert!(
+        matches!(refused, Err(AutoCalibError::GateFailed { .. })),
+        "the default gates accepted a G that misses the hand-picked pairs"
+    );
 }
 
 #[test]

@@ -2,10 +2,22 @@
 //! [§Camera Auto-calibration].
 //!
 //! The pipeline is background extraction ([`extract_background`], eq. accsum) → histogram
-//! matching ([`match_histogram_grey`], eq. histogram-eq) → ASIFT keypoints of the camera view
-//! ([`asift`]) and SIFT keypoints of the satellite image ([`sift`]) → ratio-test and mutual
-//! matching ([`match_features`]) → RANSAC → quality gates ([`Gate`]). [`auto_calibrate`] runs
-//! all of it; [`calibration_overlay`] draws the result for a person to check.
+//! matching ([`match_histogram_grey`], eq. histogram-eq), then two stages:
+//!
+//! 1. *Coarse*: ASIFT keypoints ([`asift`]) of the camera view downscaled to 640 px, over the
+//!    8 simulated views that undo a roadside camera's vertical foreshortening (all 28 views at
+//!    full resolution if that finds too little), against SIFT keypoints ([`sift`]) of the
+//!    satellite image; ratio-test and mutual matching ([`match_features`]) → RANSAC → a first
+//!    `G`, judged by the evidence gates ([`Gate::MinInliers`], [`Gate::InlierRatio`]).
+//! 2. *Inverse perspective mapping*: the camera background is warped into the satellite frame
+//!    with that `G`, so both images look nadir; SIFT on the warp is matched near `G`'s
+//!    predictions, then every textured satellite cell is located in the warp by normalised
+//!    cross-correlation; the matches map back through `G⁻¹` to camera pixels and RANSAC refits
+//!    `G` on thousands of correspondences. The other quality gates ([`Gate`]) judge the result.
+//!
+//! [`auto_calibrate`] runs all of it; [`calibration_overlay`] draws the result for a person to
+//! check. Pixel coordinates of `G` and of [`PointMatch`] are continuous: pixel (i, j) covers
+//! [i, i+1) × [j, j+1) (SIFT [`Keypoint`]s put pixel centres at integers).
 //!
 //! ```no_run
 //! use traffic_calib::auto::{auto_calibrate, AutoCalibOptions, CameraInput};
