@@ -3,7 +3,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::Matrix3;
 use std::hint::black_box;
-use traffic_bev::{BevAnalyser, BevMapper, TrackObservation};
+use traffic_bev::{BevAnalyser, BevMapper, CameraModel, CuboidBuilder, TrackObservation};
 use traffic_calib::{Homography, RadialDistortion};
 use traffic_detect::{BBox, RoadUserClass};
 
@@ -25,39 +25,42 @@ fn mapper() -> BevMapper {
     .expect("valid mapper")
 }
 
-/// Frame `k` of 50 road users: 40 cars in 4 lanes at 8–20 m/s, 10 pedestrians.
+/// Frame `k` of 50 road users: 40 cars in 4 lanes at 8–20 m/s, 10 pedestrians. Each box is
+/// the image extent of the road user's cuboid (class size priors, heading along its lane), as a
+/// detector would draw it, so the cuboid fit sees consistent boxes.
 fn observations(m: &BevMapper, k: u64) -> Vec<TrackObservation> {
+    let camera = CameraModel::from_mapper(m).expect("the bench mapper is a pinhole view");
+    let cuboids = CuboidBuilder::new();
     let t = k as f64 / 25.0;
     (0..50u64)
         .filter_map(|i| {
-            let (class, x, y) = if i < 40 {
+            let (class, x, y, heading) = if i < 40 {
                 let lane = (i % 4) as f64;
                 let speed = 8.0 + (i % 7) as f64 * 2.0;
-                let x = -20.0 + 3.5 * lane + 0.0 * t;
+                let x = -20.0 + 3.5 * lane;
                 let y = -(10.0 + (i / 4) as f64 * 8.0 + (speed * t) % 60.0);
-                (RoadUserClass::Car, x, y)
+                (RoadUserClass::Car, x, y, 90.0)
             } else {
                 let x = -25.0 + 1.4 * (t % 20.0);
                 (
                     RoadUserClass::Pedestrian,
                     x,
                     -(12.0 + (i - 40) as f64 * 3.0),
+                    0.0,
                 )
             };
-            // Image point of the ground position, a box above it.
-            let g = m
-                .metres_to_camera(traffic_calib::Point2::new(x + 50.0, y + 100.0))
+            let c = cuboids
+                .build_with_camera(&camera, [x + 50.0, y + 100.0], heading, class)
                 .ok()?;
-            let (w, h) = if class == RoadUserClass::Car {
-                (60.0, 45.0)
-            } else {
-                (12.0, 35.0)
-            };
-            Some(TrackObservation::new(
-                i + 1,
-                class,
-                BBox::new(g.x - w / 2.0, g.y - h, g.x + w / 2.0, g.y),
-            ))
+            let corners = c.image_corners();
+            let (mut x1, mut y1, mut x2, mut y2) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+            for p in corners {
+                x1 = x1.min(p[0]);
+                y1 = y1.min(p[1]);
+                x2 = x2.max(p[0]);
+                y2 = y2.max(p[1]);
+            }
+            Some(TrackObservation::new(i + 1, class, BBox::new(x1, y1, x2, y2)))
         })
         .collect()
 }
@@ -69,21 +72,29 @@ fn bench_bev(c: &mut Criterion) {
         frames.iter().all(|f| f.len() == 50),
         "all 50 road users in view"
     );
-    let mut bev = BevAnalyser::builder(m)
-        .fps(25.0)
-        .build()
-        .expect("valid config");
-    for f in &frames[..50] {
-        bev.update(f);
+    // With the camera recovered from G (the default: cuboid fits of the boxes) and without it
+    // (the paper's bottom-centre reference point).
+    for (name, camera) in [
+        ("bev_update_50_tracks", true),
+        ("bev_update_50_tracks_bottom_centre", false),
+    ] {
+        let mut builder = BevAnalyser::builder(m.clone()).fps(25.0).image_size(1280, 720);
+        if !camera {
+            builder = builder.camera_model(None);
+        }
+        let mut bev = builder.build().expect("valid config");
+        for f in &frames[..50] {
+            bev.update(f);
+        }
+        let mut k = 50;
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                let out = bev.update(black_box(&frames[k % frames.len()]));
+                k += 1;
+                black_box(out)
+            })
+        });
     }
-    let mut k = 50;
-    c.bench_function("bev_update_50_tracks", |b| {
-        b.iter(|| {
-            let out = bev.update(black_box(&frames[k % frames.len()]));
-            k += 1;
-            black_box(out)
-        })
-    });
 }
 
 criterion_group!(benches, bench_bev);

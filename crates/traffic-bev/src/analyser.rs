@@ -321,6 +321,8 @@ struct TrackMemory {
     fit_heading_deg: Option<f64>,
     /// This frame's cuboid fit was over-determined and not cut by the image border.
     checked_this_frame: bool,
+    /// Observations to wait before the next try at switching to footprint centres.
+    switch_cooldown: u32,
 }
 
 /// A box as the cuboid fit takes it.
@@ -343,6 +345,8 @@ const MIN_FIT_EDGES: usize = 2;
 const GATE_DISTANCE2: f64 = 25.0;
 /// Consecutive misses after which the gate opens again (the track re-synchronises).
 const GATE_MAX_MISSES: u32 = 5;
+/// Observations between two tries at switching a track to footprint centres.
+const SWITCH_RETRY_FRAMES: u32 = 10;
 /// Updates on bottom-centre points before the heading may be trusted for cuboid fits.
 const HEADING_UPDATES: u32 = 5;
 
@@ -689,6 +693,7 @@ impl BevAnalyser {
                         history: VecDeque::from([Some(box_obs)]),
                         fit_heading_deg: None,
                         checked_this_frame: false,
+                        switch_cooldown: 0,
                     },
                 );
             }
@@ -926,7 +931,12 @@ impl BevAnalyser {
                     continue;
                 }
                 let q = users[j].position_m;
-                if (p[0] - q[0]).hypot(p[1] - q[1]) - radius[j] > cfg.collision_exit_distance_m {
+                let (dx, dy, reach) = (
+                    p[0] - q[0],
+                    p[1] - q[1],
+                    radius[j] + cfg.collision_exit_distance_m,
+                );
+                if dx * dx + dy * dy > reach * reach {
                     continue;
                 }
                 // Body-to-vehicle gap: the pedestrian's footprint against the vehicle's.
@@ -939,6 +949,23 @@ impl BevAnalyser {
         let vehicles: Vec<usize> = (0..n)
             .filter(|&k| users[k].class.is_vehicle() && !parked_now[k])
             .collect();
+        // Footprint gaps of the vehicle pairs that could be close under either threshold.
+        let widest = cfg.congestion_gap_m.max(cfg.congestion_exit_gap_m);
+        let mut close_pairs: Vec<(usize, usize, f64)> = Vec::new();
+        for (a_i, &a) in vehicles.iter().enumerate() {
+            for &b in &vehicles[a_i + 1..] {
+                let (p, q) = (users[a].position_m, users[b].position_m);
+                let reach = radius[a] + radius[b] + widest;
+                let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
+                if dx * dx + dy * dy > reach * reach {
+                    continue;
+                }
+                let gap = polygon_gap(&prints[a], &prints[b]);
+                if gap < widest {
+                    close_pairs.push((a, b, gap));
+                }
+            }
+        }
         let groups = |gap: f64| -> Vec<usize> {
             // Union-find over close pairs; returns the group root of every user.
             let mut parent: Vec<usize> = (0..n).collect();
@@ -949,16 +976,10 @@ impl BevAnalyser {
                 }
                 i
             }
-            for (a_i, &a) in vehicles.iter().enumerate() {
-                for &b in &vehicles[a_i + 1..] {
-                    let (p, q) = (users[a].position_m, users[b].position_m);
-                    if (p[0] - q[0]).hypot(p[1] - q[1]) - radius[a] - radius[b] > gap {
-                        continue;
-                    }
-                    if polygon_gap(&prints[a], &prints[b]) < gap {
-                        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
-                        parent[ra] = rb;
-                    }
+            for &(a, b, g) in &close_pairs {
+                if g < gap {
+                    let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+                    parent[ra] = rb;
                 }
             }
             (0..n).map(|i| find(&mut parent, i)).collect()
@@ -1143,6 +1164,10 @@ fn switch_to_centres(
     if t.centre_mode || t.filter.updates() < HEADING_UPDATES {
         return;
     }
+    if t.switch_cooldown > 0 {
+        t.switch_cooldown -= 1;
+        return;
+    }
     let speed = t.filter.speed();
     if speed.mps < min_heading_speed_mps.max(1e-6) || speed.sigma_mps > 0.25 * speed.mps {
         return;
@@ -1203,13 +1228,19 @@ fn switch_to_centres(
             }
         }
     }
-    // Replay may lose the latest frame; keep the bottom-centre filter unless it is current.
-    if let Some(f) = filter.filter(|f| f.missed() <= t.filter.missed()) {
-        t.filter = f;
-        t.centre_mode = true;
-        t.history.clear();
-        t.centre_offset_m = None;
-        t.abf = AngleBounceFilter::with_heading(heading);
+    // The replayed filter must have absorbed enough boxes and be nearly as current as the
+    // bottom-centre one; otherwise try again a little later (boxes hidden in dense traffic).
+    match filter.filter(|f| {
+        f.updates() >= HEADING_UPDATES && f.missed() <= t.filter.missed().saturating_add(2)
+    }) {
+        Some(f) => {
+            t.filter = f;
+            t.centre_mode = true;
+            t.history.clear();
+            t.centre_offset_m = None;
+            t.abf = AngleBounceFilter::with_heading(heading);
+        }
+        None => t.switch_cooldown = SWITCH_RETRY_FRAMES,
     }
 }
 

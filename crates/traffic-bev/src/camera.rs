@@ -174,8 +174,41 @@ impl CameraModel {
                 p_m[0], p_m[1], p_m[2]
             )));
         };
-        Ok(self.distortion.distort(u)?)
+        distort(&self.distortion, u)
     }
+}
+
+/// `RadialDistortion::distort` (undistorted → observed pixel) by a few Newton steps on the
+/// squared radius from a one-step start, without `hypot`; falls back to the library's own
+/// iteration when these have not converged (strong distortion far out).
+pub(crate) fn distort(d: &RadialDistortion, q: Point2<f64>) -> Result<Point2<f64>, BevError> {
+    if d.is_identity() {
+        return Ok(q);
+    }
+    let (qx, qy) = (q.x - d.centre[0], q.y - d.centre[1]);
+    let inv_d2 = 1.0 / (d.diagonal * d.diagonal);
+    let rho2 = (qx * qx + qy * qy) * inv_d2;
+    if rho2 == 0.0 {
+        return Ok(q);
+    }
+    let rho = rho2.sqrt();
+    // Solve s·(1 + k1 s² + k2 s⁴) = ρ for s, starting from s = ρ / (1 + k1 ρ² + k2 ρ⁴).
+    let factor = |s2: f64| 1.0 + d.k1 * s2 + d.k2 * s2 * s2;
+    let mut s = rho / factor(rho2);
+    for _ in 0..4 {
+        let s2 = s * s;
+        let g = s * factor(s2) - rho;
+        let dg = 1.0 + 3.0 * d.k1 * s2 + 5.0 * d.k2 * s2 * s2;
+        if dg.is_nan() || dg <= 1e-9 {
+            break;
+        }
+        s -= g / dg;
+    }
+    let f = factor(s * s);
+    if s >= 0.0 && f > 0.0 && (s * f - rho).abs() <= 1e-12 * rho.max(1.0) {
+        return Ok(Point2::new(d.centre[0] + qx / f, d.centre[1] + qy / f));
+    }
+    Ok(d.distort(q)?)
 }
 
 /// One 2D box to read as a projected cuboid; see [`CameraModel::fit_box`].
@@ -244,8 +277,6 @@ impl CameraModel {
     /// edges cut (weight 0) or hidden behind an occluder are left out, and with three or more
     /// edges one outlier edge may be dropped.
     pub fn fit_box(&self, req: &BoxFitRequest<'_>) -> Result<BoxFit, BevError> {
-        const MAX_STEPS: usize = 12;
-        const STEP_TOLERANCE: f64 = 1e-5;
         let finite = req
             .bbox
             .iter()
@@ -260,195 +291,537 @@ impl CameraModel {
                 y: req.bbox[1],
             });
         }
-        let p = &self.projection;
-        let (p0, p1) = (p.column(0).into_owned(), p.column(1).into_owned());
-        let (p2, p3) = (p.column(2).into_owned(), p.column(3).into_owned());
-        let (hl, hw, height) = (0.5 * req.size_m[0], 0.5 * req.size_m[1], req.size_m[2]);
-        let fit_heading = req.heading_sigma_deg > 0.0;
-        let prior = req.heading_deg.to_radians();
-        // The heading prior as one more residual, σ_px·(θ − θ₀)/σ_θ, in edge units.
-        let prior_scale = if fit_heading {
-            req.sigma_px / req.heading_sigma_deg.to_radians()
-        } else {
-            0.0
-        };
+        let problem = FitProblem::new(self, req);
+        let start = Vector3::new(
+            req.initial_centre_m[0],
+            req.initial_centre_m[1],
+            req.heading_deg.to_radians(),
+        );
         let mut weights = req
             .edge_weights
             .map(|w| if w.is_finite() { w.max(0.0) } else { 0.0 });
-        let mut x = Vector3::new(req.initial_centre_m[0], req.initial_centre_m[1], prior);
-        let mut rejected = false;
-        let mut occlusion_checked = req.occluders.is_empty() && req.image_region.is_none();
-        loop {
-            let mut info = Matrix3::<f64>::zeros();
-            let mut residuals = [0.0; 4];
-            for step in 0..=MAX_STEPS {
-                let (c, s) = (x[2].cos(), x[2].sin());
-                // Heading direction and its left (y down), and their derivatives in θ.
-                let (dir, left) = ([c, -s], [-s, -c]);
-                let (ddir, dleft) = ([-s, -c], [-c, s]);
-                let centre_q = x[0] * p0 + x[1] * p1 + p3;
-                let mut ext = [
-                    (f64::INFINITY, 0usize),
-                    (f64::INFINITY, 0),
-                    (f64::NEG_INFINITY, 0),
-                    (f64::NEG_INFINITY, 0),
-                ];
-                let mut q = [Vector3::zeros(); 8];
-                let mut uv = [[0.0; 2]; 8];
-                for k in 0..8 {
-                    let (sa, sc) = corner_signs(k);
-                    let (a, b) = (sa * hl, sc * hw);
-                    let off = [a * dir[0] + b * left[0], a * dir[1] + b * left[1]];
-                    let z = if k < 4 { 0.0 } else { height };
-                    let qk = centre_q + off[0] * p0 + off[1] * p1 + z * p2;
-                    if qk[2] <= 0.0 {
-                        return Err(BevError::NotACamera(format!(
-                            "a corner of the cuboid at ({:.2}, {:.2}) m is behind the camera",
-                            x[0], x[1]
-                        )));
-                    }
-                    let (u, v) = (qk[0] / qk[2], qk[1] / qk[2]);
-                    q[k] = qk;
-                    uv[k] = [u, v];
-                    if u < ext[0].0 {
-                        ext[0] = (u, k);
-                    }
-                    if v < ext[1].0 {
-                        ext[1] = (v, k);
-                    }
-                    if u > ext[2].0 {
-                        ext[2] = (u, k);
-                    }
-                    if v > ext[3].0 {
-                        ext[3] = (v, k);
-                    }
-                }
-                if !occlusion_checked {
-                    // An edge is hidden when the corner that sets it is behind a nearer box, and
-                    // cut when that corner is outside the image (judged once, at the start).
-                    occlusion_checked = true;
-                    for (e, w) in weights.iter_mut().enumerate() {
-                        let [u, v] = uv[ext[e].1];
-                        let Ok(o) = self.distortion.distort(Point2::new(u, v)) else {
-                            continue;
-                        };
-                        let hidden = req.occluders.iter().any(|b| {
-                            o.x >= b[0] - 1.0
-                                && o.x <= b[2] + 1.0
-                                && o.y >= b[1] - 1.0
-                                && o.y <= b[3] + 1.0
-                        });
-                        let cut = req.image_region.is_some_and(|r| {
-                            o.x <= r[0] || o.y <= r[1] || o.x >= r[2] || o.y >= r[3]
-                        });
-                        if hidden || cut {
-                            *w = 0.0;
-                        }
-                    }
-                }
-                // Two edges cannot fix a heading as well: hold it at its prior then.
-                let fit_heading = fit_heading && weights.iter().filter(|&&w| w > 0.0).count() >= 3;
-                if !fit_heading {
-                    x[2] = prior;
-                }
-                let mut a = Matrix3::<f64>::zeros();
-                let mut g = Vector3::zeros();
-                for e in 0..4 {
-                    let k = ext[e].1;
-                    let [u, v] = uv[k];
-                    let horizontal = e % 2 == 0; // left/right edges constrain u
-                    // The observed edge, undistorted where the cuboid touches it.
-                    let target = if horizontal {
-                        self.distortion.undistort(Point2::new(req.bbox[e], v)).x
-                    } else {
-                        self.distortion.undistort(Point2::new(u, req.bbox[e])).y
-                    };
-                    let (val, row) = if horizontal { (u, 0) } else { (v, 1) };
-                    residuals[e] = val - target;
-                    let w = weights[e];
-                    if w == 0.0 {
-                        continue;
-                    }
-                    let qz = q[k][2];
-                    let (sa, sc) = corner_signs(k);
-                    let (a_m, b_m) = (sa * hl, sc * hw);
-                    let dq = (a_m * ddir[0] + b_m * dleft[0]) * p0
-                        + (a_m * ddir[1] + b_m * dleft[1]) * p1;
-                    let j = Vector3::new(
-                        (p0[row] - val * p0[2]) / qz,
-                        (p1[row] - val * p1[2]) / qz,
-                        if fit_heading {
-                            (dq[row] - val * dq[2]) / qz
-                        } else {
-                            0.0
-                        },
-                    );
-                    a += w * j * j.transpose();
-                    g += w * residuals[e] * j;
-                }
-                if fit_heading {
-                    a[(2, 2)] += prior_scale * prior_scale;
-                    g[2] += prior_scale * prior_scale * (x[2] - prior);
-                } else {
-                    a[(2, 2)] = 1.0;
-                    g[2] = 0.0;
-                }
-                info = a;
-                let det2 = a[(0, 0)] * a[(1, 1)] - a[(0, 1)] * a[(1, 0)];
-                if !(det2.is_finite() && det2 > 1e-9 * (a[(0, 0)] * a[(1, 1)]).abs().max(1e-300)) {
-                    return Err(BevError::NotEnoughData(format!(
-                        "the box edges in use ({:?}) do not fix the footprint centre",
-                        weights.map(|w| w > 0.0)
-                    )));
-                }
-                if step == MAX_STEPS {
-                    break;
-                }
-                let Some(inv) = a.try_inverse() else {
-                    return Err(BevError::NotEnoughData(
-                        "the box fit's normal equations are singular".into(),
-                    ));
+        // An edge is hidden when the corner that sets it is behind a nearer box, and cut when
+        // that corner is outside the image (judged at the start, e.g. the prediction).
+        if !req.occluders.is_empty() || req.image_region.is_some() {
+            let corners = problem.corners(&start)?;
+            for (e, w) in weights.iter_mut().enumerate() {
+                let [u, v] = corners.uv[corners.extremes[e]];
+                let Ok(o) = distort(&self.distortion, Point2::new(u, v)) else {
+                    continue;
                 };
-                let d = -(inv * g);
-                // Keep a wild step from leaving the region where the linearisation holds.
-                let n = d[0].hypot(d[1]);
-                let scale = if n > 5.0 { 5.0 / n } else { 1.0 };
-                let dth = (d[2] * scale).clamp(-0.3, 0.3);
-                x[0] += d[0] * scale;
-                x[1] += d[1] * scale;
-                x[2] += dth;
-                if n < STEP_TOLERANCE && dth.abs() < STEP_TOLERANCE {
-                    break;
+                let hidden = req.occluders.iter().any(|b| {
+                    o.x >= b[0] - 1.0 && o.x <= b[2] + 1.0 && o.y >= b[1] - 1.0 && o.y <= b[3] + 1.0
+                });
+                let cut = req
+                    .image_region
+                    .is_some_and(|r| o.x <= r[0] || o.y <= r[1] || o.x >= r[2] || o.y >= r[3]);
+                if hidden || cut {
+                    *w = 0.0;
                 }
             }
-            let used = weights.map(|w| w > 0.0);
-            let n_used = used.iter().filter(|&&u| u).count();
-            if !rejected && n_used >= 3 {
-                let worst = (0..4)
-                    .filter(|&e| used[e])
-                    .max_by(|&a, &b| residuals[a].abs().total_cmp(&residuals[b].abs()));
-                if let Some(e) = worst.filter(|&e| residuals[e].abs() > req.outlier_px) {
-                    weights[e] = 0.0;
-                    rejected = true;
+        }
+        let used = |w: &[f64; 4]| w.iter().filter(|&&w| w > 0.0).count();
+        if used(&weights) < 2 {
+            return Err(FitFailure::TooFewEdges(weights).into());
+        }
+        let mut best = problem.solve(start, weights, false)?;
+        // One edge off by more than `outlier_px` (an occluder nobody tracks): least squares
+        // spreads its error over the others, so try leaving out each edge in turn and keep the
+        // fit that explains the rest best. The trials hold the heading, or three edges would
+        // always be explained exactly by centre and heading.
+        if used(&weights) >= 3 && best.worst_px(&weights) > req.outlier_px {
+            let mut candidate: Option<(f64, Solution, [f64; 4])> = None;
+            for e in (0..4).filter(|&e| weights[e] > 0.0) {
+                let mut w = weights;
+                w[e] = 0.0;
+                let Ok(sol) = problem.solve(start, w, true) else {
+                    continue;
+                };
+                let worst = sol.worst_px(&w);
+                if candidate.as_ref().is_none_or(|c| worst < c.0) {
+                    candidate = Some((worst, sol, w));
+                }
+            }
+            if let Some((worst, sol, w)) = candidate
+                && worst <= req.outlier_px
+            {
+                best = problem.solve(sol.x, w, false).unwrap_or(sol);
+                weights = w;
+            }
+        }
+        let Some(cov) = best.information.try_inverse() else {
+            return Err(FitFailure::Singular.into());
+        };
+        let s2 = req.sigma_px * req.sigma_px;
+        Ok(BoxFit {
+            centre_m: [best.x[0], best.x[1]],
+            heading_deg: crate::heading::wrap_deg(best.x[2].to_degrees()),
+            covariance_m2: [
+                [s2 * cov[(0, 0)], s2 * cov[(0, 1)]],
+                [s2 * cov[(1, 0)], s2 * cov[(1, 1)]],
+            ],
+            edges_used: weights.map(|w| w > 0.0),
+            residuals_px: best.residuals,
+        })
+    }
+}
+
+/// Why a box fit failed: cheap to make (fits fail often in dense traffic and the reason is
+/// usually dropped), spelt out only when turned into a [`BevError`].
+#[derive(Debug, Clone, Copy)]
+enum FitFailure {
+    BehindCamera([f64; 2]),
+    TooFewEdges([f64; 4]),
+    Singular,
+}
+
+impl From<FitFailure> for BevError {
+    fn from(f: FitFailure) -> Self {
+        match f {
+            FitFailure::BehindCamera(c) => BevError::NotACamera(format!(
+                "a corner of the cuboid at ({:.2}, {:.2}) m is behind the camera",
+                c[0], c[1]
+            )),
+            FitFailure::TooFewEdges(w) => BevError::NotEnoughData(format!(
+                "the box edges in use (left, top, right, bottom: {:?}) do not fix the footprint \
+                 centre; at least two independent edges are needed",
+                w.map(|w| w > 0.0)
+            )),
+            FitFailure::Singular => {
+                BevError::NotEnoughData("the box fit's normal equations are singular".into())
+            }
+        }
+    }
+}
+
+/// The cuboid's eight image points at one state, and which corner sets each box edge.
+struct Corners {
+    q: [Vector3<f64>; 8],
+    uv: [[f64; 2]; 8],
+    /// Corner index of the left, top, right and bottom extreme.
+    extremes: [usize; 4],
+}
+
+/// A converged box fit: state `[x, y, θ]`, its information matrix and the edge residuals.
+struct Solution {
+    x: Vector3<f64>,
+    information: Matrix3<f64>,
+    residuals: [f64; 4],
+}
+
+impl Solution {
+    fn worst_px(&self, weights: &[f64; 4]) -> f64 {
+        (0..4)
+            .filter(|&e| weights[e] > 0.0)
+            .map(|e| self.residuals[e].abs())
+            .fold(0.0, f64::max)
+    }
+}
+
+/// The fixed parts of one box fit.
+struct FitProblem<'a> {
+    camera: &'a CameraModel,
+    bbox: [f64; 4],
+    p: [Vector3<f64>; 4],
+    half: [f64; 2],
+    height: f64,
+    prior: f64,
+    /// σ_px/σ_θ: the heading prior as one more residual in edge units; 0 holds the heading.
+    prior_scale: f64,
+}
+
+impl<'a> FitProblem<'a> {
+    fn new(camera: &'a CameraModel, req: &BoxFitRequest<'_>) -> Self {
+        let pm = &camera.projection;
+        Self {
+            camera,
+            bbox: req.bbox,
+            p: [0, 1, 2, 3].map(|c| pm.column(c).into_owned()),
+            half: [0.5 * req.size_m[0], 0.5 * req.size_m[1]],
+            height: req.size_m[2],
+            prior: req.heading_deg.to_radians(),
+            prior_scale: if req.heading_sigma_deg > 0.0 {
+                req.sigma_px / req.heading_sigma_deg.to_radians()
+            } else {
+                0.0
+            },
+        }
+    }
+
+    fn corners(&self, x: &Vector3<f64>) -> Result<Corners, FitFailure> {
+        let [p0, p1, p2, p3] = &self.p;
+        let (c, s) = (x[2].cos(), x[2].sin());
+        // Heading direction and its left (BEV y down).
+        let (dir, left) = ([c, -s], [-s, -c]);
+        let centre_q = x[0] * p0 + x[1] * p1 + p3;
+        let mut out = Corners {
+            q: [Vector3::zeros(); 8],
+            uv: [[0.0; 2]; 8],
+            extremes: [0; 4],
+        };
+        let mut ext = [
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for k in 0..8 {
+            let (sa, sc) = corner_signs(k);
+            let (a, b) = (sa * self.half[0], sc * self.half[1]);
+            let off = [a * dir[0] + b * left[0], a * dir[1] + b * left[1]];
+            let z = if k < 4 { 0.0 } else { self.height };
+            let qk = centre_q + off[0] * p0 + off[1] * p1 + z * p2;
+            if qk[2] <= 0.0 {
+                return Err(FitFailure::BehindCamera([x[0], x[1]]));
+            }
+            let (u, v) = (qk[0] / qk[2], qk[1] / qk[2]);
+            out.q[k] = qk;
+            out.uv[k] = [u, v];
+            for (e, val, smaller) in [(0, u, true), (1, v, true), (2, u, false), (3, v, false)] {
+                if (smaller && val < ext[e]) || (!smaller && val > ext[e]) {
+                    ext[e] = val;
+                    out.extremes[e] = k;
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Weighted Gauss–Newton from `start` over the edges with a positive weight.
+    /// `hold_heading` keeps the heading at its prior whatever the prior's uncertainty.
+    fn solve(
+        &self,
+        start: Vector3<f64>,
+        weights: [f64; 4],
+        hold_heading: bool,
+    ) -> Result<Solution, FitFailure> {
+        const MAX_STEPS: usize = 12;
+        const STEP_TOLERANCE: f64 = 1e-5;
+        let [p0, p1, _, _] = &self.p;
+        // Two edges cannot fix a heading as well: hold it at its prior then.
+        let fit_heading = !hold_heading
+            && self.prior_scale > 0.0
+            && weights.iter().filter(|&&w| w > 0.0).count() >= 3;
+        let mut x = start;
+        if !fit_heading {
+            x[2] = self.prior;
+        }
+        let mut information = Matrix3::zeros();
+        let mut residuals = [0.0; 4];
+        for step in 0..=MAX_STEPS {
+            let corners = self.corners(&x)?;
+            let (c, s) = (x[2].cos(), x[2].sin());
+            // d/dθ of the heading direction and its left.
+            let (ddir, dleft) = ([-s, -c], [-c, s]);
+            let mut a = Matrix3::<f64>::zeros();
+            let mut g = Vector3::zeros();
+            for e in 0..4 {
+                let k = corners.extremes[e];
+                let [u, v] = corners.uv[k];
+                let horizontal = e % 2 == 0; // left/right edges constrain u
+                // The observed edge, undistorted where the cuboid touches it.
+                let d = &self.camera.distortion;
+                let target = if horizontal {
+                    d.undistort(Point2::new(self.bbox[e], v)).x
+                } else {
+                    d.undistort(Point2::new(u, self.bbox[e])).y
+                };
+                let (val, row) = if horizontal { (u, 0) } else { (v, 1) };
+                residuals[e] = val - target;
+                let w = weights[e];
+                if w == 0.0 {
                     continue;
                 }
+                let qz = corners.q[k][2];
+                let (sa, sc) = corner_signs(k);
+                let (a_m, b_m) = (sa * self.half[0], sc * self.half[1]);
+                let dq =
+                    (a_m * ddir[0] + b_m * dleft[0]) * p0 + (a_m * ddir[1] + b_m * dleft[1]) * p1;
+                let j = Vector3::new(
+                    (p0[row] - val * p0[2]) / qz,
+                    (p1[row] - val * p1[2]) / qz,
+                    if fit_heading {
+                        (dq[row] - val * dq[2]) / qz
+                    } else {
+                        0.0
+                    },
+                );
+                a += w * j * j.transpose();
+                g += w * residuals[e] * j;
             }
-            let Some(cov) = info.try_inverse() else {
-                return Err(BevError::NotEnoughData(
-                    "the box fit's information matrix is singular".into(),
-                ));
+            if fit_heading {
+                let k2 = self.prior_scale * self.prior_scale;
+                a[(2, 2)] += k2;
+                g[2] += k2 * (x[2] - self.prior);
+            } else {
+                a[(2, 2)] = 1.0;
+                g[2] = 0.0;
+            }
+            information = a;
+            let det2 = a[(0, 0)] * a[(1, 1)] - a[(0, 1)] * a[(1, 0)];
+            if !(det2.is_finite() && det2 > 1e-9 * (a[(0, 0)] * a[(1, 1)]).abs().max(1e-300)) {
+                return Err(FitFailure::TooFewEdges(weights));
+            }
+            if step == MAX_STEPS {
+                break;
+            }
+            let Some(inv) = a.try_inverse() else {
+                return Err(FitFailure::Singular);
             };
-            let s2 = req.sigma_px * req.sigma_px;
-            return Ok(BoxFit {
-                centre_m: [x[0], x[1]],
-                heading_deg: crate::heading::wrap_deg(x[2].to_degrees()),
-                covariance_m2: [
-                    [s2 * cov[(0, 0)], s2 * cov[(0, 1)]],
-                    [s2 * cov[(1, 0)], s2 * cov[(1, 1)]],
-                ],
-                edges_used: used,
-                residuals_px: residuals,
-            });
+            let d = -(inv * g);
+            // Keep a wild step from leaving the region where the linearisation holds.
+            let n = (d[0] * d[0] + d[1] * d[1]).sqrt();
+            let scale = if n > 5.0 { 5.0 / n } else { 1.0 };
+            let dth = (d[2] * scale).clamp(-0.3, 0.3);
+            x[0] += d[0] * scale;
+            x[1] += d[1] * scale;
+            x[2] += dth;
+            if n < STEP_TOLERANCE && dth.abs() < STEP_TOLERANCE {
+                break;
+            }
+        }
+        Ok(Solution {
+            x,
+            information,
+            residuals,
+        })
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::floor_corners_m;
+    use nalgebra::Matrix3;
+    use proptest::prelude::*;
+    use traffic_calib::Homography;
+
+    /// A 1280×720 pinhole camera 8 m above the ground at BEV (20, 60) m, looking along +x
+    /// (east) and down 20°, f = 1000 px, mild barrel distortion; BEV ι = 0.1 m/px.
+    pub(crate) fn camera_mapper() -> BevMapper {
+        let (f, cx, cy) = (1000.0, 640.0, 360.0);
+        let k = Matrix3::new(f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0);
+        let tilt = 20f64.to_radians();
+        // World: x east, y south (BEV y down), z up. Camera axes: right, down, forward.
+        let forward = Vector3::new(tilt.cos(), 0.0, -tilt.sin());
+        let right = Vector3::new(0.0, 1.0, 0.0); // looking east, right is south
+        // World x, y, z (east, south, up) is left-handed: down = right × forward there.
+        let down = right.cross(&forward);
+        let r = Matrix3::from_rows(&[right.transpose(), down.transpose(), forward.transpose()]);
+        let c = Vector3::new(20.0, 60.0, 8.0);
+        let t = -(r * c);
+        let ground_to_image =
+            k * Matrix3::from_columns(&[r.column(0).into_owned(), r.column(1).into_owned(), t]);
+        let iota = 0.1;
+        let sat_to_metres = Matrix3::new(iota, 0.0, 0.0, 0.0, iota, 0.0, 0.0, 0.0, 1.0);
+        let g = (ground_to_image * sat_to_metres).try_inverse().unwrap();
+        BevMapper::new(
+            Homography::from_matrix(g).unwrap(),
+            RadialDistortion::centred(1280, 720, 0.05, 0.0),
+            iota,
+        )
+        .unwrap()
+    }
+
+    /// The observed box of a cuboid.
+    pub(crate) fn cuboid_box(
+        cam: &CameraModel,
+        centre: [f64; 2],
+        heading: f64,
+        size: [f64; 3],
+    ) -> [f64; 4] {
+        let floor = floor_corners_m(centre, heading, size[0], size[1]);
+        let mut b = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
+        for c in floor {
+            for z in [0.0, size[2]] {
+                let p = cam.project([c[0], c[1], z]).unwrap();
+                b = [b[0].min(p.x), b[1].min(p.y), b[2].max(p.x), b[3].max(p.y)];
+            }
+        }
+        b
+    }
+
+    fn request(
+        bbox: [f64; 4],
+        size: [f64; 3],
+        heading: f64,
+        start: [f64; 2],
+    ) -> BoxFitRequest<'static> {
+        BoxFitRequest {
+            bbox,
+            size_m: size,
+            heading_deg: heading,
+            heading_sigma_deg: 0.0,
+            initial_centre_m: start,
+            edge_weights: [1.0; 4],
+            occluders: &[],
+            image_region: None,
+            sigma_px: 1.0,
+            outlier_px: 4.0,
+        }
+    }
+
+    #[test]
+    fn fast_distortion_matches_the_library() {
+        for (k1, k2) in [(0.05, 0.0), (-0.2, 0.05), (0.3, 0.1)] {
+            let d = RadialDistortion::centred(1280, 720, k1, k2);
+            for p in [
+                [0.0, 0.0],
+                [640.0, 360.0],
+                [1280.0, 720.0],
+                [100.0, 650.0],
+                [900.0, 20.0],
+            ] {
+                let q = Point2::new(p[0], p[1]);
+                let want = d.distort(q).unwrap();
+                let got = distort(&d, q).unwrap();
+                assert!(
+                    (want - got).norm() < 1e-9,
+                    "{k1} {k2} {p:?}: {got} vs {want}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn camera_of_a_known_pinhole_is_recovered() {
+        let cam = CameraModel::from_mapper(&camera_mapper()).unwrap();
+        assert!((cam.focal_px() - 1000.0).abs() < 1e-6, "{}", cam.focal_px());
+        let c = cam.position_m();
+        assert!(
+            (c[0] - 20.0).abs() < 1e-6 && (c[1] - 60.0).abs() < 1e-6 && (c[2] - 8.0).abs() < 1e-6,
+            "{c:?}"
+        );
+        // Ground points project as the mapper maps them.
+        let m = camera_mapper();
+        for p in [[40.0, 58.0], [35.0, 63.0], [60.0, 55.0]] {
+            let a = cam.project([p[0], p[1], 0.0]).unwrap();
+            let b = m.metres_to_camera(Point2::new(p[0], p[1])).unwrap();
+            assert!((a - b).norm() < 1e-6, "{a} vs {b}");
+        }
+        // A point above the ground is higher in the image than its foot.
+        let foot = cam.project([40.0, 60.0, 0.0]).unwrap();
+        let head = cam.project([40.0, 60.0, 2.0]).unwrap();
+        assert!(head.y < foot.y - 10.0, "{head} vs {foot}");
+    }
+
+    #[test]
+    fn box_fit_recovers_the_footprint_centre_where_the_bottom_centre_does_not() {
+        let m = camera_mapper();
+        let cam = CameraModel::from_mapper(&m).unwrap();
+        let bus = [12.0, 2.55, 3.2];
+        for (centre, heading) in [
+            ([40.0, 57.0], 0.0),
+            ([35.0, 64.0], 30.0),
+            ([55.0, 60.0], 180.0),
+            ([45.0, 58.0], -100.0),
+        ] {
+            let b = cuboid_box(&cam, centre, heading, bus);
+            let fit = cam
+                .fit_box(&request(
+                    b,
+                    bus,
+                    heading,
+                    [centre[0] - 3.0, centre[1] + 2.0],
+                ))
+                .unwrap();
+            let err = (fit.centre_m[0] - centre[0]).hypot(fit.centre_m[1] - centre[1]);
+            assert!(err < 1e-3, "{centre:?} {heading}: got {:?}", fit.centre_m);
+            assert_eq!(fit.edges_used, [true; 4]);
+            let naive = m
+                .camera_to_metres(Point2::new(0.5 * (b[0] + b[2]), b[3]))
+                .unwrap();
+            assert!((naive.x - centre[0]).hypot(naive.y - centre[1]) > 1.0);
+            let cov = fit.covariance_m2;
+            assert!(
+                cov[0][0] > 0.0
+                    && cov[1][1] > 0.0
+                    && cov[0][1].abs() < (cov[0][0] * cov[1][1]).sqrt()
+            );
+        }
+    }
+
+    #[test]
+    fn box_fit_finds_the_heading_of_a_long_vehicle_from_a_rough_prior() {
+        let cam = CameraModel::from_mapper(&camera_mapper()).unwrap();
+        let truck = [16.5, 2.55, 4.0];
+        let (centre, heading) = ([42.0, 57.5], 8.0);
+        let b = cuboid_box(&cam, centre, heading, truck);
+        let mut req = request(b, truck, 0.0, centre);
+        // Held at a wrong heading the centre is off; fitted under a loose prior (σ 20°), both
+        // come right (a box constrains a long vehicle's heading only weakly: a tight prior wins).
+        let held = cam.fit_box(&req).unwrap();
+        req.heading_sigma_deg = 20.0;
+        let fitted = cam.fit_box(&req).unwrap();
+        let err = |f: &BoxFit| (f.centre_m[0] - centre[0]).hypot(f.centre_m[1] - centre[1]);
+        assert!(err(&held) > 0.2, "held {:?}", held.centre_m);
+        assert!(
+            err(&fitted) < 0.05,
+            "fitted {:?} heading {}",
+            fitted.centre_m,
+            fitted.heading_deg
+        );
+        assert!(
+            (fitted.heading_deg - heading).abs() < 0.5,
+            "{}",
+            fitted.heading_deg
+        );
+    }
+
+    #[test]
+    fn hidden_cut_and_outlying_edges_are_left_out() {
+        let cam = CameraModel::from_mapper(&camera_mapper()).unwrap();
+        let car = [4.5, 1.8, 1.5];
+        let (centre, heading) = ([38.0, 58.0], 20.0);
+        let b = cuboid_box(&cam, centre, heading, car);
+        // A nearer road user covers the bottom of the box: its bottom edge moved up 15 px.
+        let mut hidden = b;
+        hidden[3] -= 15.0;
+        let occluder = [[b[0] - 30.0, b[3] - 15.0, b[2] + 30.0, b[3] + 60.0]];
+        // (Started from a prediction 10 cm off, as the motion filter gives it.)
+        let mut req = request(hidden, car, heading, [centre[0] + 0.1, centre[1]]);
+        req.occluders = &occluder;
+        let fit = cam.fit_box(&req).unwrap();
+        assert_eq!(fit.edges_used, [true, true, true, false]);
+        assert!((fit.centre_m[0] - centre[0]).hypot(fit.centre_m[1] - centre[1]) < 1e-3);
+        // The same with nobody to blame: the outlier test drops it.
+        req.occluders = &[];
+        let fit = cam.fit_box(&req).unwrap();
+        assert!(
+            !fit.edges_used[3],
+            "{:?} {:?}",
+            fit.edges_used, fit.residuals_px
+        );
+        assert!((fit.centre_m[0] - centre[0]).hypot(fit.centre_m[1] - centre[1]) < 1e-3);
+        // Cut by the image border: the edge whose corner lies outside the region is ignored.
+        req.image_region = Some([b[0] + 5.0, -1e9, 1e9, 1e9]);
+        req.bbox = [b[0] + 5.0, b[1], b[2], b[3]];
+        let fit = cam.fit_box(&req).unwrap();
+        assert!(!fit.edges_used[0]);
+        assert!((fit.centre_m[0] - centre[0]).hypot(fit.centre_m[1] - centre[1]) < 1e-3);
+        // One edge cannot fix a centre.
+        req.image_region = None;
+        req.edge_weights = [0.0, 1.0, 0.0, 0.0];
+        assert!(cam.fit_box(&req).is_err());
+        req.bbox[0] = f64::NAN;
+        assert!(cam.fit_box(&req).is_err());
+    }
+
+    proptest! {
+        #[test]
+        fn box_fit_inverts_the_projection(
+            x in 30.0..70.0f64,
+            y in 52.0..68.0f64,
+            heading in -180.0..180.0f64,
+            dx in -2.0..2.0f64,
+            dy in -2.0..2.0f64,
+        ) {
+            let cam = CameraModel::from_mapper(&camera_mapper()).unwrap();
+            let car = [4.5, 1.8, 1.5];
+            let b = cuboid_box(&cam, [x, y], heading, car);
+            let fit = cam.fit_box(&request(b, car, heading, [x + dx, y + dy])).unwrap();
+            // Millimetres: the edges are undistorted where the cuboid touches them, to first order.
+            prop_assert!((fit.centre_m[0] - x).hypot(fit.centre_m[1] - y) < 1e-2, "{:?}", fit.centre_m);
         }
     }
 }

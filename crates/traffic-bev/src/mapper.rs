@@ -98,7 +98,7 @@ impl BevMapper {
             });
         }
         let corrected = self.camera_to_satellite.apply_inverse(satellite)?;
-        Ok(self.distortion.distort(corrected)?)
+        crate::camera::distort(&self.distortion, corrected)
     }
 
     /// BEV metres → observed (distorted) camera pixel.

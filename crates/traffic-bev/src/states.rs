@@ -288,7 +288,13 @@ impl Hysteresis {
 }
 
 /// Distance from point `p` to the convex polygon `poly` (0 inside), metres.
+#[cfg(test)]
 pub(crate) fn point_polygon_distance(p: [f64; 2], poly: &[[f64; 2]; 4]) -> f64 {
+    point_polygon_distance2(p, poly).sqrt()
+}
+
+/// Squared [`point_polygon_distance`].
+fn point_polygon_distance2(p: [f64; 2], poly: &[[f64; 2]; 4]) -> f64 {
     let (mut pos, mut neg) = (false, false);
     let mut best = f64::INFINITY;
     for i in 0..4 {
@@ -297,12 +303,13 @@ pub(crate) fn point_polygon_distance(p: [f64; 2], poly: &[[f64; 2]; 4]) -> f64 {
         let cross = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
         pos |= cross > 0.0;
         neg |= cross < 0.0;
-        best = best.min(point_segment_distance(p, a, b));
+        best = best.min(point_segment_distance2(p, a, b));
     }
     if pos && neg { best } else { 0.0 }
 }
 
-fn point_segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+/// Squared distance from `p` to the segment `ab`.
+fn point_segment_distance2(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     let (abx, aby) = (b[0] - a[0], b[1] - a[1]);
     let len2 = abx * abx + aby * aby;
     let t = if len2 > 0.0 {
@@ -310,7 +317,8 @@ fn point_segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     } else {
         0.0
     };
-    (p[0] - a[0] - t * abx).hypot(p[1] - a[1] - t * aby)
+    let (dx, dy) = (p[0] - a[0] - t * abx, p[1] - a[1] - t * aby);
+    dx * dx + dy * dy
 }
 
 fn segments_intersect(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> bool {
@@ -337,12 +345,12 @@ pub(crate) fn polygon_gap(a: &[[f64; 2]; 4], b: &[[f64; 2]; 4]) -> f64 {
     }
     let mut best = f64::INFINITY;
     for &p in a {
-        best = best.min(point_polygon_distance(p, b));
+        best = best.min(point_polygon_distance2(p, b));
     }
     for &p in b {
-        best = best.min(point_polygon_distance(p, a));
+        best = best.min(point_polygon_distance2(p, a));
     }
-    best
+    best.sqrt()
 }
 
 #[cfg(test)]
