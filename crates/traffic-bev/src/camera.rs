@@ -178,24 +178,24 @@ impl CameraModel {
     }
 }
 
-/// `RadialDistortion::distort` (undistorted → observed pixel) by a few Newton steps on the
-/// squared radius from a one-step start, without `hypot`; falls back to the library's own
-/// iteration when these have not converged (strong distortion far out).
+/// `RadialDistortion::distort` (undistorted → observed pixel) by two Newton steps on the radius
+/// from a one-step start, without `hypot`; falls back to the library's own iteration when these
+/// have not converged (strong distortion far out).
 pub(crate) fn distort(d: &RadialDistortion, q: Point2<f64>) -> Result<Point2<f64>, BevError> {
     if d.is_identity() {
         return Ok(q);
     }
     let (qx, qy) = (q.x - d.centre[0], q.y - d.centre[1]);
-    let inv_d2 = 1.0 / (d.diagonal * d.diagonal);
-    let rho2 = (qx * qx + qy * qy) * inv_d2;
+    let rho2 = (qx * qx + qy * qy) / (d.diagonal * d.diagonal);
     if rho2 == 0.0 {
         return Ok(q);
     }
     let rho = rho2.sqrt();
-    // Solve s·(1 + k1 s² + k2 s⁴) = ρ for s, starting from s = ρ / (1 + k1 ρ² + k2 ρ⁴).
+    // Solve s·(1 + k1 s² + k2 s⁴) = ρ for s. From s₀ = ρ / (1 + k1 ρ² + k2 ρ⁴) (off by
+    // O(k1² ρ⁵)) two Newton steps reach rounding for the distortions of real lenses.
     let factor = |s2: f64| 1.0 + d.k1 * s2 + d.k2 * s2 * s2;
     let mut s = rho / factor(rho2);
-    for _ in 0..4 {
+    for _ in 0..2 {
         let s2 = s * s;
         let g = s * factor(s2) - rho;
         let dg = 1.0 + 3.0 * d.k1 * s2 + 5.0 * d.k2 * s2 * s2;
@@ -206,7 +206,8 @@ pub(crate) fn distort(d: &RadialDistortion, q: Point2<f64>) -> Result<Point2<f64
     }
     let f = factor(s * s);
     if s >= 0.0 && f > 0.0 && (s * f - rho).abs() <= 1e-12 * rho.max(1.0) {
-        return Ok(Point2::new(d.centre[0] + qx / f, d.centre[1] + qy / f));
+        let inv = 1.0 / f;
+        return Ok(Point2::new(d.centre[0] + qx * inv, d.centre[1] + qy * inv));
     }
     Ok(d.distort(q)?)
 }
