@@ -3,7 +3,7 @@
 //! (ground at 22°–30° below the horizon, 8–10 m high cameras) and have repetitive road
 //! texture, where plain SIFT finds few matches.
 
-use traffic_calib::auto::{AutoCalibOptions, CameraInput, auto_calibrate_detailed};
+use traffic_calib::auto::{AutoCalibError, AutoCalibOptions, CameraInput, auto_calibrate_detailed};
 use traffic_calib::{Calibration, Homography, Point2};
 use traffic_sim::{SceneConfig, Simulation};
 
@@ -97,4 +97,44 @@ fn intersection() {
 #[test]
 fn curved_with_barrel_distortion() {
     check_scene("curved", SceneConfig::curved());
+}
+
+/// The motorway is the hardest view: hazy, a 14 m camera looking along six lanes of repetitive
+/// dashes over grass. Stage 1 finds too few consistent matches there (4 of 9 at the time of
+/// writing, even with all 28 views at full resolution), so the right outcome is a clear refusal
+/// — or, if matching improves, a G within the bars; never a wrong G accepted.
+#[test]
+fn motorway_is_calibrated_right_or_refused_by_a_gate() {
+    let sim = Simulation::new(SceneConfig::motorway(), 7).unwrap();
+    let options = AutoCalibOptions::builder()
+        .distortion(sim.distortion())
+        .metres_per_pixel(sim.metres_per_pixel())
+        .build()
+        .unwrap();
+    match auto_calibrate_detailed(
+        CameraInput::Background(sim.background_image()),
+        sim.satellite_image(),
+        &options,
+    ) {
+        Ok(r) => {
+            let mut e = grid_errors(&sim.calibration(), &r.calibration.camera_to_satellite);
+            e.sort_by(f64::total_cmp);
+            let (median, max) = (e[e.len() / 2], e[e.len() - 1]);
+            println!("motorway: accepted, grid median {median:.3} px max {max:.3} px");
+            assert!(
+                median <= 1.0 && max <= 3.0,
+                "accepted a wrong G: median {median:.2} max {max:.2}"
+            );
+        }
+        Err(e) => {
+            println!("motorway: refused: {e}");
+            assert!(
+                matches!(
+                    e,
+                    AutoCalibError::GateFailed { .. } | AutoCalibError::TooFewMatches { .. }
+                ),
+                "refused for a reason that is not a gate: {e}"
+            );
+        }
+    }
 }

@@ -388,6 +388,9 @@ pub struct AutoReport {
     pub dense_matches: usize,
     /// Whether the cheap first ASIFT found too little and the fallback view set ran.
     pub used_fallback: bool,
+    /// Whether the automatic stage 1 found too little and the manual pairs' homography was
+    /// the first `G` the IPM stage refined.
+    pub seeded_by_manual_pairs: bool,
 }
 
 /// The full result of [`auto_calibrate_detailed`].
@@ -514,7 +517,7 @@ pub fn auto_calibrate_detailed(
     // first G; the full view set at full resolution if the cheap one finds too little.
     let cam_features = cam_features.map_err(|e| rename(e, "camera background"))?;
     let mut used_fallback = false;
-    let (cam_features, global) = match global_stage(
+    let stage1 = match global_stage(
         cam_features,
         &sat_features,
         &distortion,
@@ -522,7 +525,6 @@ pub fn auto_calibrate_detailed(
         &config,
         options,
     ) {
-        Ok(found) => found,
         Err(e) if is_weak_evidence(&e) && options.fallback_asift.is_some() => {
             used_fallback = true;
             let fallback = options.fallback_asift.as_ref().unwrap_or(&options.asift);
@@ -535,7 +537,21 @@ pub fn auto_calibrate_detailed(
                 &manual_und,
                 &config,
                 options,
-            )?
+            )
+        }
+        other => other,
+    };
+    // Too little for a G of its own, but a person gave four or more pairs: their homography is
+    // the first G, and the IPM stage refines it (judged by the min_inliers gate afterwards).
+    let mut seeded = false;
+    let (cam_features, global) = match stage1 {
+        Ok(found) => found,
+        Err(e) if is_weak_evidence(&e) && manual_und.len() >= 4 && options.ipm_passes > 0 => {
+            seeded = true;
+            (
+                Features::default(),
+                seed_stage(&manual_und, &options.manual_pairs)?,
+            )
         }
         Err(e) => return Err(e),
     };
@@ -575,7 +591,12 @@ pub fn auto_calibrate_detailed(
     // nadir against nadir near G's predictions; repeat with the improved G.
     let mut ipm_matches = 0;
     for pass in 0..options.ipm_passes {
-        let radius = if pass == 0 {
+        let radius = if pass == 0 && seeded {
+            // The seed is only as good as the clicks: search as far as it is trusted.
+            options
+                .ipm_search_radius_px
+                .max(options.manual_seed_radius_px)
+        } else if pass == 0 {
             options.ipm_search_radius_px
         } else {
             options
@@ -711,6 +732,22 @@ pub fn auto_calibrate_detailed(
         }
     }
 
+    if seeded && result.inlier_count < options.gates.min_inliers {
+        return Err(gate_error(
+            Gate::MinInliers,
+            result.inlier_count as f64,
+            options.gates.min_inliers as f64,
+            format!(
+                "the automatic matching found too little on its own, and refining the {} manual \
+                 pairs by inverse perspective mapping found only {} inliers, {} fewer than the {} \
+                 required; the ground may be seen too obliquely to match",
+                manual_und.len(),
+                result.inlier_count,
+                options.gates.min_inliers - result.inlier_count,
+                options.gates.min_inliers
+            ),
+        ));
+    }
     let roi_area = options
         .camera_roi
         .map(|r| {
@@ -759,6 +796,7 @@ pub fn auto_calibrate_detailed(
         ipm_matches,
         dense_matches: dense_count,
         used_fallback,
+        seeded_by_manual_pairs: seeded,
     };
     check_gates(
         &g,
@@ -830,6 +868,50 @@ fn camera_asift(
     let mut features = asift(&small, options)?;
     features.scale_positions(f64::from(w) / f64::from(sw), f64::from(h) / f64::from(sh));
     Ok(features)
+}
+
+/// The manual pairs as stage 1: their homography and the pairs themselves (flagged inliers, so
+/// the IPM stage knows which side of the horizon the ground is on; inlier count 0, so any
+/// refinement replaces them).
+fn seed_stage(
+    manual_und: &[(Point2<f64>, Point2<f64>)],
+    pairs: &[ManualPair],
+) -> Result<Global, AutoCalibError> {
+    let (src, dst): (Vec<_>, Vec<_>) = manual_und.iter().copied().unzip();
+    let model = Homography::from_correspondences(&src, &dst)?;
+    let residuals: Vec<f64> = manual_und
+        .iter()
+        .map(|(c, s)| model.transfer_error(*c, *s))
+        .collect();
+    let matches: Vec<PointMatch> = pairs
+        .iter()
+        .zip(manual_und)
+        .zip(&residuals)
+        .map(|((p, (c, s)), &e)| PointMatch {
+            camera: p.camera,
+            camera_undistorted: *c,
+            satellite: *s,
+            error_px: e,
+            descriptor_distance: f32::NAN,
+            inlier: true,
+        })
+        .collect();
+    let mut sorted = residuals.clone();
+    sorted.sort_by(f64::total_cmp);
+    let n = matches.len();
+    Ok(Global {
+        matches,
+        result: RansacResult {
+            model,
+            inliers: vec![true; n],
+            rms_error: (sorted.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt(),
+            median_error: sorted[n / 2],
+            residuals,
+            inlier_count: 0,
+            inlier_ratio: 0.0,
+            iterations: 0,
+        },
+    })
 }
 
 /// Whether an error only says the evidence was thin (worth a more thorough try).
