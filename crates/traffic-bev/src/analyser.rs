@@ -1438,4 +1438,135 @@ mod tests {
             (TrafficState::Speeding, Transition::Left)
         );
     }
+
+    fn track(id: u64, bbox: BBox, time_since_update: u32) -> traffic_track::Track {
+        traffic_track::Track {
+            id,
+            bbox,
+            class: RoadUserClass::Car,
+            class_probabilities: [0.0; RoadUserClass::COUNT],
+            hits: 5,
+            age: 5,
+            time_since_update,
+        }
+    }
+
+    #[test]
+    fn tracks_take_the_boxes_of_their_detections() {
+        let tracks = [
+            track(1, BBox::new(100.0, 100.0, 200.0, 180.0), 0),
+            track(2, BBox::new(400.0, 100.0, 500.0, 180.0), 0),
+            track(3, BBox::new(700.0, 100.0, 800.0, 180.0), 2), // coasting
+        ];
+        let det = |b: BBox| traffic_detect::Detection::new(b, 0.9, RoadUserClass::Car);
+        let detections = [
+            det(BBox::new(404.0, 98.0, 506.0, 183.0)),
+            det(BBox::new(103.0, 101.0, 198.0, 185.0)),
+            det(BBox::new(702.0, 100.0, 801.0, 180.0)),
+        ];
+        let obs = TrackObservation::from_tracks_and_detections(&tracks, &detections, 0.3);
+        assert_eq!(obs[0].bbox, detections[1].bbox);
+        assert_eq!(obs[0].ground_point_px, detections[1].bbox.ground_point());
+        assert_eq!(obs[1].bbox, detections[0].bbox);
+        // A coasting track keeps its predicted box and counts as not observed.
+        assert_eq!(obs[2].bbox, tracks[2].bbox);
+        assert!(obs[0].observed && !obs[2].observed);
+        // Below the IoU floor a track keeps its own box.
+        let far = TrackObservation::from_tracks_and_detections(&tracks[..1], &detections[..1], 0.3);
+        assert_eq!(far[0].bbox, tracks[0].bbox);
+    }
+
+    /// The observed box of a road user's cuboid (class size prior) seen by the pinhole camera.
+    fn cuboid_bbox(
+        cam: &CameraModel,
+        class: RoadUserClass,
+        centre: [f64; 2],
+        heading: f64,
+    ) -> BBox {
+        let size = crate::SizePriors::default().get(class);
+        let size = [size.length_m, size.width_m, size.height_m];
+        let b = crate::camera::tests::cuboid_box(cam, centre, heading, size);
+        BBox::new(b[0], b[1], b[2], b[3])
+    }
+
+    #[test]
+    fn with_a_camera_the_footprint_centre_is_tracked_not_the_bottom_centre() {
+        let mapper = crate::camera::tests::camera_mapper();
+        let cam = CameraModel::from_mapper(&mapper).unwrap();
+        let build = |camera: bool| {
+            let b = BevAnalyser::builder(mapper.clone())
+                .fps(25.0)
+                .image_size(1280, 720);
+            let b = if camera { b } else { b.camera_model(None) };
+            b.build().unwrap()
+        };
+        let (mut with, mut without) = (build(true), build(false));
+        assert!(with.camera().is_some() && without.camera().is_none());
+        // A bus driving north-east (heading 30°) at 12 m/s, 20 m to 40 m in front of the camera.
+        let heading = 30f64;
+        let dir = crate::heading_direction(heading);
+        let centre = |k: u64| {
+            let d = 12.0 * k as f64 / 25.0;
+            [40.0 + d * dir[0], 66.0 + d * dir[1]]
+        };
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        for k in 0..50u64 {
+            let bbox = cuboid_bbox(&cam, RoadUserClass::Bus, centre(k), heading);
+            let obs = [TrackObservation::new(7, RoadUserClass::Bus, bbox)];
+            a = with.update(&obs);
+            b = without.update(&obs);
+        }
+        let truth = centre(49);
+        let err =
+            |s: &RoadUserState| (s.position_m[0] - truth[0]).hypot(s.position_m[1] - truth[1]);
+        assert!(
+            err(&a[0]) < 0.05,
+            "with camera: {:?} vs {truth:?}",
+            a[0].position_m
+        );
+        let speed = a[0].speed.unwrap();
+        assert!((speed.mps - 12.0).abs() < 0.1, "{speed:?}");
+        assert!((a[0].heading_deg.unwrap() - heading).abs() < 0.5);
+        // The cuboid's roof is the projection of the top face, above the floor.
+        let c = a[0].cuboid.unwrap();
+        assert!(
+            c.roof_image
+                .iter()
+                .zip(&c.floor_image)
+                .all(|(r, f)| r[1] < f[1])
+        );
+        // The bottom-centre reading, even with its own footprint fit, lands further off (the
+        // box's horizontal middle includes the roof and the sides).
+        assert!(
+            err(&b[0]) > 0.1 && err(&b[0]) > 3.0 * err(&a[0]),
+            "{:?} vs {truth:?} (with the camera {:?})",
+            b[0].position_m,
+            a[0].position_m
+        );
+    }
+
+    #[test]
+    fn speeding_needs_the_speed_clear_of_the_limit_and_an_observation() {
+        // 36 km/h against a 35 km/h limit: speeding when the bare speed counts.
+        let run = |sigmas: f64, observed_frames: u64| {
+            let cfg = StateConfig {
+                speeding_confidence_sigmas: sigmas,
+                ..StateConfig::default().with_speed_limit_kmh(35.0).unwrap()
+            };
+            let mut bev = analyser(cfg).build().unwrap();
+            let mut speeding = false;
+            for k in 0..60u64 {
+                let mut o = car(1, 10.0 + 1.0 * k as f64, 20.0); // 10 m/s at 10 fps
+                o.observed = k < observed_frames;
+                speeding |= bev.update(&[o]).iter().any(|s| s.states.speeding);
+            }
+            speeding
+        };
+        assert!(run(0.0, 60));
+        // The early, uncertain speeds would have to be 30σ clear of the limit: never.
+        assert!(!run(30.0, 60));
+        // Observed only until the speed is first reported (frame 9): a prediction never
+        // starts the state.
+        assert!(!run(0.0, 10));
+    }
 }
