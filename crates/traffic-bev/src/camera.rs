@@ -307,9 +307,15 @@ impl CameraModel {
             let corners = problem.corners(&start)?;
             for (e, w) in weights.iter_mut().enumerate() {
                 let [u, v] = corners.uv[corners.extremes[e]];
-                let Ok(o) = distort(&self.distortion, Point2::new(u, v)) else {
+                // One fixed-point step of the distortion is plenty for a 1-pixel test.
+                let d = &self.distortion;
+                let (dx, dy) = (u - d.centre[0], v - d.centre[1]);
+                let r2 = (dx * dx + dy * dy) / (d.diagonal * d.diagonal);
+                let f = 1.0 + d.k1 * r2 + d.k2 * r2 * r2;
+                if f <= 0.0 {
                     continue;
-                };
+                }
+                let o = Point2::new(d.centre[0] + dx / f, d.centre[1] + dy / f);
                 let hidden = req.occluders.iter().any(|b| {
                     o.x >= b[0] - 1.0 && o.x <= b[2] + 1.0 && o.y >= b[1] - 1.0 && o.y <= b[3] + 1.0
                 });
