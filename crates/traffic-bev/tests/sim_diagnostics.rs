@@ -81,7 +81,13 @@ fn filter_on_truth_positions() {
                             }
                         }
                     };
-                    let Some(z) = z else { continue };
+                    let Some(z) = z else {
+                        // A frame without a usable position: predict through it.
+                        if let Some(f) = filters.get_mut(&o.id) {
+                            f.predict_missed();
+                        }
+                        continue;
+                    };
                     let r = [[sigma * sigma, 0.0], [0.0, sigma * sigma]];
                     let filt = filters
                         .entry(o.id)
