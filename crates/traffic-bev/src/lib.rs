@@ -5,6 +5,13 @@
 //! The road region comes from seeded region growing on the satellite image (paper §3D
 //! Environment Modelling and Traffic Analysis).
 //!
+//! Beyond the paper: when `G` is the ground plane of a pinhole camera (square pixels, principal
+//! point at the image centre), [`CameraModel`] recovers that camera, and the analyser reads each
+//! 2D box as the projection of its class's cuboid ([`CameraModel::fit_box`]) so the motion filter
+//! runs on footprint centres rather than on the box's bottom centre, which drifts over a tall or
+//! long vehicle's footprint as the perspective changes. Give it the boxes of the detections
+//! ([`TrackObservation::from_tracks_and_detections`]), not the tracker's smoothed ones.
+//!
 //! Map one camera pixel to metres (`G` = undistorted camera px → satellite px, ι = 0.05 m/px):
 //!
 //! ```
