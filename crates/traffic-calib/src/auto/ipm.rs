@@ -119,13 +119,15 @@ pub(crate) fn warp_to_satellite(
     let h = *inv.matrix();
     let (sw, sh) = (satellite_width as usize, satellite_height as usize);
     let (cwf, chf) = ((cw - 1) as f64, (ch - 1) as f64);
-    // value < 0: not seen.
-    let mut values = vec![-1f32; sw * sh];
-    values.par_chunks_mut(sw).enumerate().for_each(|(y, row)| {
+    let (rx0, ry0, rw, rh) = footprint(camera, g, distortion, ground_side, sw, sh)?;
+    // value < 0: not seen. Only the camera's footprint is rendered: the satellite image may
+    // be far larger than what the camera sees.
+    let mut values = vec![-1f32; rw * rh];
+    values.par_chunks_mut(rw).enumerate().for_each(|(y, row)| {
         // Continuous coordinates of the pixel centre (G's convention).
-        let yf = y as f64 + 0.5;
+        let yf = (y + ry0) as f64 + 0.5;
         for (x, out) in row.iter_mut().enumerate() {
-            let xf = x as f64 + 0.5;
+            let xf = (x + rx0) as f64 + 0.5;
             if satellite_roi.is_some_and(|r| !r.contains(xf, yf)) {
                 continue;
             }
@@ -183,7 +185,7 @@ pub(crate) fn warp_to_satellite(
     let mut sum = 0f64;
     for (i, &v) in values.iter().enumerate() {
         if v >= 0.0 {
-            let (x, y) = (i % sw, i / sw);
+            let (x, y) = (i % rw + rx0, i / rw + ry0);
             x0 = x0.min(x);
             y0 = y0.min(y);
             x1 = x1.max(x);
@@ -205,7 +207,12 @@ pub(crate) fn warp_to_satellite(
     let mut unseen = GrayImage::new(w as u32, hgt as u32);
     for y in 0..hgt {
         for x in 0..w {
-            let v = values[(y + y0) * sw + x + x0];
+            let (vx, vy) = (x + x0, y + y0);
+            let v = if vx >= rx0 && vy >= ry0 && vx < rx0 + rw && vy < ry0 + rh {
+                values[(vy - ry0) * rw + vx - rx0]
+            } else {
+                -1.0
+            };
             if v >= 0.0 {
                 image.put_pixel(
                     x as u32,
@@ -225,6 +232,56 @@ pub(crate) fn warp_to_satellite(
         y0: y0 as u32,
         clearance,
     })
+}
+
+/// The satellite pixels (x0, y0, width, height) the camera can show: the bounding box of
+/// where `g` maps a 33×33 grid over the camera image, on the ground side and resolved at
+/// least half as finely as the warp needs (slack for the grid step), plus a margin; `None`
+/// when no grid point qualifies.
+fn footprint(
+    camera: &GrayImage,
+    g: &Homography,
+    distortion: &RadialDistortion,
+    ground_side: f64,
+    sw: usize,
+    sh: usize,
+) -> Option<(usize, usize, usize, usize)> {
+    const N: usize = 32;
+    let (cw, ch) = (f64::from(camera.width()), f64::from(camera.height()));
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for gy in 0..=N {
+        for gx in 0..=N {
+            let p = Point2::new(gx as f64 / N as f64 * cw, gy as f64 / N as f64 * ch);
+            let q = distortion.undistort(p);
+            if g.depth_sign(q) != ground_side {
+                continue;
+            }
+            let (Ok(s), Ok(j)) = (g.apply(q), g.jacobian(q)) else {
+                continue;
+            };
+            // Camera px per satellite px = 1/√|det J_G|.
+            let det = j.determinant().abs();
+            if det.is_nan() || det <= 0.0 || 1.0 / det.sqrt() < 0.5 * MIN_CAMERA_PX_PER_SATELLITE_PX
+            {
+                continue;
+            }
+            x0 = x0.min(s.x);
+            y0 = y0.min(s.y);
+            x1 = x1.max(s.x);
+            y1 = y1.max(s.y);
+        }
+    }
+    if x0 > x1 || y0 > y1 {
+        return None;
+    }
+    let pad = 16.0 + 0.05 * (x1 - x0).max(y1 - y0);
+    let clamp = |v: f64, n: usize| v.clamp(0.0, n as f64) as usize;
+    let (ax, ay) = (clamp(x0 - pad, sw), clamp(y0 - pad, sh));
+    let (bx, by) = (clamp(x1 + pad + 1.0, sw), clamp(y1 + pad + 1.0, sh));
+    if bx <= ax || by <= ay {
+        return None;
+    }
+    Some((ax, ay, bx - ax, by - ay))
 }
 
 /// SIFT keypoints of a warp in satellite pixel coordinates (centres at integers, like
@@ -547,7 +604,8 @@ mod tests {
                 .unwrap();
         let d = RadialDistortion::none(100, 80);
         let side = g.depth_sign(Point2::new(50.0, 40.0));
-        let w = warp_to_satellite(&cam, &g, &d, side, None, None, 200, 150).unwrap();
+        // A satellite far larger than the view: only the camera's footprint is rendered.
+        let w = warp_to_satellite(&cam, &g, &d, side, None, None, 20_000, 15_000).unwrap();
         // Seen: satellite x in [20, 119], y in [10, 89]; the crop adds 8 px of margin.
         assert_eq!((w.x0, w.y0), (12, 2));
         assert_eq!((w.image.width(), w.image.height()), (116, 96));
