@@ -34,12 +34,14 @@ fn observations(m: &BevMapper, k: u64) -> Vec<TrackObservation> {
     let t = k as f64 / 25.0;
     (0..50u64)
         .filter_map(|i| {
-            let (class, x, y, heading) = if i < 40 {
+            let (class, x, y, heading, lap) = if i < 40 {
                 let lane = (i % 4) as f64;
                 let speed = 8.0 + (i % 7) as f64 * 2.0;
                 let x = -20.0 + 3.5 * lane;
-                let y = -(10.0 + (i / 4) as f64 * 8.0 + (speed * t) % 60.0);
-                (RoadUserClass::Car, x, y, 90.0)
+                // Each car drives 60 m up its lane, then a new car (a new track id) starts over.
+                let travelled = (i / 4) as f64 * 8.0 + speed * t;
+                let y = -(10.0 + travelled % 60.0);
+                (RoadUserClass::Car, x, y, 90.0, (travelled / 60.0) as u64)
             } else {
                 let x = -25.0 + 1.4 * (t % 20.0);
                 (
@@ -47,6 +49,7 @@ fn observations(m: &BevMapper, k: u64) -> Vec<TrackObservation> {
                     x,
                     -(12.0 + (i - 40) as f64 * 3.0),
                     0.0,
+                    (t / 20.0) as u64,
                 )
             };
             let c = cuboids
@@ -60,14 +63,19 @@ fn observations(m: &BevMapper, k: u64) -> Vec<TrackObservation> {
                 x2 = x2.max(p[0]);
                 y2 = y2.max(p[1]);
             }
-            Some(TrackObservation::new(i + 1, class, BBox::new(x1, y1, x2, y2)))
+            Some(TrackObservation::new(
+                i + 1 + 100 * lap,
+                class,
+                BBox::new(x1, y1, x2, y2),
+            ))
         })
         .collect()
 }
 
 fn bench_bev(c: &mut Criterion) {
     let m = mapper();
-    let frames: Vec<Vec<TrackObservation>> = (0..500).map(|k| observations(&m, k)).collect();
+    // A minute of video; the benchmark cycles through it (one jump back in time per cycle).
+    let frames: Vec<Vec<TrackObservation>> = (0..1500).map(|k| observations(&m, k)).collect();
     assert!(
         frames.iter().all(|f| f.len() == 50),
         "all 50 road users in view"
