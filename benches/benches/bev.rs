@@ -86,7 +86,9 @@ fn bench_bev(c: &mut Criterion) {
         ("bev_update_50_tracks", true),
         ("bev_update_50_tracks_bottom_centre", false),
     ] {
-        let mut builder = BevAnalyser::builder(m.clone()).fps(25.0).image_size(1280, 720);
+        let mut builder = BevAnalyser::builder(m.clone())
+            .fps(25.0)
+            .image_size(1280, 720);
         if !camera {
             builder = builder.camera_model(None);
         }
