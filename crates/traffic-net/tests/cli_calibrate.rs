@@ -307,6 +307,74 @@ fn automatic_calibration_against_a_textureless_satellite_is_refused_cleanly() ->
 }
 
 #[test]
+fn automatic_calibration_of_a_simulated_camera_view_matches_the_truth() -> TestResult {
+    // The urban scene at its own 1280×720 with its lens (k1 = 0.08): one clean camera view and
+    // the satellite image, the distortion given as known.
+    let mut config = SceneConfig::urban_straight();
+    config.duration_s = 4.0;
+    let sim = Simulation::new(config, 3)?;
+    let d = sim.distortion();
+    assert_eq!((d.k1, d.k2), (0.08, 0.0));
+    let dir = tempfile::tempdir()?;
+    let camera = dir.path().join("camera.png");
+    let satellite = dir.path().join("satellite.png");
+    sim.background_image().save(&camera)?;
+    sim.satellite_image().save(&satellite)?;
+    let calib = dir.path().join("calib.json");
+    let overlay = dir.path().join("overlay.png");
+    let r = traffic_net(&[
+        "calibrate",
+        "--satellite",
+        &satellite.to_string_lossy(),
+        "--image",
+        &camera.to_string_lossy(),
+        "--metres-per-pixel",
+        "0.1",
+        "--k1",
+        "0.08",
+        "--out",
+        &calib.to_string_lossy(),
+        "--overlay",
+        &overlay.to_string_lossy(),
+    ])?;
+    let stderr = text(&r.stderr);
+    assert!(r.status.success(), "{stderr}");
+    assert!(stderr.contains("SG-IPM:"), "{stderr}");
+    let cal = Calibration::load(&calib)?;
+    assert_eq!(cal.distortion.k1, 0.08);
+    let truth = sim.calibration();
+    // Ground error over the road half of the view against the exact calibration.
+    let mut errors = Vec::new();
+    for i in 1..16 {
+        for j in 0..6 {
+            let p = Point2::new(80.0 * f64::from(i), 400.0 + 60.0 * f64::from(j));
+            let (Ok(t), Ok(e)) = (truth.camera_to_metres(p), cal.camera_to_metres(p)) else {
+                continue;
+            };
+            errors.push((t.x - e.x).hypot(t.y - e.y));
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    let median = errors[errors.len() / 2];
+    let p90 = errors[errors.len() * 9 / 10];
+    eprintln!(
+        "automatic calibration: ground error median {median:.3} m, p90 {p90:.3} m over {} points",
+        errors.len()
+    );
+    assert!(errors.len() >= 80, "{} grid points", errors.len());
+    assert!(
+        median < 0.15 && p90 < 0.5,
+        "ground error median {median} m, p90 {p90} m"
+    );
+    let img = image::open(&overlay)?;
+    assert_eq!(
+        (img.width(), img.height()),
+        sim.satellite_image().dimensions()
+    );
+    Ok(())
+}
+
+#[test]
 fn points_file_errors_are_one_clear_line() -> TestResult {
     let dir = tempfile::tempdir()?;
     let camera = dir.path().join("camera.png");

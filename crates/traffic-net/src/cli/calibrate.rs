@@ -33,6 +33,13 @@ pub struct CalibrateArgs {
     /// Metres per satellite pixel (overrides the points file's).
     #[arg(long, value_name = "M")]
     metres_per_pixel: Option<f64>,
+    /// Known radial distortion k1 of the camera (centred, radius normalised by the image
+    /// diagonal; see the calibration file's `distortion`); default none.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    k1: f64,
+    /// Known radial distortion k2.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    k2: f64,
     /// Frames of the video used for the background.
     #[arg(long, default_value_t = 70, value_name = "N")]
     background_frames: u64,
@@ -92,6 +99,11 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     };
     let camera_size = [first.width(), first.height()];
     let sat_size = [satellite.width(), satellite.height()];
+    if !(args.k1.is_finite() && args.k2.is_finite()) {
+        bail!("--k1 {} / --k2 {}: give finite numbers", args.k1, args.k2);
+    }
+    let distortion =
+        traffic_calib::RadialDistortion::centred(camera_size[0], camera_size[1], args.k1, args.k2);
     let (calibration, background, matches) = match &args.points {
         Some(points) => {
             let text = std::fs::read_to_string(points)
@@ -115,6 +127,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
                 .map(|p| Point2::new(p.satellite[0], p.satellite[1]))
                 .collect();
             let fit = ManualCalibration::new(camera_size)
+                .distortion(distortion)
                 .from_pixel_pairs(&cam, &sat, sat_size, Scale::MetresPerPixel(iota))
                 .with_context(|| format!("fitting the pairs of {}", points.display()))?;
             let worst = fit.residuals_px.iter().copied().fold(0.0, f64::max);
@@ -141,7 +154,9 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
             (fit.calibration, first.clone(), pairs)
         }
         None => {
-            let mut b = AutoCalibOptions::builder().seed(args.seed);
+            let mut b = AutoCalibOptions::builder()
+                .seed(args.seed)
+                .distortion(distortion);
             if let Some(m) = args.metres_per_pixel {
                 b = b.metres_per_pixel(m);
             } else {
