@@ -363,7 +363,7 @@ fn automatic_calibration_of_a_simulated_camera_view_matches_the_truth() -> TestR
     );
     assert!(errors.len() >= 80, "{} grid points", errors.len());
     assert!(
-        median < 0.15 && p90 < 0.5,
+        median < 0.05 && p90 < 0.1,
         "ground error median {median} m, p90 {p90} m"
     );
     let img = image::open(&overlay)?;
