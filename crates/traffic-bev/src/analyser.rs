@@ -308,6 +308,8 @@ struct TrackMemory {
     heading_source: Option<HeadingSource>,
     centre_offset_m: Option<[f64; 2]>,
     stationary_since_s: Option<f64>,
+    /// Since when a stationary vehicle has been observed above the moving speed.
+    moving_since_s: Option<f64>,
     hysteresis: [Hysteresis; 4],
     seen_this_frame: bool,
     observed_this_frame: bool,
@@ -685,6 +687,7 @@ impl BevAnalyser {
                         heading_source: None,
                         centre_offset_m: None,
                         stationary_since_s: None,
+                        moving_since_s: None,
                         hysteresis: [Hysteresis::default(); 4],
                         seen_this_frame: true,
                         observed_this_frame: true,
@@ -880,8 +883,14 @@ impl BevAnalyser {
             let stationary = s.speed.is_some() && v < cfg.stationary_speed_mps;
             if stationary {
                 t.stationary_since_s.get_or_insert(time_s);
-            } else if s.speed.is_some() && v > cfg.moving_speed_mps {
-                t.stationary_since_s = None;
+            }
+            if !s.predicted && s.speed.is_some() && v > cfg.moving_speed_mps {
+                let since = *t.moving_since_s.get_or_insert(time_s);
+                if time_s - since >= cfg.moving_after_s {
+                    t.stationary_since_s = None;
+                }
+            } else {
+                t.moving_since_s = None;
             }
             let long_enough = t
                 .stationary_since_s
@@ -890,7 +899,9 @@ impl BevAnalyser {
             let near_border = s.road_border_distance_m.map_or(self.road.is_none(), |d| {
                 d - 0.5 * size.width_m <= cfg.parked_border_distance_m
             });
-            enter[k][TrafficState::Parked.index()] = long_enough && near_border;
+            // At rest now, not only over the timer: a timer that survived a brief speed spike
+            // must not start the episode while the estimate is still settling.
+            enter[k][TrafficState::Parked.index()] = stationary && long_enough && near_border;
             exit[k][TrafficState::Parked.index()] = t.stationary_since_s.is_none();
         }
         let parked_now: Vec<bool> = users
@@ -947,7 +958,8 @@ impl BevAnalyser {
         }
         // Congestion: groups of non-parked vehicles closer than the gap, slow on average.
         let vehicles: Vec<usize> = (0..n)
-            .filter(|&k| users[k].class.is_vehicle() && !parked_now[k])
+            // A vehicle whose speed has not settled yet is of unknown motion: it forms no queue.
+            .filter(|&k| users[k].class.is_vehicle() && !parked_now[k] && users[k].speed.is_some())
             .collect();
         // Footprint gaps of the vehicle pairs that could be close under either threshold.
         let widest = cfg.congestion_gap_m.max(cfg.congestion_exit_gap_m);
@@ -1312,7 +1324,8 @@ mod tests {
             (events[0].state, events[0].transition),
             (TrafficState::Parked, Transition::Entered)
         );
-        // Drive off at 5 m/s: parked ends within a second.
+        // Drive off at 5 m/s: parked ends once the car has been moving for `moving_after_s`
+        // (0.5 s) and the exit has held for `exit_frames` (5), i.e. within 1.5 s.
         let mut left = None;
         for k in 0..20u64 {
             let out = bev.update(&[car(1, 20.0 + 0.5 * (k + 1) as f64, 49.5)]);
@@ -1320,13 +1333,45 @@ mod tests {
                 left = Some(k);
             }
         }
-        assert!(left.is_some_and(|k| k < 10), "{left:?}");
+        assert!(left.is_some_and(|k| k < 15), "{left:?}");
         let events = bev.drain_events();
         assert!(
             events
                 .iter()
                 .any(|e| e.state == TrafficState::Parked && e.transition == Transition::Left)
         );
+    }
+
+    #[test]
+    fn a_brief_speed_spike_does_not_restart_the_parked_timer() {
+        // As a parked car hidden for a moment by passing traffic: its observed position jumps
+        // 1 m for 2 frames (0.2 s), so the filtered speed spikes above the moving speed.
+        let road = RoadMask::from_vec(
+            2000,
+            2000,
+            (0..2000 * 2000).map(|i| i / 2000 <= 1000).collect(),
+        )
+        .unwrap();
+        let cfg = StateConfig {
+            parked_after_s: 3.0,
+            ..StateConfig::default()
+        };
+        let mut bev = analyser(cfg).road(road).build().unwrap();
+        let (mut entered_at, mut peak_mps) = (None, 0.0f64);
+        for k in 0..80u64 {
+            let y = if (20..22).contains(&k) { 48.5 } else { 49.5 };
+            let out = bev.update(&[car(1, 20.0, y)]);
+            if (20..30).contains(&k) {
+                peak_mps = peak_mps.max(out[0].speed.map_or(0.0, |s| s.mps));
+            }
+            if out[0].states.parked && entered_at.is_none() {
+                entered_at = Some(k);
+            }
+        }
+        assert!(peak_mps > cfg.moving_speed_mps, "no spike: {peak_mps} m/s");
+        // The same frame as without the spike (see the test above).
+        let entered = entered_at.expect("parked");
+        assert!((41..=43).contains(&entered), "entered at frame {entered}");
     }
 
     #[test]

@@ -129,6 +129,11 @@ pub struct StateConfig {
     pub stationary_speed_mps: f64,
     /// A stationary vehicle starts moving above this speed, m/s.
     pub moving_speed_mps: f64,
+    /// How long a stationary vehicle must stay above `moving_speed_mps` on observed frames before
+    /// its parked timer restarts, seconds (default 0.5): the speed noise of a parked car briefly
+    /// hidden by passing traffic is shorter, a car leaving its spot keeps moving.
+    #[serde(default = "default_moving_after_s")]
+    pub moving_after_s: f64,
     /// Time stationary before a vehicle is parked, seconds (default 60).
     pub parked_after_s: f64,
     /// Largest distance from the footprint centre to the road border, less half the vehicle width,
@@ -162,6 +167,7 @@ impl Default for StateConfig {
             speeding_confidence_sigmas: default_speeding_sigmas(),
             stationary_speed_mps: 0.5,
             moving_speed_mps: 1.5,
+            moving_after_s: default_moving_after_s(),
             parked_after_s: 60.0,
             parked_border_distance_m: 1.0,
             collision_distance_m: 1.0,
@@ -178,6 +184,10 @@ impl Default for StateConfig {
 
 fn default_speeding_sigmas() -> f64 {
     1.0
+}
+
+fn default_moving_after_s() -> f64 {
+    0.5
 }
 
 impl StateConfig {
@@ -205,6 +215,7 @@ impl StateConfig {
                 self.speeding_confidence_sigmas,
             ),
             ("stationary_speed_mps", self.stationary_speed_mps),
+            ("moving_after_s", self.moving_after_s),
             ("parked_after_s", self.parked_after_s),
             ("parked_border_distance_m", self.parked_border_distance_m),
             ("collision_distance_m", self.collision_distance_m),

@@ -169,15 +169,14 @@ fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
     assert!(f("mota") >= 0.6, "MOTA {}", f("mota"));
 
     // Traffic states against the scene's scripted events. Two cars are parked in view from the
-    // start; with the road grown from the trajectories (road_mask.png) the near one is found
-    // parked. The far one is missed on this seed: a passing vehicle occludes it at frames
-    // 143–148, its BEV speed estimate rises to 2.1 m/s, above the 1.5 m/s that ends "at rest",
-    // and the 5 s parked timer restarts (traffic-bev). The one scripted speeder is found, with no
-    // false speeding episode.
+    // start; with the road grown from the trajectories (road_mask.png) both are found parked. A
+    // passing vehicle occludes the far one at frames 143–148 and its BEV speed estimate spikes to
+    // 2.1 m/s; that is shorter than traffic-bev's `moving_after_s`, so its parked timer goes on.
+    // The one scripted speeder is found, with no false speeding episode.
     let score = |k: &str, m: &str| report[k][m].as_f64().unwrap_or(f64::NAN);
     assert_eq!(report["parked"]["truth"].as_u64(), Some(2), "{report}");
     assert!(score("parked", "precision") >= 1.0, "{report}");
-    assert!(score("parked", "recall") >= 0.5, "{report}");
+    assert!(score("parked", "recall") >= 1.0, "{report}");
     assert!(score("speeding", "recall") >= 1.0, "{report}");
     assert!(score("speeding", "precision") >= 1.0, "{report}");
     let parked_events: Vec<serde_json::Value> = std::fs::read_to_string(out.join("events.jsonl"))?
