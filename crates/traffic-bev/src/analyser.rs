@@ -1293,15 +1293,20 @@ mod tests {
         )
     }
 
-    #[test]
-    fn parked_after_the_configured_time_next_to_the_border_then_leaves() {
-        // Road: rows 0..=1000 px (y ≤ 50 m); the car waits at y = 49.5 m, 0.5 m inside the border.
-        let road = RoadMask::from_vec(
+    /// Road on rows 0..=1000 px (y ≤ 50 m) of a 2000×2000 satellite image.
+    fn road_up_to_y_50m() -> RoadMask {
+        RoadMask::from_vec(
             2000,
             2000,
             (0..2000 * 2000).map(|i| i / 2000 <= 1000).collect(),
         )
-        .unwrap();
+        .unwrap()
+    }
+
+    #[test]
+    fn parked_after_the_configured_time_next_to_the_border_then_leaves() {
+        // Road: rows 0..=1000 px (y ≤ 50 m); the car waits at y = 49.5 m, 0.5 m inside the border.
+        let road = road_up_to_y_50m();
         let cfg = StateConfig {
             parked_after_s: 3.0,
             ..StateConfig::default()
@@ -1346,12 +1351,7 @@ mod tests {
     fn a_brief_speed_spike_does_not_restart_the_parked_timer() {
         // As a parked car hidden for a moment by passing traffic: its observed position jumps
         // 1 m for 2 frames (0.2 s), so the filtered speed spikes above the moving speed.
-        let road = RoadMask::from_vec(
-            2000,
-            2000,
-            (0..2000 * 2000).map(|i| i / 2000 <= 1000).collect(),
-        )
-        .unwrap();
+        let road = road_up_to_y_50m();
         let cfg = StateConfig {
             parked_after_s: 3.0,
             ..StateConfig::default()

@@ -90,7 +90,7 @@ impl RoadSegmenter {
         let filtered;
         let raw: &[u8] = if self.median_radius > 0 {
             filtered = median_filter(image, self.median_radius);
-            &filtered
+            filtered.as_raw()
         } else {
             image.as_raw()
         };
@@ -189,8 +189,11 @@ impl RoadSegmenterBuilder {
     }
 }
 
-/// Per-channel median over a (2r+1)² window, clamped at the image edge.
-fn median_filter(image: &RgbImage, radius: u32) -> Vec<u8> {
+/// Per-channel median over a (2r+1)² window truncated at the image edge: the pre-filter a
+/// [`RoadSegmenter`] applies before growing. Public so that a caller segmenting the same
+/// satellite image many times can filter it once and build its segmenter with
+/// `median_radius(0)`.
+pub fn median_filter(image: &RgbImage, radius: u32) -> RgbImage {
     let (w, h) = image.dimensions();
     let (w, h, r) = (w as i64, h as i64, i64::from(radius));
     let raw = image.as_raw();
@@ -210,7 +213,8 @@ fn median_filter(image: &RgbImage, radius: u32) -> Vec<u8> {
             }
         }
     }
-    out
+    // Same dimensions and channel count as the input, so the buffer always fits.
+    RgbImage::from_raw(image.width(), image.height(), out).unwrap_or_else(|| image.clone())
 }
 
 /// 3×3 dilation (`dilate = true`) or erosion; outside the image counts as the neutral value so

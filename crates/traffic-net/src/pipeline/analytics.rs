@@ -68,31 +68,6 @@ fn road_segmenter(metres_per_pixel: f64) -> Result<RoadSegmenter, traffic_bev::B
         .build()
 }
 
-/// Per-channel median over a (2r+1)² window truncated at the image edge: the same pre-filter
-/// as traffic-bev's `RoadSegmenter` (which keeps it private).
-fn median_filter(image: &RgbImage, radius: u32) -> RgbImage {
-    let (w, h) = image.dimensions();
-    let (wi, hi, r) = (i64::from(w), i64::from(h), i64::from(radius));
-    let raw = image.as_raw();
-    let mut out = vec![0u8; raw.len()];
-    let mut window = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
-    for y in 0..hi {
-        for x in 0..wi {
-            for c in 0..3 {
-                window.clear();
-                for yy in (y - r).max(0)..=(y + r).min(hi - 1) {
-                    for xx in (x - r).max(0)..=(x + r).min(wi - 1) {
-                        window.push(raw[((yy * wi + xx) * 3 + c) as usize]);
-                    }
-                }
-                let mid = window.len() / 2;
-                out[((y * wi + x) * 3 + c) as usize] = *window.select_nth_unstable(mid).1;
-            }
-        }
-    }
-    RgbImage::from_raw(w, h, out).unwrap_or_else(|| image.clone())
-}
-
 /// Where the road mask comes from.
 pub(crate) enum RoadSource {
     /// No road mask (no satellite image, or switched off).
@@ -129,7 +104,7 @@ impl RoadGrowing {
     fn segment(&mut self, bev: &mut BevAnalyser, time_s: f64) {
         let t0 = Instant::now();
         if !self.filtered {
-            self.satellite = median_filter(&self.satellite, ROAD_MEDIAN_RADIUS);
+            self.satellite = traffic_bev::median_filter(&self.satellite, ROAD_MEDIAN_RADIUS);
             self.filtered = true;
         }
         let seeds = bev.road_seeds();
