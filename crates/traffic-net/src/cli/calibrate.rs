@@ -8,7 +8,8 @@ use clap::Args;
 use image::RgbImage;
 use serde::Deserialize;
 use traffic_calib::auto::{
-    AutoCalibOptions, CameraInput, PointMatch, auto_calibrate_detailed, calibration_overlay,
+    AutoCalibOptions, BackgroundOptions, CameraInput, PointMatch, auto_calibrate_detailed,
+    calibration_overlay,
 };
 use traffic_calib::{ManualCalibration, Point2, Scale};
 use traffic_net::video::{self, VideoOptions};
@@ -43,6 +44,10 @@ pub struct CalibrateArgs {
     /// Frames of the video used for the background.
     #[arg(long, default_value_t = 70, value_name = "N")]
     background_frames: u64,
+    /// How the background is made from the video's frames: `median` (per-pixel temporal median;
+    /// passing road users vanish) or `average` (the paper's running average, α = 0.01).
+    #[arg(long, value_enum, default_value_t = BackgroundArg::Median)]
+    background: BackgroundArg,
     /// Where to write the calibration.
     #[arg(long, value_name = "CALIB_JSON")]
     out: PathBuf,
@@ -58,6 +63,13 @@ pub struct CalibrateArgs {
 struct PointPair {
     camera: [f64; 2],
     satellite: [f64; 2],
+}
+
+/// `--background`: how the camera background is extracted from a video.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum BackgroundArg {
+    Median,
+    Average,
 }
 
 #[derive(Debug, Deserialize)]
@@ -154,9 +166,15 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
             (fit.calibration, first.clone(), pairs)
         }
         None => {
+            let background = BackgroundOptions::builder().max_frames(frames.len().max(1));
+            let background = match args.background {
+                BackgroundArg::Median => background.temporal_median(),
+                BackgroundArg::Average => background.running_average(0.01),
+            };
             let mut b = AutoCalibOptions::builder()
                 .seed(args.seed)
-                .distortion(distortion);
+                .distortion(distortion)
+                .background(background.build()?);
             if let Some(m) = args.metres_per_pixel {
                 b = b.metres_per_pixel(m);
             } else {
