@@ -1438,6 +1438,21 @@ mod tests {
     }
 
     #[test]
+    fn vehicles_whose_speed_has_not_settled_form_no_queue() {
+        // Two cars close behind each other at 10 m/s: during the speed warm-up their speed is
+        // unknown, which must not count as standing still.
+        let mut bev = analyser(StateConfig::default()).build().unwrap();
+        for k in 0..40u64 {
+            let x = 10.0 + 1.0 * k as f64;
+            let out = bev.update(&[car(1, x, 20.0), car(2, x + 3.5, 20.0)]);
+            assert!(
+                out.iter().all(|s| !s.states.congested),
+                "congested at frame {k}"
+            );
+        }
+    }
+
+    #[test]
     fn boxes_cut_by_the_image_edge_do_not_start_or_move_tracks() {
         let mut bev = analyser(StateConfig::default())
             .image_size(2000, 2000)
