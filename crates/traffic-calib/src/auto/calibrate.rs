@@ -589,6 +589,25 @@ pub fn auto_calibrate_detailed(
 
     // Stage 2 (IPM): warp the camera into the satellite frame with the current G and match
     // nadir against nadir near G's predictions; repeat with the improved G.
+    let warp_with = |g: &Homography, matches: &[PointMatch]| {
+        // The side of G's horizon the ground lies on, from an inlier.
+        let side = matches
+            .iter()
+            .find(|m| m.inlier)
+            .map(|m| g.depth_sign(m.camera_undistorted))?;
+        ipm::warp_to_satellite(
+            &camera_prepared,
+            g,
+            &distortion,
+            side,
+            options.camera_roi,
+            options.satellite_roi,
+            satellite.width(),
+            satellite.height(),
+        )
+    };
+    // The warp of the last pass, kept while G is unchanged (the dense stage reuses it).
+    let mut last_warp = None;
     let mut ipm_matches = 0;
     for pass in 0..options.ipm_passes {
         let radius = if pass == 0 && seeded {
@@ -603,23 +622,7 @@ pub fn auto_calibrate_detailed(
                 .ipm_search_radius_px
                 .min(2.0 * options.ransac_threshold_px)
         };
-        let Some(side) = matches
-            .iter()
-            .find(|m| m.inlier)
-            .map(|m| g.depth_sign(m.camera_undistorted))
-        else {
-            break;
-        };
-        let Some(warp) = ipm::warp_to_satellite(
-            &camera_prepared,
-            &g,
-            &distortion,
-            side,
-            options.camera_roi,
-            options.satellite_roi,
-            satellite.width(),
-            satellite.height(),
-        ) else {
+        let Some(warp) = warp_with(&g, &matches) else {
             break;
         };
         let warped = ipm::warp_features(&warp, &options.satellite_sift)
@@ -660,12 +663,14 @@ pub fn auto_calibrate_detailed(
         );
         dedup_pairs(&mut candidates);
         if candidates.len() < MIN_MATCHES {
+            last_warp = Some(warp);
             break;
         }
         let src: Vec<Point2<f64>> = candidates.iter().map(|m| m.camera_undistorted).collect();
         let dst: Vec<Point2<f64>> = candidates.iter().map(|m| m.satellite).collect();
         let refined = ransac_homography(&src, &dst, &config)?;
         if refined.inlier_count < result.inlier_count {
+            last_warp = Some(warp);
             break;
         }
         g = refined.model.clone();
@@ -678,20 +683,7 @@ pub fn auto_calibrate_detailed(
     // Dense patch matching in the final warp: a correspondence per textured satellite cell.
     let mut dense_count = 0;
     if options.dense_step_px > 0
-        && let Some(side) = matches
-            .iter()
-            .find(|m| m.inlier)
-            .map(|m| g.depth_sign(m.camera_undistorted))
-        && let Some(warp) = ipm::warp_to_satellite(
-            &camera_prepared,
-            &g,
-            &distortion,
-            side,
-            options.camera_roi,
-            options.satellite_roi,
-            satellite.width(),
-            satellite.height(),
-        )
+        && let Some(warp) = last_warp.or_else(|| warp_with(&g, &matches))
     {
         let search = options.ransac_threshold_px.ceil() as u32 + 1;
         let dense = ipm::dense_matches(&satellite_grey, &warp, options.dense_step_px, search);
