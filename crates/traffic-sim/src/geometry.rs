@@ -22,6 +22,33 @@ pub(crate) struct Projection {
 }
 
 impl Polyline {
+    /// Arc lengths (on `self`, on `other`) where two polylines cross, in the order of
+    /// `self`'s segments.
+    pub(crate) fn crossings(&self, other: &Polyline) -> Vec<(f64, f64)> {
+        let (a, b) = (self, other);
+        let mut out = Vec::new();
+        for i in 0..a.points.len().saturating_sub(1) {
+            for j in 0..b.points.len().saturating_sub(1) {
+                let (p, p2, q, q2) = (a.points[i], a.points[i + 1], b.points[j], b.points[j + 1]);
+                let r = [p2[0] - p[0], p2[1] - p[1]];
+                let s = [q2[0] - q[0], q2[1] - q[1]];
+                let den = r[0] * s[1] - r[1] * s[0];
+                if den.abs() < 1e-12 {
+                    continue;
+                }
+                let qp = [q[0] - p[0], q[1] - p[1]];
+                let t = (qp[0] * s[1] - qp[1] * s[0]) / den;
+                let u = (qp[0] * r[1] - qp[1] * r[0]) / den;
+                if (0.0..=1.0).contains(&t) && (0.0..=1.0).contains(&u) {
+                    let la = r[0].hypot(r[1]);
+                    let lb = s[0].hypot(s[1]);
+                    out.push((a.cumulative[i] + t * la, b.cumulative[j] + u * lb));
+                }
+            }
+        }
+        out
+    }
+
     pub fn new(points: Vec<[f64; 2]>) -> Self {
         let mut cumulative = Vec::with_capacity(points.len());
         let mut acc = 0.0;

@@ -599,35 +599,16 @@ pub(crate) fn render_objects(
             r.copy_from_slice(&background.as_raw()[y * w * 3..(y + 1) * w * 3]);
         }
         if !active.is_empty() || (!shadowing.is_empty() && row.is_some()) {
-            let x_min = active
+            // Columns covered by this row's objects and shadows.
+            let (x_min, x_max) = active
                 .iter()
                 .chain(&shadowing)
-                .map(|&i| {
-                    objects[i]
-                        .rect
-                        .into_iter()
-                        .chain(objects[i].shadow_rect)
-                        .map(|r| r[0])
-                        .min()
-                        .unwrap_or(0)
+                .flat_map(|&i| objects[i].rect.into_iter().chain(objects[i].shadow_rect))
+                .fold(None, |span: Option<(usize, usize)>, r| {
+                    Some(span.map_or((r[0], r[2]), |(lo, hi)| (lo.min(r[0]), hi.max(r[2]))))
                 })
-                .min()
-                .unwrap_or(0);
-            let x_max = active
-                .iter()
-                .chain(&shadowing)
-                .map(|&i| {
-                    objects[i]
-                        .rect
-                        .into_iter()
-                        .chain(objects[i].shadow_rect)
-                        .map(|r| r[2])
-                        .max()
-                        .unwrap_or(0)
-                })
-                .max()
-                .unwrap_or(0)
-                .min(w - 1);
+                .unwrap_or((0, 0));
+            let x_max = x_max.min(w - 1);
             for x in x_min..=x_max {
                 let pi = y * w + x;
                 let rd = lookup.rays[pi];

@@ -714,7 +714,7 @@ pub(crate) fn route_path(
             let a = lane_line(ra, *from_forward, *from_lane);
             let b = lane_line(rb, *to_forward, *to_lane);
             // Where the two lane lines cross; the turn cuts the corner around it.
-            let (sa, sb) = first_crossing(&a, &b)?;
+            let (sa, sb) = a.crossings(&b).first().copied()?;
             let radius = 6.0 + f64::from(*from_lane + *to_lane) * 2.0;
             let (s_leave, s_join) = (sa - radius, sb + radius);
             if s_leave <= 0.0 || s_join >= b.length() {
@@ -796,30 +796,6 @@ fn lane_line(r: &crate::world::RoadGeom, forward: bool, lane: u32) -> Polyline {
         r.backward_lane_offset(lane)
     };
     r.line.offset(d, !forward)
-}
-
-fn first_crossing(a: &Polyline, b: &Polyline) -> Option<(f64, f64)> {
-    for i in 0..a.points.len().saturating_sub(1) {
-        for j in 0..b.points.len().saturating_sub(1) {
-            let (p, p2, q, q2) = (a.points[i], a.points[i + 1], b.points[j], b.points[j + 1]);
-            let r = [p2[0] - p[0], p2[1] - p[1]];
-            let s = [q2[0] - q[0], q2[1] - q[1]];
-            let den = r[0] * s[1] - r[1] * s[0];
-            if den.abs() < 1e-12 {
-                continue;
-            }
-            let qp = [q[0] - p[0], q[1] - p[1]];
-            let t = (qp[0] * s[1] - qp[1] * s[0]) / den;
-            let u = (qp[0] * r[1] - qp[1] * r[0]) / den;
-            if (0.0..=1.0).contains(&t) && (0.0..=1.0).contains(&u) {
-                return Some((
-                    a.cumulative[i] + t * r[0].hypot(r[1]),
-                    b.cumulative[j] + u * s[0].hypot(s[1]),
-                ));
-            }
-        }
-    }
-    None
 }
 
 const BODY_COLOURS: [[f64; 3]; 10] = [

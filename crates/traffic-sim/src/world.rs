@@ -172,7 +172,7 @@ impl World {
                 if a == b {
                     continue;
                 }
-                for (sa, _sb) in crossings_of(&roads[a].line, &roads[b].line) {
+                for (sa, _sb) in roads[a].line.crossings(&roads[b].line) {
                     let other = &roads[b];
                     let half = other.d_max.max(-other.d_min) + other.cfg.kerb_width_m + 1.0;
                     roads[a].clear_zones.push((sa, half));
@@ -550,29 +550,4 @@ pub(crate) fn bounds_of(pts: &[[f64; 2]]) -> [f64; 4] {
             ]
         },
     )
-}
-
-/// Arc lengths (on `a`, on `b`) where two polylines cross.
-fn crossings_of(a: &Polyline, b: &Polyline) -> Vec<(f64, f64)> {
-    let mut out = Vec::new();
-    for i in 0..a.points.len().saturating_sub(1) {
-        for j in 0..b.points.len().saturating_sub(1) {
-            let (p, p2, q, q2) = (a.points[i], a.points[i + 1], b.points[j], b.points[j + 1]);
-            let r = [p2[0] - p[0], p2[1] - p[1]];
-            let s = [q2[0] - q[0], q2[1] - q[1]];
-            let den = r[0] * s[1] - r[1] * s[0];
-            if den.abs() < 1e-12 {
-                continue;
-            }
-            let qp = [q[0] - p[0], q[1] - p[1]];
-            let t = (qp[0] * s[1] - qp[1] * s[0]) / den;
-            let u = (qp[0] * r[1] - qp[1] * r[0]) / den;
-            if (0.0..=1.0).contains(&t) && (0.0..=1.0).contains(&u) {
-                let la = r[0].hypot(r[1]);
-                let lb = s[0].hypot(s[1]);
-                out.push((a.cumulative[i] + t * la, b.cumulative[j] + u * lb));
-            }
-        }
-    }
-    out
 }
