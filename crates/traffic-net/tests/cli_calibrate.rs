@@ -78,6 +78,13 @@ fn files_in(dir: &Path) -> Vec<String> {
     names
 }
 
+/// The one non-empty line of `stderr` (a failed command prints exactly one error line).
+fn one_error_line(stderr: &str) -> &str {
+    let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "one error line expected: {stderr}");
+    lines[0]
+}
+
 #[test]
 fn points_file_of_a_simulated_scene_recovers_its_exact_mapping() -> TestResult {
     let sim = scene()?;
@@ -257,10 +264,9 @@ fn automatic_calibration_from_a_simulated_video_is_near_the_truth_or_refused_cle
         assert!(overlay.is_file());
         assert!(stderr.contains("SG-IPM:"), "{stderr}");
     } else {
-        let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
-        assert_eq!(lines.len(), 1, "one error line expected: {stderr}");
+        let line = one_error_line(&stderr);
         assert!(
-            lines[0].starts_with("traffic-net: error: automatic calibration (SG-IPM)"),
+            line.starts_with("traffic-net: error: automatic calibration (SG-IPM)"),
             "{stderr}"
         );
         assert_eq!(files_in(out.path()), Vec::<String>::new());
@@ -295,11 +301,10 @@ fn automatic_calibration_against_a_textureless_satellite_is_refused_cleanly() ->
     ])?;
     assert!(!r.status.success());
     let stderr = text(&r.stderr);
-    let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
-    assert_eq!(lines.len(), 1, "one error line expected: {stderr}");
+    let line = one_error_line(&stderr);
     assert!(
-        lines[0].starts_with("traffic-net: error: automatic calibration (SG-IPM)")
-            && lines[0].contains("satellite image"),
+        line.starts_with("traffic-net: error: automatic calibration (SG-IPM)")
+            && line.contains("satellite image"),
         "{stderr}"
     );
     assert_eq!(files_in(out.path()), Vec::<String>::new());
@@ -420,9 +425,8 @@ fn points_file_errors_are_one_clear_line() -> TestResult {
         ])?;
         let stderr = text(&r.stderr);
         assert!(!r.status.success(), "{stderr}");
-        let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
-        assert_eq!(lines.len(), 1, "one error line expected: {stderr}");
-        assert!(lines[0].contains(mention), "{mention}: {stderr}");
+        let line = one_error_line(&stderr);
+        assert!(line.contains(mention), "{mention}: {stderr}");
         assert_eq!(files_in(out.path()), Vec::<String>::new());
     }
     Ok(())
