@@ -4,13 +4,16 @@
 use super::PipelineError;
 use crate::video::Frame;
 use image::RgbImage;
+
 use std::collections::{BTreeSet, HashMap, VecDeque};
+use std::sync::{Arc, OnceLock};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use traffic_bev::{
     BevAnalyser, BevMapper, RoadMask, RoadSegmenter, RoadUserState, StateConfig, TrackObservation,
     TrafficEvent,
 };
-use traffic_calib::Calibration;
+use traffic_calib::{Calibration, Point2};
 use traffic_detect::{Detection, RoadUserClass};
 use traffic_heatmap::{FrameSummary, HeatMap, HeatSample, Layer, TimeSeries};
 use traffic_track::{Track, Tracker};
@@ -78,15 +81,21 @@ pub(crate) enum RoadSource {
     Grow(RgbImage),
 }
 
+/// Video time after which a road segmentation started on the worker thread is applied, s.
+/// Segmenting takes ~0.1-0.6 s of CPU, so the analytics thread no longer stops for it; applying
+/// at a fixed video time (waiting if the worker is late) keeps the run deterministic.
+const ROAD_APPLY_LAG_S: f64 = 1.0;
+
 /// The road region grown from the moving vehicles' BEV trajectory points: first once enough
 /// seeds exist (so the parked state has a road border well before it can fire), then again
 /// whenever the seeds have doubled, and a last time at the end of the run — O(log n)
-/// segmentations of the satellite image per run.
+/// segmentations of the satellite image per run, each on its own worker thread.
 struct RoadGrowing {
     segmenter: RoadSegmenter,
-    /// The satellite image, median-filtered on first use (`filtered`).
-    satellite: RgbImage,
-    filtered: bool,
+    /// The satellite image; median-filtered by the first segmentation that needs it.
+    satellite: Arc<OnceSatellite>,
+    /// The segmentation running on a worker thread and the video time to apply it at.
+    pending: Option<(JoinHandle<RoadJob>, f64)>,
     seeds_used: usize,
     last_time_s: f64,
     segmentations: u32,
@@ -94,34 +103,85 @@ struct RoadGrowing {
     error: Option<String>,
 }
 
+/// The raw satellite image and its median-filtered version, computed once.
+struct OnceSatellite {
+    raw: RgbImage,
+    filtered: OnceLock<RgbImage>,
+}
+
+/// What a worker thread hands back: the mask (or why not) and the CPU time it took.
+type RoadJob = (Result<RoadMask, traffic_bev::BevError>, Duration);
+
 impl RoadGrowing {
+    fn new(segmenter: RoadSegmenter, satellite: RgbImage) -> Self {
+        Self {
+            segmenter,
+            satellite: Arc::new(OnceSatellite {
+                raw: satellite,
+                filtered: OnceLock::new(),
+            }),
+            pending: None,
+            seeds_used: 0,
+            last_time_s: 0.0,
+            segmentations: 0,
+            time: Duration::ZERO,
+            error: None,
+        }
+    }
+
     fn due(&self, seeds: usize, time_s: f64) -> bool {
-        seeds >= MIN_ROAD_SEEDS
+        self.pending.is_none()
+            && seeds >= MIN_ROAD_SEEDS
             && seeds >= 2 * self.seeds_used
             && (self.segmentations == 0 || time_s - self.last_time_s >= MIN_ROAD_INTERVAL_S)
     }
 
-    fn segment(&mut self, bev: &mut BevAnalyser, time_s: f64) {
-        let t0 = Instant::now();
-        if !self.filtered {
-            self.satellite = traffic_bev::median_filter(&self.satellite, ROAD_MEDIAN_RADIUS);
-            self.filtered = true;
-        }
-        let seeds = bev.road_seeds();
-        match self.segmenter.segment(&self.satellite, seeds) {
-            Ok(mask) => {
-                self.seeds_used = seeds.len();
-                bev.set_road(mask);
-            }
-            Err(e) => {
-                // Keep the seeds count so the next attempt waits for more of them.
-                self.seeds_used = seeds.len();
-                self.error.get_or_insert(e.to_string());
-            }
-        }
+    /// Starts a segmentation with the current seeds on a worker thread.
+    fn start(&mut self, seeds: &[Point2<f64>], time_s: f64) {
+        // Keep the seeds count (also on failure) so the next attempt waits for more of them.
+        self.seeds_used = seeds.len();
+        let seeds = seeds.to_vec();
+        let segmenter = self.segmenter;
+        let satellite = Arc::clone(&self.satellite);
+        let handle = std::thread::spawn(move || {
+            let t0 = Instant::now();
+            let filtered = satellite
+                .filtered
+                .get_or_init(|| traffic_bev::median_filter(&satellite.raw, ROAD_MEDIAN_RADIUS));
+            (segmenter.segment(filtered, &seeds), t0.elapsed())
+        });
+        self.pending = Some((handle, time_s + ROAD_APPLY_LAG_S));
         self.last_time_s = time_s;
         self.segmentations += 1;
-        self.time += t0.elapsed();
+    }
+
+    /// Applies the running segmentation once its video time has come (`force`: now, e.g. at
+    /// the end of the run), waiting for the worker if it is not done yet.
+    fn collect(&mut self, bev: &mut BevAnalyser, time_s: f64, force: bool) {
+        let Some((_, apply_at)) = &self.pending else {
+            return;
+        };
+        if !force && time_s < *apply_at {
+            return;
+        }
+        let Some((handle, _)) = self.pending.take() else {
+            return;
+        };
+        match handle.join() {
+            Ok((result, took)) => {
+                self.time += took;
+                match result {
+                    Ok(mask) => bev.set_road(mask),
+                    Err(e) => {
+                        self.error.get_or_insert(e.to_string());
+                    }
+                }
+            }
+            Err(_) => {
+                self.error
+                    .get_or_insert("the road segmentation thread panicked".to_string());
+            }
+        }
     }
 }
 
@@ -206,17 +266,10 @@ impl Analytics {
                         road_given = true;
                     }
                     RoadSource::Grow(satellite) => {
-                        road = Some(RoadGrowing {
-                            segmenter: road_segmenter(cal.metres_per_pixel)
-                                .map_err(|e| cfg_err(&e))?,
+                        road = Some(RoadGrowing::new(
+                            road_segmenter(cal.metres_per_pixel).map_err(|e| cfg_err(&e))?,
                             satellite,
-                            filtered: false,
-                            seeds_used: 0,
-                            last_time_s: 0.0,
-                            segmentations: 0,
-                            time: Duration::ZERO,
-                            error: None,
-                        });
+                        ));
                     }
                 }
                 let bev = builder.build().map_err(|e| cfg_err(&e))?;
@@ -262,10 +315,11 @@ impl Analytics {
                 let observations =
                     TrackObservation::from_tracks_and_detections(&tracks, &detections, 0.3);
                 let states = bev.update(&observations);
-                if let Some(road) = self.road.as_mut()
-                    && road.due(bev.road_seeds().len(), frame.time_s)
-                {
-                    road.segment(bev, frame.time_s);
+                if let Some(road) = self.road.as_mut() {
+                    road.collect(bev, frame.time_s, false);
+                    if road.due(bev.road_seeds().len(), frame.time_s) {
+                        road.start(bev.road_seeds(), frame.time_s);
+                    }
                 }
                 (states, bev.drain_events())
             }
@@ -381,9 +435,11 @@ impl Analytics {
     pub(crate) fn final_road(&mut self) -> Option<&RoadMask> {
         let bev = self.bev.as_mut()?;
         if let Some(road) = self.road.as_mut() {
+            road.collect(bev, self.last_time_s, true);
             let seeds = bev.road_seeds().len();
             if seeds > road.seeds_used && seeds > 0 {
-                road.segment(bev, self.last_time_s);
+                road.start(bev.road_seeds(), self.last_time_s);
+                road.collect(bev, self.last_time_s, true);
             }
         }
         bev.road()
