@@ -1,9 +1,9 @@
-//! Stream input against a local TCP server that plays an MPEG-TS clip and drops the connection
-//! half-way: the source reconnects with back-off and goes on, and gives up with a clear error
-//! once the server is gone for longer than the configured attempts.
+//! Stream input against a local server (raw TCP or HTTP) that plays an MPEG-TS clip and drops
+//! the connection half-way: the source reconnects with back-off and goes on, and gives up with a
+//! clear error once the server is gone for longer than the configured attempts.
 
-use std::io::Write;
-use std::net::TcpListener;
+use std::io::{BufRead, BufReader, Write};
+use std::net::{Shutdown, TcpListener, TcpStream};
 use std::process::Command;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -53,16 +53,35 @@ enum Serve {
     Half,
 }
 
+/// How the server speaks.
+#[derive(Clone, Copy, PartialEq)]
+enum Protocol {
+    /// The clip's bytes straight on the socket (`tcp://`).
+    Tcp,
+    /// An HTTP/1.1 answer with the clip (`http://`).
+    Http,
+    /// An RTSP camera sending the clip as RTP/MP2T packets interleaved on the RTSP connection
+    /// (`rtsp://`, what the source asks for with `-rtsp_transport tcp`).
+    Rtsp,
+}
+
 /// Serves connections by `plan`, then closes every further connection at once (a dead camera).
 /// Returns the URL and a counter of connections accepted.
 fn serve(
+    protocol: Protocol,
     bytes: Vec<u8>,
     plan: Vec<Serve>,
 ) -> Result<(String, Arc<AtomicUsize>), Box<dyn std::error::Error>> {
     let listener = TcpListener::bind("127.0.0.1:0")?;
-    let url = format!("tcp://{}", listener.local_addr()?);
+    let address = listener.local_addr()?;
+    let url = match protocol {
+        Protocol::Tcp => format!("tcp://{address}"),
+        Protocol::Http => format!("http://{address}/live.ts"),
+        Protocol::Rtsp => format!("rtsp://{address}/live"),
+    };
     let count = Arc::new(AtomicUsize::new(0));
     let seen = Arc::clone(&count);
+    let base = url.clone();
     std::thread::spawn(move || {
         for stream in listener.incoming() {
             let Ok(mut stream) = stream else { continue };
@@ -72,12 +91,116 @@ fn serve(
                 Some(Serve::Half) => &bytes[..bytes.len() / 2],
                 None => &bytes[..0],
             };
-            let _ = stream.write_all(part);
-            let _ = stream.flush();
-            // Dropping the stream closes the connection.
+            // Errors only end this connection; the client sees them as a dropped stream.
+            let _ = match protocol {
+                Protocol::Tcp => stream.write_all(part),
+                Protocol::Http => serve_http(&mut stream, &bytes, part.len()),
+                Protocol::Rtsp => serve_rtsp(&mut stream, &base, part),
+            };
+            // Closing with unread client bytes would reset the connection, which can lose data
+            // still on its way: end our side, then read until the client closes.
+            let _ = stream.shutdown(Shutdown::Write);
+            let _ = stream.set_read_timeout(Some(Duration::from_secs(2)));
+            let _ = std::io::copy(&mut stream, &mut std::io::sink());
         }
     });
     Ok((url, count))
+}
+
+/// Reads one request (RTSP or HTTP): its lines up to the blank one, without a body.
+fn read_request(reader: &mut impl BufRead) -> std::io::Result<Vec<String>> {
+    let mut lines = Vec::new();
+    loop {
+        let mut line = String::new();
+        if reader.read_line(&mut line)? == 0 {
+            return Err(std::io::ErrorKind::UnexpectedEof.into());
+        }
+        let line = line.trim_end().to_string();
+        if line.is_empty() {
+            return Ok(lines);
+        }
+        lines.push(line);
+    }
+}
+
+/// An HTTP server: the request is read, the answer states the clip's length and ends at `end`
+/// (the clip's length, or a drop before it; 0: the camera is down).
+fn serve_http(stream: &mut TcpStream, clip: &[u8], end: usize) -> std::io::Result<()> {
+    read_request(&mut BufReader::new(stream.try_clone()?))?;
+    if end == 0 {
+        return stream.write_all(
+            b"HTTP/1.1 503 Service Unavailable\r\nConnection: close\r\nContent-Length: 0\r\n\r\n",
+        );
+    }
+    write!(
+        stream,
+        "HTTP/1.1 200 OK\r\nContent-Type: video/mp2t\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+        clip.len()
+    )?;
+    stream.write_all(&clip[..end])
+}
+
+/// MPEG-TS packet size, and TS packets per RTP packet (RFC 2250: 7 fit an Ethernet MTU).
+const TS_PACKET: usize = 188;
+const TS_PER_RTP: usize = 7;
+
+/// A minimal RTSP server: OPTIONS, DESCRIBE (one MP2T stream), SETUP (interleaved TCP), PLAY,
+/// then `part` as RTP packets on interleaved channel 0.
+fn serve_rtsp(stream: &mut TcpStream, url: &str, part: &[u8]) -> std::io::Result<()> {
+    if part.is_empty() {
+        return Ok(());
+    }
+    let mut reader = BufReader::new(stream.try_clone()?);
+    let sdp = "v=0\r\no=- 1 1 IN IP4 127.0.0.1\r\ns=test\r\nc=IN IP4 0.0.0.0\r\nt=0 0\r\n\
+               m=video 0 RTP/AVP 33\r\na=rtpmap:33 MP2T/90000\r\na=control:track1\r\n";
+    loop {
+        let request = read_request(&mut reader)?;
+        let method = request
+            .first()
+            .and_then(|l| l.split(' ').next())
+            .unwrap_or("")
+            .to_string();
+        let cseq = request
+            .iter()
+            .find_map(|l| l.strip_prefix("CSeq:"))
+            .map_or("0", str::trim)
+            .to_string();
+        let head = format!("RTSP/1.0 200 OK\r\nCSeq: {cseq}\r\n");
+        match method.as_str() {
+            "OPTIONS" => write!(
+                stream,
+                "{head}Public: OPTIONS, DESCRIBE, SETUP, PLAY, TEARDOWN\r\n\r\n"
+            )?,
+            "DESCRIBE" => write!(
+                stream,
+                "{head}Content-Base: {url}/\r\nContent-Type: application/sdp\r\nContent-Length: {}\r\n\r\n{sdp}",
+                sdp.len()
+            )?,
+            "SETUP" => write!(
+                stream,
+                "{head}Transport: RTP/AVP/TCP;unicast;interleaved=0-1\r\nSession: 1234\r\n\r\n"
+            )?,
+            "PLAY" => {
+                write!(stream, "{head}Session: 1234\r\nRange: npt=0.000-\r\n\r\n")?;
+                break;
+            }
+            _ => write!(stream, "{head}\r\n")?,
+        }
+    }
+    let payload = TS_PACKET * TS_PER_RTP;
+    for (seq, chunk) in part.chunks(payload).enumerate() {
+        let length = (12 + chunk.len()) as u16;
+        let mut packet = vec![b'$', 0];
+        packet.extend_from_slice(&length.to_be_bytes());
+        // RTP header: version 2, payload type 33 (MP2T), sequence, 90 kHz time, SSRC.
+        packet.extend_from_slice(&[0x80, 33]);
+        packet.extend_from_slice(&(seq as u16).to_be_bytes());
+        packet.extend_from_slice(&((seq as u32) * 900).to_be_bytes());
+        packet.extend_from_slice(&0x5452_4146_u32.to_be_bytes());
+        packet.extend_from_slice(chunk);
+        stream.write_all(&packet)?;
+    }
+    Ok(())
 }
 
 fn options(max_reconnects: u32) -> VideoOptions {
@@ -92,10 +215,28 @@ fn options(max_reconnects: u32) -> VideoOptions {
 
 #[test]
 fn a_dropped_stream_reconnects_and_goes_on_then_gives_up_clearly() -> TestResult {
+    dropped_stream_reconnects(Protocol::Tcp)
+}
+
+#[test]
+fn a_dropped_rtsp_stream_reconnects_and_goes_on_then_gives_up_clearly() -> TestResult {
+    dropped_stream_reconnects(Protocol::Rtsp)
+}
+
+#[test]
+fn a_dropped_http_stream_reconnects_and_goes_on_then_gives_up_clearly() -> TestResult {
+    dropped_stream_reconnects(Protocol::Http)
+}
+
+fn dropped_stream_reconnects(protocol: Protocol) -> TestResult {
     let dir = tempfile::tempdir()?;
     let bytes = clip(dir.path())?;
     // Connection 1: ffprobe. 2: the decoder, dropped half-way. 3: after the reconnect, whole.
-    let (url, connections) = serve(bytes, vec![Serve::Whole, Serve::Half, Serve::Whole])?;
+    let (url, connections) = serve(
+        protocol,
+        bytes,
+        vec![Serve::Whole, Serve::Half, Serve::Whole],
+    )?;
     let mut source = video::open(&url, &options(3))?;
     assert_eq!((source.info().width, source.info().height), (96, 64));
     let mut indices = Vec::new();
@@ -145,6 +286,64 @@ fn a_stream_that_never_answers_fails_at_open() -> TestResult {
     assert!(
         message.contains(&url) && message.contains("not a readable video"),
         "{message}"
+    );
+    Ok(())
+}
+
+#[test]
+fn a_run_whose_stream_is_lost_writes_its_outputs_and_fails_clearly() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let bytes = clip(dir.path())?;
+    // ffprobe, then one whole clip for the run; then the camera is gone.
+    let (url, _) = serve(Protocol::Tcp, bytes, vec![Serve::Whole, Serve::Whole])?;
+    // One box moving right on every frame (MOTChallenge: frame, id, left, top, w, h, score).
+    let det = dir.path().join("det.txt");
+    let lines: String = (1..=CLIP_FRAMES)
+        .map(|f| format!("{f},-1,{},20,16,12,0.9,-1,-1,-1\n", 10 + f))
+        .collect();
+    std::fs::write(&det, lines)?;
+    let out = dir.path().join("out");
+    let r = Command::new(env!("CARGO_BIN_EXE_traffic-net"))
+        .args(["run", "--video", &url, "--detections"])
+        .arg(&det)
+        .args([
+            "--fps",
+            "10",
+            "--reconnects",
+            "1",
+            "--no-video",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&out)
+        .output()?;
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        !r.status.success(),
+        "a lost stream must not exit 0: {stderr}"
+    );
+    // Warnings about the drop and the reconnect come first; the one error line last.
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.contains("error:")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    assert_eq!(stderr.lines().last(), Some(errors[0]), "{stderr}");
+    assert!(
+        errors[0].contains("lost after 1 reconnect attempts")
+            && errors[0].contains(&format!("the outputs of the {CLIP_FRAMES} frames")),
+        "{stderr}"
+    );
+    // The frames read before the loss are all in the outputs.
+    let mot = std::fs::read_to_string(out.join("mot.txt"))?;
+    let frames: std::collections::BTreeSet<&str> =
+        mot.lines().filter_map(|l| l.split(',').next()).collect();
+    assert!(
+        frames.len() as u64 >= CLIP_FRAMES - 5,
+        "{} frames tracked",
+        frames.len()
+    );
+    let report = std::fs::read_to_string(out.join("report.html"))?;
+    assert!(
+        report.contains("the run ended early"),
+        "no note in the report"
     );
     Ok(())
 }

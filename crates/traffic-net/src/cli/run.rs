@@ -54,6 +54,10 @@ pub struct RunArgs {
     /// Frame rate to use instead of the container's.
     #[arg(long, value_name = "FPS")]
     fps: Option<f64>,
+    /// Reconnect attempts when a stream drops (with back-off from 0.5 s, doubling up to 30 s);
+    /// once they are used up the run ends, writes its outputs and exits with an error.
+    #[arg(long, default_value_t = 10, value_name = "N")]
+    reconnects: u32,
     /// Frames per inference call.
     #[arg(long, default_value_t = 4, value_name = "N")]
     batch: usize,
@@ -149,6 +153,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         max_frames: args.max_frames,
         step: args.step,
         fps_override: args.fps,
+        max_reconnects: args.reconnects,
         ..Default::default()
     };
     // Every input is checked before the output folder is touched.
@@ -225,7 +230,15 @@ pub fn run(args: RunArgs) -> Result<()> {
         builder = builder.speed_limit_kmh(l);
     }
     let summary = builder.build()?.run()?;
-    print_summary(&summary, args.json)
+    print_summary(&summary, args.json)?;
+    // The outputs are written, but the run did not reach the end of its input: say so, exit ≠ 0.
+    if let Some(e) = &summary.stream_lost {
+        bail!(
+            "{e}; the outputs of the {} frames before were written",
+            summary.frames
+        );
+    }
+    Ok(())
 }
 
 #[cfg(feature = "onnx")]

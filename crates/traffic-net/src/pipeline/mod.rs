@@ -107,11 +107,14 @@ pub struct RunSummary {
     pub events: u64,
     /// Road segmentations from the trajectories (seeded region growing) during the run.
     pub road_segmentations: u32,
-    /// Total time of those segmentations, ms (included in `analytics_ms_per_frame`, except
-    /// the last one at the end of the run).
+    /// Total time of those segmentations, ms (they run on a worker thread beside the
+    /// analytics, so they are not in `analytics_ms_per_frame`).
     pub road_segmentation_ms: f64,
     /// Whether the run stopped early (Ctrl-C / stop flag).
     pub interrupted: bool,
+    /// Why the run ended early when its live stream was lost for good (reconnect attempts
+    /// used up): the outputs cover the frames read until then.
+    pub stream_lost: Option<String>,
     /// Files written.
     pub outputs: Vec<PathBuf>,
     /// What was not computed and why.
@@ -440,11 +443,18 @@ impl Pipeline {
             })?;
 
         let mut result: Result<(), PipelineError> = Ok(());
+        let mut stream_lost = None;
         let mut frames = 0u64;
         let mut detector_time = Duration::ZERO;
         let mut analytics_time = Duration::ZERO;
         for msg in det_rx.iter() {
             match msg {
+                // A live stream lost for good after frames were processed ends the run like
+                // Ctrl-C does: hours of traffic are not thrown away for the camera going dark.
+                Detected::VideoFailed(e @ VideoError::StreamLost { .. }) if frames > 0 => {
+                    stream_lost = Some(e.to_string());
+                    break;
+                }
                 Detected::VideoFailed(e) => {
                     result = Err(PipelineError::Video(e));
                     break;
@@ -525,6 +535,7 @@ impl Pipeline {
             road_segmentations: analytics.road_segmentations().0,
             road_segmentation_ms: analytics.road_segmentations().1.as_secs_f64() * 1e3,
             interrupted,
+            stream_lost,
             outputs: Vec::new(),
             notes: analytics.notes(),
         };

@@ -406,6 +406,11 @@ impl Sinks {
             report
                 .note("the run was interrupted; the outputs cover the frames processed until then");
         }
+        if let Some(e) = &summary.stream_lost {
+            report.note(&format!(
+                "the run ended early: {e}; the outputs cover the frames processed until then"
+            ));
+        }
         for (k, v) in &extras.lines {
             report.summary(k, v);
         }

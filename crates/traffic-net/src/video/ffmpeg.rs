@@ -8,9 +8,37 @@ use std::process::{Child, ChildStdout, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
+/// Input options for a stream URL, the same for probing and decoding (an RTSP camera that
+/// only answers over TCP must be probed over TCP too).
+fn stream_input_args(input: &str) -> &'static [&'static str] {
+    let lower = input.to_ascii_lowercase();
+    if lower.starts_with("http") {
+        // ffmpeg rides out short network errors itself, but for at most a few seconds (its
+        // default waits up to 120 s): past that our back-off takes over, which counts attempts
+        // and reports a lost stream.
+        &[
+            "-reconnect",
+            "1",
+            "-reconnect_streamed",
+            "1",
+            "-reconnect_delay_max",
+            "4",
+        ]
+    } else if lower.starts_with("rtsp") {
+        &["-rtsp_transport", "tcp"]
+    } else {
+        &[]
+    }
+}
+
 /// Reads size, frame rate and length of `input` with `ffprobe`.
 pub fn probe(input: &str) -> Result<VideoInfo, VideoError> {
     let output = Command::new("ffprobe")
+        .args(if super::is_stream_url(input) {
+            stream_input_args(input)
+        } else {
+            &[]
+        })
         .args([
             "-v",
             "error",
@@ -199,13 +227,7 @@ impl FfmpegSource {
         let mut cmd = Command::new("ffmpeg");
         cmd.args(["-nostdin", "-hide_banner", "-v", "error"]);
         if self.is_stream {
-            let lower = self.input.to_ascii_lowercase();
-            if lower.starts_with("http") {
-                cmd.args(["-reconnect", "1", "-reconnect_streamed", "1"]);
-            }
-            if lower.starts_with("rtsp") {
-                cmd.args(["-rtsp_transport", "tcp"]);
-            }
+            cmd.args(stream_input_args(&self.input));
         } else if self.options.start_s > 0.0 {
             // Input seeking; with decoding it is frame-accurate.
             cmd.args(["-ss", &format!("{:.6}", self.options.start_s)]);
