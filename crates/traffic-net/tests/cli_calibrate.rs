@@ -5,7 +5,7 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
-use traffic_calib::{Calibration, Point2};
+use traffic_calib::{Calibration, GeoReference, LatLon, Point2};
 use traffic_sim::{SceneConfig, Simulation};
 
 const BIN: &str = env!("CARGO_BIN_EXE_traffic-net");
@@ -147,6 +147,81 @@ fn points_file_of_a_simulated_scene_recovers_its_exact_mapping() -> TestResult {
         (img.width(), img.height()),
         sim.satellite_image().dimensions()
     );
+    Ok(())
+}
+
+#[test]
+fn lat_lon_pairs_with_the_satellite_bounds_recover_the_exact_mapping() -> TestResult {
+    let sim = scene()?;
+    let dir = tempfile::tempdir()?;
+    let camera = dir.path().join("camera.png");
+    let satellite = dir.path().join("satellite.png");
+    sim.background_image().save(&camera)?;
+    sim.satellite_image().save(&satellite)?;
+    // A north-up satellite image near Seattle with the scene's metres per pixel (spherical
+    // degrees per metre; the calibration reads its scale back from the bounds on WGS84).
+    let iota = sim.metres_per_pixel();
+    let (w, h) = sim.satellite_image().dimensions();
+    let (lat0, lon0) = (47.6_f64, -122.33_f64);
+    let deg_per_m_lat = 1.0 / 111_132.0;
+    let deg_per_m_lon = deg_per_m_lat / lat0.to_radians().cos();
+    let top_left = LatLon::new(lat0, lon0);
+    let bottom_right = LatLon::new(
+        lat0 - f64::from(h) * iota * deg_per_m_lat,
+        lon0 + f64::from(w) * iota * deg_per_m_lon,
+    );
+    let geo = GeoReference::from_corners([w, h], top_left, bottom_right)?;
+    let pairs: Vec<serde_json::Value> = exact_pairs(&sim)?
+        .iter()
+        .map(|(c, s)| {
+            let [lon, lat] = geo.pixel_to_world(Point2::new(s[0], s[1]));
+            serde_json::json!({"camera": c, "lat_lon": [lat, lon]})
+        })
+        .collect();
+    let points = dir.path().join("pairs.json");
+    std::fs::write(
+        &points,
+        serde_json::json!({
+            "satellite_bounds": {
+                "top_left": [top_left.lat_deg, top_left.lon_deg],
+                "bottom_right": [bottom_right.lat_deg, bottom_right.lon_deg],
+            },
+            "pairs": pairs,
+        })
+        .to_string(),
+    )?;
+    let calib = dir.path().join("calib.json");
+    let r = traffic_net(&[
+        "calibrate",
+        "--satellite",
+        &satellite.to_string_lossy(),
+        "--image",
+        &camera.to_string_lossy(),
+        "--points",
+        &points.to_string_lossy(),
+        "--out",
+        &calib.to_string_lossy(),
+    ])?;
+    assert!(r.status.success(), "{}", text(&r.stderr));
+    let cal = Calibration::load(&calib)?;
+    // The scale comes from the bounds: within 0.5% of the scene's (sphere vs ellipsoid).
+    assert!(
+        (cal.metres_per_pixel / iota - 1.0).abs() < 5e-3,
+        "{} vs {iota} m/px",
+        cal.metres_per_pixel
+    );
+    // Every ground pixel of the lower half maps to the satellite pixel the simulator's G gives.
+    let g = sim.camera_to_satellite();
+    let mut worst_px: f64 = 0.0;
+    for i in 0..=10 {
+        for j in 0..=5 {
+            let p = Point2::new(48.0 * f64::from(i), 135.0 + 27.0 * f64::from(j) - 1.0);
+            let truth = g.apply(p)?;
+            let ours = cal.camera_px_to_satellite_px(p)?;
+            worst_px = worst_px.max((truth.x - ours.x).hypot(truth.y - ours.y));
+        }
+    }
+    assert!(worst_px < 1e-6, "satellite error {worst_px} px");
     Ok(())
 }
 
@@ -407,10 +482,26 @@ fn points_file_errors_are_one_clear_line() -> TestResult {
         &no_scale,
         r#"{"pairs": [{"camera": [1, 1], "satellite": [1, 1]}]}"#,
     )?;
+    let four_lat_lon = r#""pairs": [{"camera": [1, 1], "lat_lon": [47.6, -122.3]}, {"camera": [20, 1], "lat_lon": [47.6, -122.2999]}, {"camera": [1, 20], "lat_lon": [47.5999, -122.3]}, {"camera": [20, 20], "lat_lon": [47.5999, -122.2999]}]"#;
+    let no_georeference = dir.path().join("no_georeference.json");
+    std::fs::write(&no_georeference, format!("{{{four_lat_lon}}}"))?;
+    let mixed = dir.path().join("mixed.json");
+    std::fs::write(
+        &mixed,
+        r#"{"metres_per_pixel": 0.1, "pairs": [{"camera": [1, 1], "satellite": [1, 1]}, {"camera": [2, 1], "lat_lon": [47.6, -122.3]}]}"#,
+    )?;
+    let missing_world_file = dir.path().join("missing_world_file.json");
+    std::fs::write(
+        &missing_world_file,
+        format!("{{\"world_file\": \"nowhere.pgw\", {four_lat_lon}}}"),
+    )?;
     for (points, mention) in [
         (&three, "pairs"),
         (&garbage, "expected"),
         (&no_scale, "metres-per-pixel"),
+        (&no_georeference, "satellite_bounds"),
+        (&mixed, "one kind for all pairs"),
+        (&missing_world_file, "nowhere.pgw"),
     ] {
         let r = traffic_net(&[
             "calibrate",

@@ -1,7 +1,7 @@
 //! `traffic-net calibrate`: a camera calibration against a satellite image, automatic (SG-IPM,
 //! from video or one frame) or from hand-picked point pairs.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -11,12 +11,14 @@ use traffic_calib::auto::{
     AutoCalibOptions, BackgroundOptions, CameraInput, PointMatch, auto_calibrate_detailed,
     calibration_overlay,
 };
-use traffic_calib::{ManualCalibration, Point2, Scale};
+use traffic_calib::{
+    GeoReference, GpsTarget, LatLon, ManualCalibration, Point2, Scale, WorldUnits,
+};
 use traffic_net::video::{self, VideoOptions};
 
 #[derive(Debug, Args)]
 #[command(
-    after_help = "Examples:\n  traffic-net calibrate --satellite sat.png --video street.mp4 --metres-per-pixel 0.1 --out calib.json --overlay overlay.png\n  traffic-net calibrate --satellite sat.png --image frame.png --points pairs.json --out calib.json\n\nPoints file (JSON): {\"metres_per_pixel\": 0.1, \"pairs\": [{\"camera\": [x, y], \"satellite\": [x, y]}, ...]} with at least 4 pairs of pixel coordinates."
+    after_help = "Examples:\n  traffic-net calibrate --satellite sat.png --video street.mp4 --metres-per-pixel 0.1 --out calib.json --overlay overlay.png\n  traffic-net calibrate --satellite sat.png --image frame.png --points pairs.json --out calib.json\n\nPoints file (JSON): {\"metres_per_pixel\": 0.1, \"pairs\": [{\"camera\": [x, y], \"satellite\": [x, y]}, ...]} with at least 4 pairs of pixel coordinates, or with (lat, lon) positions and the satellite image's georeference: {\"satellite_bounds\": {\"top_left\": [lat, lon], \"bottom_right\": [lat, lon]}, \"pairs\": [{\"camera\": [x, y], \"lat_lon\": [lat, lon]}, ...]} (or \"world_file\": \"sat.pgw\", \"world_units\": \"degrees\" | \"web_mercator\" instead of the bounds)."
 )]
 pub struct CalibrateArgs {
     /// Satellite (top-down) image of the same place.
@@ -59,10 +61,21 @@ pub struct CalibrateArgs {
     seed: u64,
 }
 
+/// One hand-picked pair: a camera pixel and either its satellite pixel or its (lat, lon).
 #[derive(Debug, Deserialize)]
 struct PointPair {
     camera: [f64; 2],
-    satellite: [f64; 2],
+    #[serde(default)]
+    satellite: Option<[f64; 2]>,
+    #[serde(default)]
+    lat_lon: Option<[f64; 2]>,
+}
+
+/// A north-up satellite image's outer corners, `[lat, lon]` degrees.
+#[derive(Debug, Deserialize)]
+struct Bounds {
+    top_left: [f64; 2],
+    bottom_right: [f64; 2],
 }
 
 /// `--background`: how the camera background is extracted from a video.
@@ -76,7 +89,78 @@ enum BackgroundArg {
 struct PointsFile {
     #[serde(default)]
     metres_per_pixel: Option<f64>,
+    /// Georeference for `lat_lon` pairs: the satellite image's corners ...
+    #[serde(default)]
+    satellite_bounds: Option<Bounds>,
+    /// ... or its world file (path relative to the points file) and that file's units.
+    #[serde(default)]
+    world_file: Option<PathBuf>,
+    #[serde(default)]
+    world_units: Option<WorldUnits>,
     pairs: Vec<PointPair>,
+}
+
+const POINTS_FORMAT: &str = "expected {\"metres_per_pixel\": M, \"pairs\": [{\"camera\": [x, y], \"satellite\": [x, y]}, ...]} or {\"satellite_bounds\": {\"top_left\": [lat, lon], \"bottom_right\": [lat, lon]}, \"pairs\": [{\"camera\": [x, y], \"lat_lon\": [lat, lon]}, ...]}";
+
+/// The pairs of a points file, one kind for all of them.
+enum Targets {
+    SatellitePx(Vec<Point2<f64>>),
+    LatLon(Vec<LatLon>),
+}
+
+impl PointsFile {
+    fn targets(&self, path: &Path) -> Result<Targets> {
+        let satellite: Vec<_> = self.pairs.iter().filter_map(|p| p.satellite).collect();
+        let lat_lon: Vec<_> = self.pairs.iter().filter_map(|p| p.lat_lon).collect();
+        if satellite.len() == self.pairs.len() && lat_lon.is_empty() {
+            return Ok(Targets::SatellitePx(
+                satellite.iter().map(|s| Point2::new(s[0], s[1])).collect(),
+            ));
+        }
+        if lat_lon.len() == self.pairs.len() && satellite.is_empty() {
+            return Ok(Targets::LatLon(
+                lat_lon.iter().map(|p| LatLon::new(p[0], p[1])).collect(),
+            ));
+        }
+        bail!(
+            "points file {}: every pair needs either \"satellite\" or \"lat_lon\" (one kind for all pairs); {} of {} have \"satellite\", {} have \"lat_lon\"",
+            path.display(),
+            satellite.len(),
+            self.pairs.len(),
+            lat_lon.len()
+        )
+    }
+
+    /// The satellite image's georeference, needed for `lat_lon` pairs.
+    fn georeference(&self, path: &Path, size: [u32; 2]) -> Result<GeoReference> {
+        match (&self.satellite_bounds, &self.world_file) {
+            (Some(b), None) => GeoReference::from_corners(
+                size,
+                LatLon::new(b.top_left[0], b.top_left[1]),
+                LatLon::new(b.bottom_right[0], b.bottom_right[1]),
+            )
+            .with_context(|| format!("points file {}: satellite_bounds", path.display())),
+            (None, Some(world)) => {
+                let world = path.parent().unwrap_or(Path::new(".")).join(world);
+                let text = std::fs::read_to_string(&world)
+                    .with_context(|| format!("world file {}", world.display()))?;
+                GeoReference::from_world_file(
+                    &text,
+                    self.world_units.unwrap_or(WorldUnits::Degrees),
+                    size,
+                )
+                .with_context(|| format!("world file {}", world.display()))
+            }
+            (Some(_), Some(_)) => bail!(
+                "points file {}: give the satellite image's georeference once, as \"satellite_bounds\" or as \"world_file\"",
+                path.display()
+            ),
+            (None, None) => bail!(
+                "points file {}: \"lat_lon\" pairs need the satellite image's georeference: add \"satellite_bounds\": {{\"top_left\": [lat, lon], \"bottom_right\": [lat, lon]}} or \"world_file\": \"sat.pgw\"",
+                path.display()
+            ),
+        }
+    }
 }
 
 fn camera_frames(args: &CalibrateArgs) -> Result<Vec<RgbImage>> {
@@ -121,27 +205,42 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
             let text = std::fs::read_to_string(points)
                 .with_context(|| format!("points file {}", points.display()))?;
             let file: PointsFile = serde_json::from_str(&text)
-                .with_context(|| format!("points file {}: expected {{\"pairs\": [{{\"camera\": [x, y], \"satellite\": [x, y]}}, ...]}}", points.display()))?;
-            let Some(iota) = args.metres_per_pixel.or(file.metres_per_pixel) else {
-                bail!(
-                    "no scale: give --metres-per-pixel or \"metres_per_pixel\" in {}",
-                    points.display()
-                );
-            };
+                .with_context(|| format!("points file {}: {POINTS_FORMAT}", points.display()))?;
             let cam: Vec<Point2<f64>> = file
                 .pairs
                 .iter()
                 .map(|p| Point2::new(p.camera[0], p.camera[1]))
                 .collect();
-            let sat: Vec<Point2<f64>> = file
-                .pairs
-                .iter()
-                .map(|p| Point2::new(p.satellite[0], p.satellite[1]))
-                .collect();
-            let fit = ManualCalibration::new(camera_size)
-                .distortion(distortion)
-                .from_pixel_pairs(&cam, &sat, sat_size, Scale::MetresPerPixel(iota))
-                .with_context(|| format!("fitting the pairs of {}", points.display()))?;
+            let manual = ManualCalibration::new(camera_size).distortion(distortion);
+            let (fit, iota) = match file.targets(points)? {
+                Targets::SatellitePx(sat) => {
+                    let Some(iota) = args.metres_per_pixel.or(file.metres_per_pixel) else {
+                        bail!(
+                            "no scale: give --metres-per-pixel or \"metres_per_pixel\" in {}",
+                            points.display()
+                        );
+                    };
+                    let fit = manual
+                        .from_pixel_pairs(&cam, &sat, sat_size, Scale::MetresPerPixel(iota))
+                        .with_context(|| format!("fitting the pairs of {}", points.display()))?;
+                    (fit, iota)
+                }
+                Targets::LatLon(positions) => {
+                    if args.metres_per_pixel.is_some() || file.metres_per_pixel.is_some() {
+                        bail!(
+                            "points file {}: with \"lat_lon\" pairs the satellite image's georeference sets the scale; leave out --metres-per-pixel and \"metres_per_pixel\"",
+                            points.display()
+                        );
+                    }
+                    let geo = file.georeference(points, sat_size)?;
+                    let fit = manual
+                        .from_lat_lon(&cam, &positions, GpsTarget::Satellite(geo))
+                        .with_context(|| format!("fitting the pairs of {}", points.display()))?;
+                    let iota = fit.calibration.metres_per_pixel;
+                    (fit, iota)
+                }
+            };
+            let sat: Vec<Point2<f64>> = fit.satellite_px.clone();
             let worst = fit.residuals_px.iter().copied().fold(0.0, f64::max);
             eprintln!(
                 "manual calibration from {} pairs: largest residual {:.2} satellite px ({:.2} m)",
