@@ -64,7 +64,8 @@ pub struct DemoOptions {
     pub class_confusion: f64,
     /// Simulated detector: false positives per frame (mean).
     pub false_positives_per_frame: f64,
-    /// Pixel noise (one sigma) of the hand-picked calibration points.
+    /// Click error of the hand-picked calibration points, pixels: each coordinate is off by a
+    /// uniform amount of at most this, in the camera and in the satellite image.
     pub calibration_point_noise_px: f64,
     /// Time at rest before a vehicle counts as parked, seconds. The demo clips last seconds, not
     /// minutes, so the default is 5 s instead of the 60 s of a real run.
@@ -294,8 +295,103 @@ fn visible(o: &traffic_sim::ObjectTruth) -> bool {
     o.occlusion < 0.5 && o.truncation < 0.5 && o.bbox.height() >= 8.0 && o.bbox.width() >= 4.0
 }
 
-/// Hand-picked calibration as a person would make it: 8 ground points spread over the lower
-/// two thirds of the view, clicked with `noise_px` pixel noise, fitted by DLT + LM.
+/// Ground points along the scene's roads, metres, with `stations` points per line spread evenly
+/// over the part of the line the camera sees: for each road its two kerbs and its centre line.
+/// `pixel` maps a ground point to the camera pixel that sees it (None: not in view).
+fn road_ground_points(
+    sim: &Simulation,
+    offsets_per_side: usize,
+    step_m: f64,
+    stations: Option<usize>,
+    pixel: &dyn Fn(Point2<f64>) -> Option<Point2<f64>>,
+) -> Vec<(Point2<f64>, Point2<f64>)> {
+    let mut out = Vec::new();
+    for road in &sim.config().roads {
+        let (fwd, bwd) = (road.half_width_forward_m(), road.half_width_backward_m());
+        let n = offsets_per_side.max(1);
+        // Offsets across the road: n steps from the backward kerb to the centre line, n from
+        // there to the forward kerb (1 per side: kerbs and centre line).
+        let offsets: Vec<f64> = (0..=2 * n)
+            .map(|k| {
+                if k <= n {
+                    -bwd * (1.0 - k as f64 / n as f64)
+                } else {
+                    fwd * ((k - n) as f64 / n as f64)
+                }
+            })
+            .collect();
+        for off in offsets {
+            let mut seen = Vec::new();
+            for pair in road.centreline_m.windows(2) {
+                let (a, b) = (pair[0], pair[1]);
+                let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+                if len <= 0.0 {
+                    continue;
+                }
+                // Unit direction and the normal towards the forward lanes (right of travel,
+                // satellite y down).
+                let (u, nv) = (
+                    [(b[0] - a[0]) / len, (b[1] - a[1]) / len],
+                    [-(b[1] - a[1]) / len, (b[0] - a[0]) / len],
+                );
+                let mut t = 0.0;
+                while t < len {
+                    let m =
+                        Point2::new(a[0] + u[0] * t + nv[0] * off, a[1] + u[1] * t + nv[1] * off);
+                    if let Some(c) = pixel(m) {
+                        seen.push((m, c));
+                    }
+                    t += step_m;
+                }
+            }
+            match stations {
+                None => out.extend(seen),
+                Some(k) if seen.len() >= 2 && k >= 2 => {
+                    for i in 0..k {
+                        out.push(seen[i * (seen.len() - 1) / (k - 1)]);
+                    }
+                }
+                Some(_) => out.extend(seen.first().copied()),
+            }
+        }
+    }
+    out
+}
+
+/// The camera pixel where the scene's exact camera sees ground point `m` (metres), if it lies in
+/// the image at least `margin` (fraction of the size) from its border.
+fn exact_pixel(
+    sim: &Simulation,
+    exact: &traffic_bev::BevMapper,
+    m: Point2<f64>,
+    margin: f64,
+) -> Option<Point2<f64>> {
+    let [w, h] = sim.camera_size();
+    let (w, h) = (f64::from(w), f64::from(h));
+    let c = exact.metres_to_camera(m).ok()?;
+    let inside = c.x >= margin * w
+        && c.x <= (1.0 - margin) * w
+        && c.y >= margin * h
+        && c.y <= (1.0 - margin) * h;
+    // Points behind the camera also have an image under G⁻¹: keep only those that map back.
+    let back = exact.camera_to_metres(c).ok()?;
+    (inside && (back - m).norm() < 1e-6).then_some(c)
+}
+
+fn exact_mapper(sim: &Simulation) -> Result<traffic_bev::BevMapper, DemoError> {
+    traffic_bev::BevMapper::new(
+        sim.camera_to_satellite(),
+        sim.distortion(),
+        sim.metres_per_pixel(),
+    )
+    .map_err(|e| DemoError::Calibration(e.to_string()))
+}
+
+/// Hand-picked calibration as a person would make it for speed measurement: road-marking points
+/// (both kerbs and the centre line of each road, 5 stations each) spread over the whole visible
+/// length of the road, so that the homography interpolates wherever vehicles are measured instead
+/// of extrapolating from a patch of the near field; each clicked with up to ±`noise_px` pixels
+/// of error (uniform) in the camera image and in the satellite image; fitted by DLT + LM.
 fn hand_calibration(
     sim: &Simulation,
     noise_px: f64,
@@ -303,38 +399,25 @@ fn hand_calibration(
 ) -> Result<(Calibration, Vec<PointMatch>), DemoError> {
     use rand::{Rng, SeedableRng};
     let [w, h] = sim.camera_size();
-    let cam = sim.camera();
-    let g = sim.camera_to_satellite();
     let distortion = sim.distortion();
     let sat = sim.satellite_image();
+    let iota = sim.metres_per_pixel();
+    let exact = exact_mapper(sim)?;
+    let clicks = road_ground_points(sim, 1, 0.5, Some(5), &|m| exact_pixel(sim, &exact, m, 0.04));
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
     let mut camera_px = Vec::new();
     let mut satellite_px = Vec::new();
-    for (fx, fy) in [
-        (0.15, 0.55),
-        (0.5, 0.5),
-        (0.85, 0.55),
-        (0.1, 0.75),
-        (0.9, 0.75),
-        (0.3, 0.92),
-        (0.7, 0.92),
-        (0.5, 0.7),
-    ] {
-        let observed = Point2::new(fx * f64::from(w), fy * f64::from(h));
-        let truth_sat = g
-            .apply(distortion.undistort(observed))
-            .map_err(|e| DemoError::Calibration(e.to_string()))?;
+    for (ground_m, observed) in clicks {
         let n = |rng: &mut rand_chacha::ChaCha8Rng| (rng.random::<f64>() - 0.5) * 2.0 * noise_px;
         camera_px.push(Point2::new(
             observed.x + n(&mut rng),
             observed.y + n(&mut rng),
         ));
         satellite_px.push(Point2::new(
-            truth_sat.x + n(&mut rng),
-            truth_sat.y + n(&mut rng),
+            ground_m.x / iota + n(&mut rng),
+            ground_m.y / iota + n(&mut rng),
         ));
     }
-    let _ = cam;
     let fit = ManualCalibration::new([w, h])
         .distortion(distortion)
         .from_pixel_pairs(
@@ -368,25 +451,31 @@ fn hand_calibration(
     Ok((fit.calibration, pairs))
 }
 
-/// Ground-plane error of `cal` against the simulator's exact mapping over a grid of pixels in
-/// the lower half of the image, metres: (median, max).
+/// Ground-plane error of `cal` against the simulator's exact mapping over the visible
+/// carriageway (every road, about 1 m apart across and along, where the camera sees it), metres:
+/// (median, max). This is where road users are measured, far field included.
 fn calibration_error_m(sim: &Simulation, cal: &Calibration) -> (f64, f64) {
-    let [w, h] = sim.camera_size();
-    let g = sim.camera_to_satellite();
-    let d = sim.distortion();
-    let iota = sim.metres_per_pixel();
-    let mut errors = Vec::new();
-    for i in 0..=8 {
-        for j in 0..=4 {
-            let p = Point2::new(
-                f64::from(w) * (0.05 + 0.9 * f64::from(i) / 8.0),
-                f64::from(h) * (0.5 + 0.45 * f64::from(j) / 4.0),
-            );
-            if let (Ok(t), Ok(e)) = (g.apply(d.undistort(p)), cal.camera_to_metres(p)) {
-                errors.push(((t.x * iota - e.x).powi(2) + (t.y * iota - e.y).powi(2)).sqrt());
-            }
-        }
-    }
+    let Ok(exact) = exact_mapper(sim) else {
+        return (f64::NAN, f64::NAN);
+    };
+    let offsets = sim
+        .config()
+        .roads
+        .iter()
+        .map(|r| {
+            r.half_width_forward_m()
+                .max(r.half_width_backward_m())
+                .ceil() as usize
+        })
+        .max()
+        .unwrap_or(1);
+    let points = road_ground_points(sim, offsets, 1.0, None, &|m| {
+        exact_pixel(sim, &exact, m, 0.0)
+    });
+    let mut errors: Vec<f64> = points
+        .iter()
+        .filter_map(|&(m, c)| cal.camera_to_metres(c).ok().map(|e| (e - m).norm()))
+        .collect();
     let max = errors.iter().copied().fold(f64::NAN, f64::max);
     (percentile(&mut errors, 0.5), max)
 }
@@ -609,7 +698,7 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
     Ok(DemoReport {
         run,
         calibration_method: format!(
-            "manual: 8 hand-picked ground points with ±{} px noise, DLT + LM",
+            "manual: road-marking points over the visible road, clicked with up to ±{} px error, DLT + LM",
             options.calibration_point_noise_px
         ),
         calibration_median_error_m: cal_median,

@@ -143,21 +143,22 @@ fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
         report["speed_samples"].as_u64().unwrap_or(0) > 300,
         "{report}"
     );
-    // Measured on this clip (detection boxes into traffic-bev's 3D box reading): MAE 2.14 km/h,
-    // p95 5.5 km/h, position median 0.25 m. The BEV issue's metrology goal (MAE <= 1 km/h,
-    // p95 <= 3 km/h) is not met end to end yet; these bounds are the measured levels with a margin.
+    // Measured on this clip: MAE 1.25 km/h, p95 3.04 km/h, position median 0.15 m. (With the
+    // earlier hand calibration, 8 points in the near field only, the homography's scale was off
+    // by +1 to +5.5 % along the road's far part: MAE 2.14, p95 5.5.) The BEV issue's metrology
+    // goal (MAE <= 1 km/h, p95 <= 3 km/h) is not met end to end yet at this resolution.
     assert!(
-        f("speed_mae_kmh") <= 3.0,
+        f("speed_mae_kmh") <= 1.5,
         "speed MAE {}",
         f("speed_mae_kmh")
     );
     assert!(
-        f("speed_p95_kmh") <= 7.5,
+        f("speed_p95_kmh") <= 3.5,
         "speed p95 {}",
         f("speed_p95_kmh")
     );
     assert!(
-        f("position_median_m") <= 0.5,
+        f("position_median_m") <= 0.3,
         "position median {}",
         f("position_median_m")
     );
