@@ -1,6 +1,7 @@
 //! The per-frame stage: tracks in, metric road-user states and events out.
 
 use std::collections::{HashMap, VecDeque};
+use std::hash::{BuildHasherDefault, Hasher};
 
 use serde::{Deserialize, Serialize};
 use traffic_calib::Point2;
@@ -290,7 +291,8 @@ impl BevAnalyserBuilder {
             border_margin_px: self.border_margin_px,
             camera,
             box_outlier_px: self.box_outlier_px,
-            tracks: HashMap::new(),
+            tracks: IdMap::default(),
+            scratch: Scratch::default(),
             frame: 0,
             events: Vec::new(),
             road_seeds: Vec::new(),
@@ -313,7 +315,8 @@ struct TrackMemory {
     hysteresis: [Hysteresis; 4],
     seen_this_frame: bool,
     observed_this_frame: bool,
-    last: Option<RoadUserState>,
+    /// Position (m) and speed (m/s) last reported, for the events of a dropped track.
+    last: Option<([f64; 2], f64)>,
     /// The filter runs on footprint centres from cuboid fits (not on bottom-centre points).
     centre_mode: bool,
     /// While on bottom-centre points: this track's boxes so far (`None` = no usable box that
@@ -328,15 +331,101 @@ struct TrackMemory {
 }
 
 /// A box as the cuboid fit takes it.
+#[derive(Debug, Clone, Copy)]
+struct BoxView<'a> {
+    bbox: BBox,
+    class: RoadUserClass,
+    edge_weights: [f64; 4],
+    /// Boxes of nearer road users overlapping this one.
+    occluders: &'a [[f64; 4]],
+    /// The image less its border margin, when the image size is known.
+    image_region: Option<[f64; 4]>,
+}
+
+/// A [`BoxView`] kept in a track's history for the replay.
 #[derive(Debug, Clone)]
 struct BoxObservation {
     bbox: BBox,
     class: RoadUserClass,
     edge_weights: [f64; 4],
-    /// Boxes of nearer road users overlapping this one.
     occluders: Vec<[f64; 4]>,
-    /// The image less its border margin, when the image size is known.
     image_region: Option<[f64; 4]>,
+}
+
+impl BoxObservation {
+    fn new(v: &BoxView<'_>) -> Self {
+        Self {
+            bbox: v.bbox,
+            class: v.class,
+            edge_weights: v.edge_weights,
+            occluders: v.occluders.to_vec(),
+            image_region: v.image_region,
+        }
+    }
+
+    fn view(&self) -> BoxView<'_> {
+        BoxView {
+            bbox: self.bbox,
+            class: self.class,
+            edge_weights: self.edge_weights,
+            occluders: &self.occluders,
+            image_region: self.image_region,
+        }
+    }
+}
+
+/// Track ids are the tracker's small integers, not an adversary's keys: Fibonacci hashing
+/// spreads them well and costs a multiply where SipHash costs tens of nanoseconds.
+#[derive(Debug, Clone, Copy, Default)]
+struct IdHasher(u64);
+
+impl Hasher for IdHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+    fn write_u64(&mut self, n: u64) {
+        self.0 = (self.0.rotate_left(5) ^ n).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+}
+
+type IdMap<V> = HashMap<u64, V, BuildHasherDefault<IdHasher>>;
+
+/// Buffers reused from frame to frame.
+#[derive(Debug, Clone, Default)]
+struct Scratch {
+    /// Per observation: edge weights and its range in `occluders`.
+    context: Vec<([f64; 4], std::ops::Range<usize>)>,
+    occluders: Vec<[f64; 4]>,
+    ids: Vec<u64>,
+    classify: ClassifyScratch,
+}
+
+/// Buffers of [`BevAnalyser::classify`].
+#[derive(Debug, Clone, Default)]
+struct ClassifyScratch {
+    prints: Vec<[[f64; 2]; 4]>,
+    radius: Vec<f64>,
+    enter: Vec<[bool; 4]>,
+    exit: Vec<[bool; 4]>,
+    parked_now: Vec<bool>,
+    vehicle: Vec<bool>,
+    vehicles: Vec<usize>,
+    close_pairs: Vec<(usize, usize, f64)>,
+    queue: Vec<usize>,
+    reached: Vec<bool>,
+    done: Vec<bool>,
+    parent: Vec<usize>,
+    enter_roots: Vec<usize>,
+    exit_roots: Vec<usize>,
+    sum: Vec<f64>,
+    count: Vec<usize>,
+    c_enter: Vec<bool>,
+    c_stay: Vec<bool>,
 }
 
 /// Frames of box history kept for the replay (at least the speed warm-up).
@@ -371,7 +460,9 @@ pub struct BevAnalyser {
     border_margin_px: f64,
     camera: Option<CameraModel>,
     box_outlier_px: f64,
-    tracks: HashMap<u64, TrackMemory>,
+    tracks: IdMap<TrackMemory>,
+    /// Per-frame buffers, kept so a frame allocates nothing but its output.
+    scratch: Scratch,
     frame: u64,
     events: Vec<TrafficEvent>,
     road_seeds: Vec<Point2<f64>>,
@@ -454,13 +545,15 @@ impl BevAnalyser {
             t.observed_this_frame = false;
             t.checked_this_frame = false;
         }
-        let context = self.box_context(observations);
-        for (obs, (weights, occluders)) in observations.iter().zip(context) {
-            self.absorb(obs, weights, occluders);
+        let mut scratch = std::mem::take(&mut self.scratch);
+        self.box_context(observations, &mut scratch);
+        for (obs, (weights, range)) in observations.iter().zip(&scratch.context) {
+            self.absorb(obs, *weights, &scratch.occluders[range.clone()]);
         }
         // Unseen tracks: predict or drop.
         let max_missed = self.motion.max_predicted_frames;
-        let mut dropped = Vec::new();
+        let dropped = &mut scratch.ids;
+        dropped.clear();
         for (&id, t) in self.tracks.iter_mut() {
             // Tracks seen without a usable observation were already predicted in `absorb`.
             if !t.seen_this_frame {
@@ -474,75 +567,72 @@ impl BevAnalyser {
             }
         }
         dropped.sort_unstable();
-        for id in dropped {
+        for &id in dropped.iter() {
             if let Some(t) = self.tracks.remove(&id) {
                 self.close_states(id, &t, frame, time_s);
             }
         }
-        let mut ids: Vec<u64> = self.tracks.keys().copied().collect();
+        let ids = &mut scratch.ids;
+        ids.clear();
+        ids.extend(self.tracks.keys().copied());
         ids.sort_unstable();
         let mut out: Vec<RoadUserState> = Vec::with_capacity(ids.len());
-        for &id in &ids {
+        for &id in ids.iter() {
             if let Some(s) = self.kinematics(id, frame, time_s) {
                 out.push(s);
             }
         }
-        self.classify(&mut out, frame, time_s);
+        self.classify(&mut out, frame, time_s, &mut scratch.classify);
         for s in &out {
             if let Some(t) = self.tracks.get_mut(&s.id) {
-                t.last = Some(s.clone());
+                t.last = Some((s.position_m, s.speed.map_or(0.0, |v| v.mps)));
             }
         }
+        self.scratch = scratch;
         out
     }
 
     /// Per observation: the weight of each box edge (left, top, right, bottom; 0 for an edge on
     /// the image border, i.e. cut) and the boxes of nearer road users overlapping it (which may
-    /// hide some of its edges).
-    fn box_context(&self, observations: &[TrackObservation]) -> Vec<([f64; 4], Vec<[f64; 4]>)> {
+    /// hide some of its edges), into `scratch.context` and `scratch.occluders`.
+    fn box_context(&self, observations: &[TrackObservation], scratch: &mut Scratch) {
         let m = self.border_margin_px;
-        observations
-            .iter()
-            .enumerate()
-            .map(|(i, o)| {
-                let b = o.bbox;
-                let mut w = [1.0; 4];
-                if let Some([iw, ih]) = self.image_size {
-                    let (iw, ih) = (f64::from(iw), f64::from(ih));
-                    for (e, cut) in [b.x1 <= m, b.y1 <= m, b.x2 >= iw - m, b.y2 >= ih - m]
-                        .into_iter()
-                        .enumerate()
-                    {
-                        if cut {
-                            w[e] = 0.0;
-                        }
+        scratch.context.clear();
+        scratch.occluders.clear();
+        for (i, o) in observations.iter().enumerate() {
+            let b = o.bbox;
+            let mut w = [1.0; 4];
+            if let Some([iw, ih]) = self.image_size {
+                let (iw, ih) = (f64::from(iw), f64::from(ih));
+                for (e, cut) in [b.x1 <= m, b.y1 <= m, b.x2 >= iw - m, b.y2 >= ih - m]
+                    .into_iter()
+                    .enumerate()
+                {
+                    if cut {
+                        w[e] = 0.0;
                     }
                 }
-                let occluders = observations
-                    .iter()
-                    .enumerate()
-                    .filter(|&(j, other)| {
-                        let c = other.bbox;
-                        // On a ground plane the nearer road user stands lower in the image.
-                        j != i
-                            && c.y2 > b.y2
-                            && c.x1 <= b.x2
-                            && c.x2 >= b.x1
-                            && c.y1 <= b.y2
-                            && c.y2 >= b.y1
-                    })
-                    .map(|(_, other)| {
-                        let c = other.bbox;
-                        [c.x1, c.y1, c.x2, c.y2]
-                    })
-                    .collect();
-                (w, occluders)
-            })
-            .collect()
+            }
+            let start = scratch.occluders.len();
+            for (j, other) in observations.iter().enumerate() {
+                let c = other.bbox;
+                // On a ground plane the nearer road user stands lower in the image. (`&`, not
+                // `&&`: one branch per pair instead of six.)
+                let overlaps = (c.y2 > b.y2)
+                    & (c.x1 <= b.x2)
+                    & (c.x2 >= b.x1)
+                    & (c.y1 <= b.y2)
+                    & (c.y2 >= b.y1);
+                if overlaps && j != i {
+                    scratch.occluders.push([c.x1, c.y1, c.x2, c.y2]);
+                }
+            }
+            scratch.context.push((w, start..scratch.occluders.len()));
+        }
     }
 
-    fn absorb(&mut self, obs: &TrackObservation, edge_weights: [f64; 4], occluders: Vec<[f64; 4]>) {
-        let box_obs = BoxObservation {
+    fn absorb(&mut self, obs: &TrackObservation, edge_weights: [f64; 4], occluders: &[[f64; 4]]) {
+        let box_obs = BoxView {
             bbox: obs.bbox,
             class: obs.class,
             edge_weights,
@@ -581,21 +671,21 @@ impl BevAnalyser {
                         heading_deg: fitted_heading,
                         checked,
                     }) => {
-                        let mut trial = t.filter.clone();
-                        trial.predict();
+                        t.filter.predict();
                         // Gate: a fit far outside the prediction (a wrong edge the fit could not
                         // tell) is a miss, unless the track has been missing for a while.
-                        let plausible = trial
+                        let plausible = t
+                            .filter
                             .innovation_distance2(centre, r)
                             .is_some_and(|d2| d2 <= GATE_DISTANCE2)
                             || t.filter.missed() >= GATE_MAX_MISSES;
-                        if plausible && trial.update_with_covariance(centre, r).is_ok() {
-                            t.filter = trial;
+                        if plausible && t.filter.update_with_covariance(centre, r).is_ok() {
                             t.observed_this_frame = true;
                             t.fit_heading_deg = Some(fitted_heading);
                             t.checked_this_frame = checked;
                         } else {
-                            t.filter.predict_missed();
+                            // As `predict_missed`, the prediction already made.
+                            t.filter.count_miss();
                         }
                     }
                     None => {
@@ -655,7 +745,10 @@ impl BevAnalyser {
                         t.filter.predict_missed();
                     }
                 }
-                push_history(&mut t.history, obs.observed.then_some(box_obs));
+                push_history(
+                    &mut t.history,
+                    obs.observed.then(|| BoxObservation::new(&box_obs)),
+                );
                 if let Some(camera) = &self.camera {
                     switch_to_centres(
                         t,
@@ -693,7 +786,7 @@ impl BevAnalyser {
                         observed_this_frame: true,
                         last: None,
                         centre_mode: false,
-                        history: VecDeque::from([Some(box_obs)]),
+                        history: VecDeque::from([Some(BoxObservation::new(&box_obs))]),
                         fit_heading_deg: None,
                         checked_this_frame: false,
                         switch_cooldown: 0,
@@ -846,30 +939,37 @@ impl BevAnalyser {
     }
 
     /// Decides the traffic states of all road users of this frame and records transitions.
-    fn classify(&mut self, users: &mut [RoadUserState], frame: u64, time_s: f64) {
+    fn classify(
+        &mut self,
+        users: &mut [RoadUserState],
+        frame: u64,
+        time_s: f64,
+        sc: &mut ClassifyScratch,
+    ) {
         let cfg = self.states;
         let n = users.len();
         let speed_of = |s: &RoadUserState| s.speed.map_or(0.0, |v| v.mps);
-        let footprint = |s: &RoadUserState| -> [[f64; 2]; 4] {
-            match &s.cuboid {
-                Some(c) => c.floor_m,
-                None => {
-                    let size = self.cuboids.size_priors().get(s.class);
-                    crate::cuboid::floor_corners_m(s.position_m, 0.0, size.width_m, size.width_m)
-                }
+        let priors = self.cuboids.size_priors();
+        sc.prints.clear();
+        sc.prints.extend(users.iter().map(|s| match &s.cuboid {
+            Some(c) => c.floor_m,
+            None => {
+                let size = priors.get(s.class);
+                crate::cuboid::floor_corners_m(s.position_m, 0.0, size.width_m, size.width_m)
             }
-        };
-        let prints: Vec<[[f64; 2]; 4]> = users.iter().map(footprint).collect();
-        let radius: Vec<f64> = users
-            .iter()
-            .map(|s| {
-                let size = self.cuboids.size_priors().get(s.class);
-                0.5 * size.length_m.hypot(size.width_m)
-            })
-            .collect();
+        }));
+        sc.radius.clear();
+        sc.radius.extend(users.iter().map(|s| {
+            let size = priors.get(s.class);
+            0.5 * size.length_m.hypot(size.width_m)
+        }));
+        let (prints, radius) = (&sc.prints, &sc.radius);
         // Parked (needed first: collision risk and congestion ignore parked vehicles).
-        let mut enter = vec![[false; 4]; n];
-        let mut exit = vec![[false; 4]; n];
+        let (enter, exit) = (&mut sc.enter, &mut sc.exit);
+        enter.clear();
+        enter.resize(n, [false; 4]);
+        exit.clear();
+        exit.resize(n, [false; 4]);
         for (k, s) in users.iter().enumerate() {
             let Some(t) = self.tracks.get_mut(&s.id) else {
                 continue;
@@ -895,7 +995,7 @@ impl BevAnalyser {
             let long_enough = t
                 .stationary_since_s
                 .is_some_and(|since| time_s - since >= cfg.parked_after_s);
-            let size = self.cuboids.size_priors().get(s.class);
+            let size = priors.get(s.class);
             let near_border = s.road_border_distance_m.map_or(self.road.is_none(), |d| {
                 d - 0.5 * size.width_m <= cfg.parked_border_distance_m
             });
@@ -904,18 +1004,16 @@ impl BevAnalyser {
             enter[k][TrafficState::Parked.index()] = stationary && long_enough && near_border;
             exit[k][TrafficState::Parked.index()] = t.stationary_since_s.is_none();
         }
-        let parked_now: Vec<bool> = users
-            .iter()
-            .enumerate()
-            .map(|(k, s)| {
-                let h = self.tracks.get(&s.id).map_or(Hysteresis::default(), |t| {
-                    t.hysteresis[TrafficState::Parked.index()]
-                });
-                let mut h2 = h;
-                h2.step(enter[k][0], exit[k][0], cfg.enter_frames, cfg.exit_frames);
-                h2.active
-            })
-            .collect();
+        let parked_now = &mut sc.parked_now;
+        parked_now.clear();
+        parked_now.extend(users.iter().enumerate().map(|(k, s)| {
+            let h = self.tracks.get(&s.id).map_or(Hysteresis::default(), |t| {
+                t.hysteresis[TrafficState::Parked.index()]
+            });
+            let mut h2 = h;
+            h2.step(enter[k][0], exit[k][0], cfg.enter_frames, cfg.exit_frames);
+            h2.active
+        }));
         // Speeding.
         for (k, s) in users.iter().enumerate() {
             if s.class.is_vehicle() {
@@ -957,15 +1055,46 @@ impl BevAnalyser {
             exit[k][TrafficState::CollisionRisk.index()] = nearest > cfg.collision_exit_distance_m;
         }
         // Congestion: groups of non-parked vehicles closer than the gap, slow on average.
-        let vehicles: Vec<usize> = (0..n)
-            // A vehicle whose speed has not settled yet is of unknown motion: it forms no queue.
-            .filter(|&k| users[k].class.is_vehicle() && !parked_now[k] && users[k].speed.is_some())
-            .collect();
-        // Footprint gaps of the vehicle pairs that could be close under either threshold.
+        // A vehicle whose speed has not settled yet is of unknown motion: it forms no queue.
+        let vehicle = &mut sc.vehicle;
+        vehicle.clear();
+        vehicle
+            .extend((0..n).map(|k| {
+                users[k].class.is_vehicle() && !parked_now[k] && users[k].speed.is_some()
+            }));
+        let vehicles = &mut sc.vehicles;
+        vehicles.clear();
+        vehicles.extend((0..n).filter(|&k| vehicle[k]));
+        // Footprint gaps of the vehicle pairs that could be close under either threshold. A
+        // group slow on average has a member slower than the threshold, so only the groups
+        // reached from such a member matter: gaps are measured outwards from the slow vehicles
+        // (each pair once), and a group of fast vehicles costs nothing.
         let widest = cfg.congestion_gap_m.max(cfg.congestion_exit_gap_m);
-        let mut close_pairs: Vec<(usize, usize, f64)> = Vec::new();
-        for (a_i, &a) in vehicles.iter().enumerate() {
-            for &b in &vehicles[a_i + 1..] {
+        let slow = cfg.congestion_speed_mps.max(cfg.congestion_exit_speed_mps);
+        let (close_pairs, queue) = (&mut sc.close_pairs, &mut sc.queue);
+        let (reached, done) = (&mut sc.reached, &mut sc.done);
+        close_pairs.clear();
+        queue.clear();
+        reached.clear();
+        reached.resize(n, false);
+        done.clear();
+        done.resize(n, false);
+        for &k in vehicles.iter() {
+            if speed_of(&users[k]) < slow {
+                reached[k] = true;
+                queue.push(k);
+            }
+        }
+        let mut head = 0;
+        while head < queue.len() {
+            let from = queue[head];
+            head += 1;
+            done[from] = true;
+            for &to in vehicles.iter() {
+                if done[to] {
+                    continue;
+                }
+                let (a, b) = (from.min(to), from.max(to));
                 let (p, q) = (users[a].position_m, users[b].position_m);
                 let reach = radius[a] + radius[b] + widest;
                 let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
@@ -975,12 +1104,21 @@ impl BevAnalyser {
                 let gap = polygon_gap(&prints[a], &prints[b]);
                 if gap < widest {
                     close_pairs.push((a, b, gap));
+                    if !reached[to] {
+                        reached[to] = true;
+                        queue.push(to);
+                    }
                 }
             }
         }
-        let groups = |gap: f64| -> Vec<usize> {
-            // Union-find over close pairs; returns the group root of every user.
-            let mut parent: Vec<usize> = (0..n).collect();
+        // Union-find over close pairs: the group root of every user.
+        fn groups(
+            n: usize,
+            pairs: &[(usize, usize, f64)],
+            gap: f64,
+            parent: &mut Vec<usize>,
+            roots: &mut Vec<usize>,
+        ) {
             fn find(parent: &mut [usize], mut i: usize) -> usize {
                 while parent[i] != i {
                     parent[i] = parent[parent[i]];
@@ -988,40 +1126,67 @@ impl BevAnalyser {
                 }
                 i
             }
-            for &(a, b, g) in &close_pairs {
+            parent.clear();
+            parent.extend(0..n);
+            for &(a, b, g) in pairs {
                 if g < gap {
-                    let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+                    let (ra, rb) = (find(parent, a), find(parent, b));
                     parent[ra] = rb;
                 }
             }
-            (0..n).map(|i| find(&mut parent, i)).collect()
-        };
-        let congested_under = |gap: f64, speed: f64, roots: &[usize]| -> Vec<bool> {
-            let mut sum = vec![0.0; n];
-            let mut count = vec![0usize; n];
-            for &k in &vehicles {
+            roots.clear();
+            roots.extend((0..n).map(|i| find(parent, i)));
+        }
+        let congested_under = |speed: f64,
+                               roots: &[usize],
+                               sum: &mut Vec<f64>,
+                               count: &mut Vec<usize>,
+                               out: &mut Vec<bool>| {
+            sum.clear();
+            sum.resize(n, 0.0);
+            count.clear();
+            count.resize(n, 0);
+            for &k in vehicles.iter() {
                 sum[roots[k]] += speed_of(&users[k]);
                 count[roots[k]] += 1;
             }
-            let _ = gap;
-            (0..n)
-                .map(|k| {
-                    let r = roots[k];
-                    vehicles.contains(&k) && count[r] >= 2 && sum[r] / (count[r] as f64) < speed
-                })
-                .collect()
+            out.clear();
+            out.extend((0..n).map(|k| {
+                let r = roots[k];
+                vehicle[k] && count[r] >= 2 && sum[r] / (count[r] as f64) < speed
+            }));
         };
-        let enter_roots = groups(cfg.congestion_gap_m);
-        let exit_roots = groups(cfg.congestion_exit_gap_m);
-        let c_enter = congested_under(cfg.congestion_gap_m, cfg.congestion_speed_mps, &enter_roots);
-        let c_stay = congested_under(
+        groups(
+            n,
+            close_pairs,
+            cfg.congestion_gap_m,
+            &mut sc.parent,
+            &mut sc.enter_roots,
+        );
+        groups(
+            n,
+            close_pairs,
             cfg.congestion_exit_gap_m,
+            &mut sc.parent,
+            &mut sc.exit_roots,
+        );
+        congested_under(
+            cfg.congestion_speed_mps,
+            &sc.enter_roots,
+            &mut sc.sum,
+            &mut sc.count,
+            &mut sc.c_enter,
+        );
+        congested_under(
             cfg.congestion_exit_speed_mps,
-            &exit_roots,
+            &sc.exit_roots,
+            &mut sc.sum,
+            &mut sc.count,
+            &mut sc.c_stay,
         );
         for k in 0..n {
-            enter[k][TrafficState::Congested.index()] = c_enter[k];
-            exit[k][TrafficState::Congested.index()] = !c_stay[k];
+            enter[k][TrafficState::Congested.index()] = sc.c_enter[k];
+            exit[k][TrafficState::Congested.index()] = !sc.c_stay[k];
         }
         // A frame without an observation can keep a state but not start one.
         for (k, s) in users.iter().enumerate() {
@@ -1059,10 +1224,7 @@ impl BevAnalyser {
     fn close_states(&mut self, id: u64, t: &TrackMemory, frame: u64, time_s: f64) {
         for state in TrafficState::ALL {
             if t.hysteresis[state.index()].active {
-                let (position_m, speed_mps) =
-                    t.last.as_ref().map_or((t.filter.position_m(), 0.0), |s| {
-                        (s.position_m, s.speed.map_or(0.0, |v| v.mps))
-                    });
+                let (position_m, speed_mps) = t.last.unwrap_or((t.filter.position_m(), 0.0));
                 self.events.push(TrafficEvent {
                     state,
                     transition: Transition::Left,
@@ -1110,7 +1272,7 @@ fn heading_prior(t: &TrackMemory, min_heading_speed_mps: f64) -> (f64, f64) {
 fn fit_centre(
     camera: &CameraModel,
     cuboids: &CuboidBuilder,
-    obs: &BoxObservation,
+    obs: &BoxView<'_>,
     (heading_deg, heading_sigma_deg): (f64, f64),
     initial_centre_m: [f64; 2],
     sigma_px: f64,
@@ -1119,14 +1281,14 @@ fn fit_centre(
     let size = cuboids.size_priors().get(obs.class);
     let b = obs.bbox;
     let fit = camera
-        .fit_box(&crate::camera::BoxFitRequest {
+        .fit_box_cheap(&crate::camera::BoxFitRequest {
             bbox: [b.x1, b.y1, b.x2, b.y2],
             size_m: [size.length_m, size.width_m, size.height_m],
             heading_deg,
             heading_sigma_deg,
             initial_centre_m,
             edge_weights: obs.edge_weights,
-            occluders: &obs.occluders,
+            occluders: obs.occluders,
             image_region: obs.image_region,
             sigma_px,
             outlier_px,
@@ -1190,6 +1352,7 @@ fn switch_to_centres(
         match filter.as_mut() {
             None => {
                 let Some(obs) = entry else { continue };
+                let obs = &obs.view();
                 let g = obs.bbox.ground_point();
                 let Ok(start) = mapper.camera_to_metres(Point2::new(g[0], g[1])) else {
                     continue;
@@ -1215,7 +1378,7 @@ fn switch_to_centres(
                     fit_centre(
                         camera,
                         cuboids,
-                        obs,
+                        &obs.view(),
                         (heading, heading_sigma),
                         f.predicted_position_m(),
                         sigma_px,

@@ -174,42 +174,8 @@ impl CameraModel {
                 p_m[0], p_m[1], p_m[2]
             )));
         };
-        distort(&self.distortion, u)
+        Ok(self.distortion.distort(u)?)
     }
-}
-
-/// `RadialDistortion::distort` (undistorted → observed pixel) by two Newton steps on the radius
-/// from a one-step start, without `hypot`; falls back to the library's own iteration when these
-/// have not converged (strong distortion far out).
-pub(crate) fn distort(d: &RadialDistortion, q: Point2<f64>) -> Result<Point2<f64>, BevError> {
-    if d.is_identity() {
-        return Ok(q);
-    }
-    let (qx, qy) = (q.x - d.centre[0], q.y - d.centre[1]);
-    let rho2 = (qx * qx + qy * qy) / (d.diagonal * d.diagonal);
-    if rho2 == 0.0 {
-        return Ok(q);
-    }
-    let rho = rho2.sqrt();
-    // Solve s·(1 + k1 s² + k2 s⁴) = ρ for s. From s₀ = ρ / (1 + k1 ρ² + k2 ρ⁴) (off by
-    // O(k1² ρ⁵)) two Newton steps reach rounding for the distortions of real lenses.
-    let factor = |s2: f64| 1.0 + d.k1 * s2 + d.k2 * s2 * s2;
-    let mut s = rho / factor(rho2);
-    for _ in 0..2 {
-        let s2 = s * s;
-        let g = s * factor(s2) - rho;
-        let dg = 1.0 + 3.0 * d.k1 * s2 + 5.0 * d.k2 * s2 * s2;
-        if dg.is_nan() || dg <= 1e-9 {
-            break;
-        }
-        s -= g / dg;
-    }
-    let f = factor(s * s);
-    if s >= 0.0 && f > 0.0 && (s * f - rho).abs() <= 1e-12 * rho.max(1.0) {
-        let inv = 1.0 / f;
-        return Ok(Point2::new(d.centre[0] + qx * inv, d.centre[1] + qy * inv));
-    }
-    Ok(d.distort(q)?)
 }
 
 /// One 2D box to read as a projected cuboid; see [`CameraModel::fit_box`].
@@ -278,6 +244,12 @@ impl CameraModel {
     /// edges cut (weight 0) or hidden behind an occluder are left out, and with three or more
     /// edges one outlier edge may be dropped.
     pub fn fit_box(&self, req: &BoxFitRequest<'_>) -> Result<BoxFit, BevError> {
+        self.fit_box_cheap(req).map_err(|f| f.into_error(req))
+    }
+
+    /// [`CameraModel::fit_box`] with a failure that costs nothing to make (no message): fits
+    /// fail often in dense traffic, and the per-frame stage drops the reason.
+    pub(crate) fn fit_box_cheap(&self, req: &BoxFitRequest<'_>) -> Result<BoxFit, FitFailure> {
         let finite = req
             .bbox
             .iter()
@@ -286,11 +258,7 @@ impl CameraModel {
             .chain([&req.heading_deg, &req.heading_sigma_deg, &req.sigma_px])
             .all(|v| v.is_finite());
         if !finite || req.sigma_px <= 0.0 {
-            return Err(BevError::NonFinitePoint {
-                what: "box fit input",
-                x: req.bbox[0],
-                y: req.bbox[1],
-            });
+            return Err(FitFailure::BadInput);
         }
         let problem = FitProblem::new(self, req);
         let start = Vector3::new(
@@ -329,7 +297,7 @@ impl CameraModel {
         }
         let used = |w: &[f64; 4]| w.iter().filter(|&&w| w > 0.0).count();
         if used(&weights) < 2 {
-            return Err(FitFailure::TooFewEdges(weights).into());
+            return Err(FitFailure::TooFewEdges(weights));
         }
         let mut best = problem.solve(start, weights, false)?;
         // One edge off by more than `outlier_px` (an occluder nobody tracks): least squares
@@ -357,7 +325,7 @@ impl CameraModel {
             }
         }
         let Some(cov) = best.information.try_inverse() else {
-            return Err(FitFailure::Singular.into());
+            return Err(FitFailure::Singular);
         };
         let s2 = req.sigma_px * req.sigma_px;
         Ok(BoxFit {
@@ -376,15 +344,21 @@ impl CameraModel {
 /// Why a box fit failed: cheap to make (fits fail often in dense traffic and the reason is
 /// usually dropped), spelt out only when turned into a [`BevError`].
 #[derive(Debug, Clone, Copy)]
-enum FitFailure {
+pub(crate) enum FitFailure {
+    BadInput,
     BehindCamera([f64; 2]),
     TooFewEdges([f64; 4]),
     Singular,
 }
 
-impl From<FitFailure> for BevError {
-    fn from(f: FitFailure) -> Self {
-        match f {
+impl FitFailure {
+    fn into_error(self, req: &BoxFitRequest<'_>) -> BevError {
+        match self {
+            FitFailure::BadInput => BevError::NonFinitePoint {
+                what: "box fit input",
+                x: req.bbox[0],
+                y: req.bbox[1],
+            },
             FitFailure::BehindCamera(c) => BevError::NotACamera(format!(
                 "a corner of the cuboid at ({:.2}, {:.2}) m is behind the camera",
                 c[0], c[1]
@@ -665,28 +639,6 @@ pub(crate) mod tests {
             image_region: None,
             sigma_px: 1.0,
             outlier_px: 4.0,
-        }
-    }
-
-    #[test]
-    fn fast_distortion_matches_the_library() {
-        for (k1, k2) in [(0.05, 0.0), (-0.2, 0.05), (0.3, 0.1)] {
-            let d = RadialDistortion::centred(1280, 720, k1, k2);
-            for p in [
-                [0.0, 0.0],
-                [640.0, 360.0],
-                [1280.0, 720.0],
-                [100.0, 650.0],
-                [900.0, 20.0],
-            ] {
-                let q = Point2::new(p[0], p[1]);
-                let want = d.distort(q).unwrap();
-                let got = distort(&d, q).unwrap();
-                assert!(
-                    (want - got).norm() < 1e-9,
-                    "{k1} {k2} {p:?}: {got} vs {want}"
-                );
-            }
         }
     }
 

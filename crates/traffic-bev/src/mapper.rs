@@ -98,7 +98,7 @@ impl BevMapper {
             });
         }
         let corrected = self.camera_to_satellite.apply_inverse(satellite)?;
-        crate::camera::distort(&self.distortion, corrected)
+        Ok(self.distortion.distort(corrected)?)
     }
 
     /// BEV metres → observed (distorted) camera pixel.

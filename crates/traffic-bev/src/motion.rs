@@ -184,9 +184,32 @@ impl MotionFilter {
 
     /// Advances the state by one frame (`x ← A x`, `P ← A P Aᵀ + Q`).
     pub fn predict(&mut self) {
-        self.state = self.transition * self.state;
-        self.covariance =
-            self.transition * self.covariance * self.transition.transpose() + self.process_noise;
+        // `A` is the identity plus dt and dt²/2 above the diagonal of each axis: applied row by
+        // row it costs a tenth of two dense 6×6 products (same sums, in the same order).
+        let a = &self.transition;
+        let (dt, h) = (a[(0, 2)], a[(0, 4)]);
+        let (dt1, h1) = (a[(1, 3)], a[(1, 5)]);
+        let (dv, dv1) = (a[(2, 4)], a[(3, 5)]);
+        let x = &mut self.state;
+        for (axis, dt, h, dv) in [(0, dt, h, dv), (1, dt1, h1, dv1)] {
+            x[axis] = x[axis] + dt * x[axis + 2] + h * x[axis + 4];
+            x[axis + 2] += dv * x[axis + 4];
+        }
+        // B = A P (rows), then A P Aᵀ = B Aᵀ (columns).
+        let p = &mut self.covariance;
+        for (axis, dt, h, dv) in [(0, dt, h, dv), (1, dt1, h1, dv1)] {
+            for c in 0..6 {
+                p[(axis, c)] = p[(axis, c)] + dt * p[(axis + 2, c)] + h * p[(axis + 4, c)];
+                p[(axis + 2, c)] += dv * p[(axis + 4, c)];
+            }
+        }
+        for (axis, dt, h, dv) in [(0, dt, h, dv), (1, dt1, h1, dv1)] {
+            for r in 0..6 {
+                p[(r, axis)] = p[(r, axis)] + dt * p[(r, axis + 2)] + h * p[(r, axis + 4)];
+                p[(r, axis + 2)] += dv * p[(r, axis + 4)];
+            }
+        }
+        *p += self.process_noise;
     }
 
     /// The position one frame ahead (`A x`), without changing the filter.
@@ -205,6 +228,11 @@ impl MotionFilter {
         self.predict();
         self.missed = self.missed.saturating_add(1);
         self.missed
+    }
+
+    /// Counts a miss after a [`MotionFilter::predict`] whose observation was then refused.
+    pub(crate) fn count_miss(&mut self) {
+        self.missed = self.missed.saturating_add(1);
     }
 
     /// Corrects the (already predicted) state with an observed position (metres) whose noise is

@@ -63,11 +63,13 @@ impl RadialDistortion {
         self.k1 == 0.0 && self.k2 == 0.0
     }
 
+    #[inline]
     fn factor(&self, r2: f64) -> f64 {
         1.0 + self.k1 * r2 + self.k2 * r2 * r2
     }
 
     /// Corrects an observed (distorted) pixel: the closed-form model.
+    #[inline]
     pub fn undistort(&self, p: Point2<f64>) -> Point2<f64> {
         let (dx, dy) = (p.x - self.centre[0], p.y - self.centre[1]);
         let r2 = (dx * dx + dy * dy) / (self.diagonal * self.diagonal);
@@ -86,11 +88,50 @@ impl RadialDistortion {
         Matrix2::new(f + dx * g * dx, dx * g * dy, dy * g * dx, f + dy * g * dy)
     }
 
-    /// The observed (distorted) pixel whose correction is `q`: Newton's method on the radius.
+    /// The observed (distorted) pixel whose correction is `q`: the distorted point is
+    /// `c + m·(q − c)` with `m·(1 + k1 m²ρ² + k2 m⁴ρ⁴) = 1` (`ρ = |q − c| / diagonal`), solved by
+    /// Newton's method on `m`. Fails when that has no positive solution (strong distortion far
+    /// out, where the model folds over).
+    #[inline]
     pub fn distort(&self, q: Point2<f64>) -> Result<Point2<f64>, CalibError> {
         if self.is_identity() {
             return Ok(q);
         }
+        let (qx, qy) = (q.x - self.centre[0], q.y - self.centre[1]);
+        let rho2 = (qx * qx + qy * qy) / (self.diagonal * self.diagonal);
+        // Solving for the scale m instead of the distorted radius needs no square root. From the
+        // one-step start m₀ = 1/f(ρ²) (off by O(k1² ρ⁴)) Newton converges quadratically: a step
+        // below 1e-8 leaves an error of order its square, under rounding, so real lenses take
+        // two steps.
+        let mut m = 1.0 / self.factor(rho2);
+        for _ in 0..4 {
+            let m2r2 = m * m * rho2;
+            let g = m * self.factor(m2r2) - 1.0;
+            let dg = 1.0 + 3.0 * self.k1 * m2r2 + 5.0 * self.k2 * m2r2 * m2r2;
+            if !(dg > 1e-9 && dg.is_finite()) {
+                break;
+            }
+            let step = g / dg;
+            m -= step;
+            if step.abs() < 1e-8 {
+                // The image of the solution must map back (`m·f = 1`) and keep its side.
+                let f = self.factor(m * m * rho2);
+                if m > 0.0 && (m * f - 1.0).abs() <= 1e-12 {
+                    return Ok(Point2::new(
+                        self.centre[0] + qx * m,
+                        self.centre[1] + qy * m,
+                    ));
+                }
+                break;
+            }
+        }
+        self.distort_slow(q)
+    }
+
+    /// [`RadialDistortion::distort`] for the cases its fast path does not settle: Newton's
+    /// method on the radius from the undistorted radius, with a strict acceptance test.
+    #[cold]
+    fn distort_slow(&self, q: Point2<f64>) -> Result<Point2<f64>, CalibError> {
         let (qx, qy) = (q.x - self.centre[0], q.y - self.centre[1]);
         // Work in normalised radius: find s ≥ 0 with s·(1 + k1 s² + k2 s⁴) = ρ.
         let rho = qx.hypot(qy) / self.diagonal;
@@ -146,6 +187,26 @@ mod tests {
             let p = Point2::new(x, y);
             let back = d.distort(d.undistort(p)).unwrap();
             prop_assert!((back - p).norm() < 1e-6, "{p:?} -> {back:?}");
+        }
+
+        #[test]
+        fn distorted_points_undistort_back_and_match_the_radius_iteration(
+            x in -200.0..1480.0f64, y in -200.0..920.0f64,
+            k1 in -0.3..0.3f64, k2 in -0.05..0.05f64,
+        ) {
+            // The fast path (Newton on the scale) against the plain iteration on the radius,
+            // over lenses from strong barrel to strong pincushion and points beyond the image.
+            let d = RadialDistortion::centred(1280, 720, k1, k2);
+            let q = Point2::new(x, y);
+            match (d.distort(q), d.distort_slow(q)) {
+                (Ok(fast), Ok(slow)) => {
+                    prop_assert!((fast - slow).norm() < 1e-9, "{q:?}: {fast:?} vs {slow:?}");
+                    let back = d.undistort(fast);
+                    prop_assert!((back - q).norm() < 1e-9, "{q:?} -> {fast:?} -> {back:?}");
+                }
+                (Err(_), Err(_)) => {}
+                (fast, slow) => prop_assert!(false, "{q:?}: {fast:?} vs {slow:?}"),
+            }
         }
     }
 
