@@ -841,6 +841,9 @@ fn set_flags(matches: &mut [PointMatch], result: &RansacResult<Homography>) {
     }
 }
 
+/// Camera views with a longer side below this are upsampled 2× for their features, pixels.
+const SMALL_VIEW_PX: u32 = 640;
+
 /// ASIFT of the camera image, on a copy downscaled to `max_side_px` on its longer side when it
 /// is larger (0: full resolution); keypoints in the full image's pixels.
 fn camera_asift(
@@ -850,13 +853,27 @@ fn camera_asift(
 ) -> Result<Features, AutoCalibError> {
     let (w, h) = camera.dimensions();
     let long = w.max(h);
-    if max_side_px == 0 || long <= max_side_px {
+    // A small view (low-resolution video) is doubled first, as Lowe's SIFT does: its finest
+    // octave then holds keypoints that the image alone is too coarse to give.
+    let target = if long < SMALL_VIEW_PX {
+        2 * long
+    } else if max_side_px == 0 {
+        long
+    } else {
+        long.min(max_side_px)
+    };
+    if target == long {
         return asift(camera, options);
     }
-    let f = f64::from(max_side_px) / f64::from(long);
+    let f = f64::from(target) / f64::from(long);
     let sw = ((f64::from(w) * f).round() as u32).max(1);
     let sh = ((f64::from(h) * f).round() as u32).max(1);
-    let small = image::imageops::resize(camera, sw, sh, image::imageops::FilterType::Triangle);
+    let filter = if f > 1.0 {
+        image::imageops::FilterType::CatmullRom
+    } else {
+        image::imageops::FilterType::Triangle
+    };
+    let small = image::imageops::resize(camera, sw, sh, filter);
     let mut features = asift(&small, options)?;
     features.scale_positions(f64::from(w) / f64::from(sw), f64::from(h) / f64::from(sh));
     Ok(features)
