@@ -51,6 +51,7 @@ pub struct TrackerBuilder {
     class_process_noise: f64,
     class_measurement_noise: f64,
     record_trajectories: bool,
+    centre_gate: f64,
 }
 
 impl Default for TrackerBuilder {
@@ -66,6 +67,7 @@ impl Default for TrackerBuilder {
             class_process_noise: 0.001,
             class_measurement_noise: 1.0,
             record_trajectories: true,
+            centre_gate: 0.5,
         }
     }
 }
@@ -134,17 +136,36 @@ impl TrackerBuilder {
         self
     }
 
+    /// Second association stage (not in SORT or the MOMCT paper; 0 turns it off): detections
+    /// and tracks that the IoU stage left unmatched are paired when the detection's centre lies
+    /// within `gate` box sizes of the track's predicted centre (per axis, in units of the larger
+    /// of the two boxes' width and height) and their widths and heights agree within a factor of 3.
+    /// It keeps a track through the box changes that drop the IoU below the threshold while the
+    /// road user is still in the same place: a box cut by the image border or by an occluder, or a
+    /// Kalman box lagging behind a fast change of size or aspect ratio. Default 0.5.
+    pub fn centre_gate(mut self, gate: f64) -> Self {
+        self.centre_gate = gate;
+        self
+    }
+
     /// Builds the tracker.
     ///
     /// # Errors
-    /// [`TrackError::InvalidParameter`] for an IoU threshold outside `[0, 1]` or a class noise
-    /// that is not a positive finite number.
+    /// [`TrackError::InvalidParameter`] for an IoU threshold outside `[0, 1]`, a class noise
+    /// that is not a positive finite number or a negative or non-finite centre gate.
     pub fn build(self) -> Result<Tracker> {
         if !(0.0..=1.0).contains(&self.iou_threshold) {
             return Err(TrackError::InvalidParameter {
                 name: "iou_threshold",
                 value: self.iou_threshold.to_string(),
                 expected: "a number in [0, 1]",
+            });
+        }
+        if !(self.centre_gate.is_finite() && self.centre_gate >= 0.0) {
+            return Err(TrackError::InvalidParameter {
+                name: "centre_gate",
+                value: self.centre_gate.to_string(),
+                expected: "a finite number >= 0",
             });
         }
         for (name, v) in [
@@ -244,7 +265,8 @@ impl Tracker {
                 .max_age(1)
                 .min_hits(3)
                 .iou_threshold(0.3)
-                .keep_confirmed(false),
+                .keep_confirmed(false)
+                .centre_gate(0.0),
         )
     }
 
@@ -453,7 +475,55 @@ impl Tracker {
                 matches.push((d, t));
             }
         }
+        if self.config.centre_gate > 0.0 && !unmatched.is_empty() {
+            self.associate_by_centre(detections, &mut matches, &mut unmatched);
+        }
         (matches, unmatched)
+    }
+
+    /// The second stage (see [`TrackerBuilder::centre_gate`]): pairs left-over detections with
+    /// left-over tracks by centre distance, best total affinity first. Unmatched detections keep
+    /// their order.
+    fn associate_by_centre(
+        &mut self,
+        detections: &[Detection],
+        matches: &mut Vec<(usize, usize)>,
+        unmatched: &mut Vec<usize>,
+    ) {
+        let gate = self.config.centre_gate;
+        let mut track_used = vec![false; self.tracks.len()];
+        for &(_, t) in matches.iter() {
+            track_used[t] = true;
+        }
+        let free: Vec<usize> = (0..self.tracks.len()).filter(|&t| !track_used[t]).collect();
+        if free.is_empty() {
+            return;
+        }
+        let (rows, cols) = (unmatched.len(), free.len());
+        let mut weights = vec![0.0; rows * cols];
+        for (i, &d) in unmatched.iter().enumerate() {
+            let det = &detections[d];
+            for (j, &t) in free.iter().enumerate() {
+                let track = &self.tracks[t];
+                if self.config.class_gated && track.class != det.class {
+                    continue;
+                }
+                weights[i * cols + j] = centre_affinity(&det.bbox, &track.predicted, gate);
+            }
+        }
+        let pairs = assignment::maximise_positive_weight(&weights, rows, cols, &mut self.scratch);
+        let mut taken = vec![false; rows];
+        for (i, j) in pairs {
+            if weights[i * cols + j] > 0.0 {
+                taken[i] = true;
+                matches.push((unmatched[i], free[j]));
+            }
+        }
+        let mut i = 0;
+        unmatched.retain(|_| {
+            i += 1;
+            !taken[i - 1]
+        });
     }
 
     fn retire(&mut self, dead: TrackState) {
@@ -503,6 +573,26 @@ impl Tracker {
     }
 }
 
+/// Affinity in `(0, 1]` of a detection box with a predicted track box for the centre-distance
+/// stage, 0 outside the gate: 1 minus the larger per-axis centre offset in units of `gate` times
+/// the larger box dimension; 0 when the widths or heights differ by more than a factor of 3.
+fn centre_affinity(det: &BBox, pred: &BBox, gate: f64) -> f64 {
+    let (dw, dh) = (det.x2 - det.x1, det.y2 - det.y1);
+    let (pw, ph) = (pred.x2 - pred.x1, pred.y2 - pred.y1);
+    if !(dw > 0.0 && dh > 0.0 && pw > 0.0 && ph > 0.0) {
+        return 0.0;
+    }
+    let ratio_ok = |a: f64, b: f64| a <= 3.0 * b && b <= 3.0 * a;
+    if !(ratio_ok(dw, pw) && ratio_ok(dh, ph)) {
+        return 0.0;
+    }
+    let scale = gate * dw.max(dh).max(pw).max(ph);
+    let dx = ((det.x1 + det.x2) - (pred.x1 + pred.x2)).abs() / 2.0;
+    let dy = ((det.y1 + det.y2) - (pred.y1 + pred.y2)).abs() / 2.0;
+    let a = 1.0 - dx.max(dy) / scale;
+    if a.is_finite() { a.max(0.0) } else { 0.0 }
+}
+
 /// IoU exactly as the reference SORT computes it (`iou_batch`): widths and heights of the
 /// overlap clamped at 0, box areas not, no special case for an empty union.
 fn sort_iou(a: &BBox, b: &BBox) -> f64 {
@@ -530,7 +620,35 @@ mod tests {
                 .build()
                 .is_err()
         );
+        assert!(Tracker::builder().centre_gate(-1.0).build().is_err());
+        assert!(Tracker::builder().centre_gate(f64::NAN).build().is_err());
         assert!(Tracker::builder().build().is_ok());
+    }
+
+    #[test]
+    fn centre_gate_keeps_a_track_whose_box_changes_abruptly() {
+        // A car tracked for 6 frames, then its box is cut (occluder, image border) to 24×36 px
+        // around a point 10 px right and 14 px below the old centre: IoU with the prediction
+        // about 0.24, under the 0.3 threshold, so the IoU stage alone starts a new track.
+        let run = |tracker: &mut Tracker| {
+            for f in 0..6 {
+                tracker.update(&[det(10.0 + 2.0 * f as f64, 10.0, RoadUserClass::Car)]);
+            }
+            let x = 10.0 + 2.0 * 6.0;
+            let cut = Detection::new(
+                BBox::new(x + 18.0, 46.0, x + 42.0, 82.0),
+                0.9,
+                RoadUserClass::Car,
+            );
+            tracker
+                .update(&[cut])
+                .iter()
+                .map(|t| t.id)
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(run(&mut Tracker::new()), vec![1]);
+        let mut iou_only = Tracker::builder().centre_gate(0.0).build().unwrap();
+        assert!(!run(&mut iou_only).contains(&1));
     }
 
     #[test]
