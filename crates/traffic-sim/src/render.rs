@@ -715,7 +715,10 @@ pub(crate) fn render_objects(
                     let b = ((hsh >> (20 * c + 10)) & 0x3ff) as f64 / 1023.0;
                     let n = (a + b - 1.0) * k;
                     let v = f64::from(r[x * 3 + c]) + n;
-                    r[x * 3 + c] = v.round().clamp(0.0, 255.0) as u8;
+                    // `+ 0.5` and truncation round as `round()` does here (v ≥ 0 after the
+                    // clamp) without its libm call (no SSE4.1 in the x86-64 baseline): the
+                    // call was 9% of the demo's time.
+                    r[x * 3 + c] = (v.clamp(0.0, 255.0) + 0.5) as u8;
                 }
             }
         }
