@@ -139,7 +139,8 @@ impl TrackerBuilder {
     /// Second association stage (not in SORT or the MOMCT paper; 0 turns it off): detections
     /// and tracks that the IoU stage left unmatched are paired when the detection's centre lies
     /// within `gate` box sizes of the track's predicted centre (per axis, in units of the larger
-    /// of the two boxes' width and height) and their widths and heights agree within a factor of 3.
+    /// of the two boxes' width and height), their widths and heights agree within a factor of 3 and
+    /// the detection has the track's class.
     /// It keeps a track through the box changes that drop the IoU below the threshold while the
     /// road user is still in the same place: a box cut by the image border or by an occluder, or a
     /// Kalman box lagging behind a fast change of size or aspect ratio. Default 0.5.
@@ -505,7 +506,9 @@ impl Tracker {
             let det = &detections[d];
             for (j, &t) in free.iter().enumerate() {
                 let track = &self.tracks[t];
-                if self.config.class_gated && track.class != det.class {
+                // Weaker evidence than an overlap: only within the class (a motorcycle leaving
+                // at the image border must not hand its track to a bus entering there).
+                if track.class != det.class {
                     continue;
                 }
                 weights[i * cols + j] = centre_affinity(&det.bbox, &track.predicted, gate);
