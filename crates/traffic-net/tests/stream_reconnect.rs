@@ -18,6 +18,10 @@ const CLIP_FRAMES: u64 = 30;
 
 /// A 96×64, 10 fps MPEG-TS clip of `CLIP_FRAMES` frames (streamable: no index to seek to).
 fn clip(dir: &std::path::Path) -> Result<Vec<u8>, Box<dyn std::error::Error>> {
+    clip_of(dir, CLIP_FRAMES)
+}
+
+fn clip_of(dir: &std::path::Path, frames: u64) -> Result<Vec<u8>, Box<dyn std::error::Error>> {
     let path = dir.join("clip.ts");
     let status = Command::new("ffmpeg")
         .args([
@@ -30,7 +34,7 @@ fn clip(dir: &std::path::Path) -> Result<Vec<u8>, Box<dyn std::error::Error>> {
             "-i",
             "testsrc=size=96x64:rate=10",
             "-frames:v",
-            &CLIP_FRAMES.to_string(),
+            &frames.to_string(),
             "-c:v",
             "mpeg2video",
             "-g",
@@ -51,6 +55,8 @@ enum Serve {
     Whole,
     /// Send the first half of the clip's bytes, then drop the connection.
     Half,
+    /// Send the clip slowly, as a live camera does (one TS packet per millisecond).
+    Live,
 }
 
 /// How the server speaks.
@@ -89,6 +95,15 @@ fn serve(
             let part = match plan.get(n) {
                 Some(Serve::Whole) => &bytes[..],
                 Some(Serve::Half) => &bytes[..bytes.len() / 2],
+                Some(Serve::Live) => {
+                    for packet in bytes.chunks(TS_PACKET) {
+                        if stream.write_all(packet).is_err() {
+                            break;
+                        }
+                        std::thread::sleep(Duration::from_millis(1));
+                    }
+                    &bytes[..0]
+                }
                 None => &bytes[..0],
             };
             // Errors only end this connection; the client sees them as a dropped stream.
@@ -345,5 +360,54 @@ fn a_run_whose_stream_is_lost_writes_its_outputs_and_fails_clearly() -> TestResu
         report.contains("the run ended early"),
         "no note in the report"
     );
+    Ok(())
+}
+
+/// Ctrl-C in a terminal signals the whole foreground process group — the run and its ffmpeg
+/// children. The run must still finish and write its outputs (the encoder must not die with it).
+#[cfg(unix)]
+#[test]
+fn ctrl_c_during_a_live_stream_finishes_the_outputs() -> TestResult {
+    use std::io::BufRead;
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir()?;
+    // 600 frames at ~1.5 kB each, one 188-byte packet per ms: ~60 frames a second for 10 s.
+    let bytes = clip_of(dir.path(), 600)?;
+    let (url, _) = serve(Protocol::Tcp, bytes, vec![Serve::Whole, Serve::Live])?;
+    let out = dir.path().join("out");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_traffic-net"))
+        .args(["run", "--video", &url, "--detections", "/dev/null"])
+        .args(["--fps", "10", "--json", "--out"])
+        .arg(&out)
+        .process_group(0)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()?;
+    // Progress lines come once a second on stderr: after the first, press "Ctrl-C".
+    let mut stderr = BufReader::new(child.stderr.take().ok_or("no stderr")?);
+    let mut line = String::new();
+    while stderr.read_line(&mut line)? > 0 && !line.contains("\"progress\"") {
+        line.clear();
+    }
+    assert!(line.contains("\"progress\""), "no progress line: {line}");
+    let status = Command::new("kill")
+        .args(["-INT", "--", &format!("-{}", child.id())])
+        .status()?;
+    assert!(status.success());
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut rest)?;
+    let output = child.wait_with_output()?;
+    assert!(output.status.success(), "{rest}");
+    let summary: serde_json::Value = serde_json::from_slice(&output.stdout)?;
+    let summary = &summary["summary"];
+    assert_eq!(summary["interrupted"], true, "{summary}");
+    let frames = summary["frames"].as_u64().ok_or("no frame count")?;
+    assert!(frames > 0 && frames < 600, "{frames} frames");
+    // The video holds every frame processed: the encoder was not killed by the signal.
+    let probe = traffic_net::video::probe(&out.join("annotated.mp4").to_string_lossy())?;
+    assert_eq!(probe.frame_count, Some(frames), "{probe:?}");
+    for name in ["tracks.csv", "mot.txt", "events.jsonl", "report.html"] {
+        assert!(out.join(name).is_file(), "{name} missing: {rest}");
+    }
     Ok(())
 }

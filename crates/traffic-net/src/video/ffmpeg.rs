@@ -4,7 +4,7 @@
 use super::{Frame, FrameSelector, FrameSource, VideoError, VideoInfo, VideoOptions};
 use image::RgbImage;
 use std::io::Read;
-use std::process::{Child, ChildStdout, Command, Stdio};
+use std::process::{Child, ChildStdout, Stdio};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
@@ -33,7 +33,7 @@ fn stream_input_args(input: &str) -> &'static [&'static str] {
 
 /// Reads size, frame rate and length of `input` with `ffprobe`.
 pub fn probe(input: &str) -> Result<VideoInfo, VideoError> {
-    let output = Command::new("ffprobe")
+    let output = super::ffmpeg_command("ffprobe")
         .args(if super::is_stream_url(input) {
             stream_input_args(input)
         } else {
@@ -224,7 +224,7 @@ impl FfmpegSource {
     }
 
     fn spawn(&self) -> Result<Decoder, VideoError> {
-        let mut cmd = Command::new("ffmpeg");
+        let mut cmd = super::ffmpeg_command("ffmpeg");
         cmd.args(["-nostdin", "-hide_banner", "-v", "error"]);
         if self.is_stream {
             cmd.args(stream_input_args(&self.input));

@@ -5,14 +5,14 @@ use super::VideoError;
 use image::RgbImage;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, Command, Stdio};
+use std::process::{Child, ChildStdin, Stdio};
 use std::sync::OnceLock;
 
 /// The H.264 encoder when this FFmpeg has it, else MPEG-4 part 2 (always built in).
 fn encoder() -> &'static str {
     static ENCODER: OnceLock<&'static str> = OnceLock::new();
     ENCODER.get_or_init(|| {
-        let has_x264 = Command::new("ffmpeg")
+        let has_x264 = super::ffmpeg_command("ffmpeg")
             .args(["-hide_banner", "-encoders"])
             .stdin(Stdio::null())
             .stderr(Stdio::null())
@@ -52,7 +52,7 @@ impl VideoWriter {
             .ok_or_else(|| write_err("the path has no file name".into()))?;
         let temp_path = path.with_file_name(format!(".{file_name}.partial"));
         let encoder = encoder();
-        let mut cmd = Command::new("ffmpeg");
+        let mut cmd = super::ffmpeg_command("ffmpeg");
         cmd.args(["-nostdin", "-hide_banner", "-v", "error", "-y"])
             .args(["-f", "rawvideo", "-pix_fmt", "rgb24"])
             .args(["-s", &format!("{width}x{height}")])
