@@ -302,6 +302,16 @@ fn a_stream_that_never_answers_fails_at_open() -> TestResult {
         message.contains(&url) && message.contains("not a readable video"),
         "{message}"
     );
+    // A camera URL's password never reaches a message (nor a log or the report).
+    let with_password = format!("tcp://admin:s3cret@127.0.0.1:{port}");
+    let message = video::open(&with_password, &options(1))
+        .err()
+        .ok_or("opening a dead stream succeeded")?
+        .to_string();
+    assert!(
+        message.contains(&format!("tcp://***@127.0.0.1:{port}")) && !message.contains("s3cret"),
+        "{message}"
+    );
     Ok(())
 }
 

@@ -158,6 +158,8 @@ pub fn run(args: RunArgs) -> Result<()> {
     };
     // Every input is checked before the output folder is touched.
     let source = video::open(&args.video, &options)?;
+    // The report names the video without the password a camera URL may carry.
+    let video_name = video::redact_credentials(&args.video);
     let calibration = match &args.calibration {
         Some(p) => {
             Some(Calibration::load(p).with_context(|| format!("calibration {}", p.display()))?)
@@ -215,8 +217,8 @@ pub fn run(args: RunArgs) -> Result<()> {
         .frame_step(args.step)
         .states(states)
         .stop_flag(stop_on_ctrl_c())
-        .title(&format!("Traffic-Net report: {}", args.video))
-        .report_line("video", &args.video);
+        .title(&format!("Traffic-Net report: {video_name}"))
+        .report_line("video", &video_name);
     if let Some(c) = calibration {
         builder = builder.calibration(c);
     }

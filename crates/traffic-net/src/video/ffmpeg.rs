@@ -32,10 +32,13 @@ fn stream_input_args(input: &str) -> &'static [&'static str] {
 }
 
 /// Reads size, frame rate and length of `input` with `ffprobe`.
-pub fn probe(input: &str) -> Result<VideoInfo, VideoError> {
+pub fn probe(url: &str) -> Result<VideoInfo, VideoError> {
+    // Messages name the input without the password a camera URL may carry.
+    let name = super::redact_credentials(url);
+    let input = name.as_str();
     let output = super::ffmpeg_command("ffprobe")
-        .args(if super::is_stream_url(input) {
-            stream_input_args(input)
+        .args(if super::is_stream_url(url) {
+            stream_input_args(url)
         } else {
             &[]
         })
@@ -48,7 +51,7 @@ pub fn probe(input: &str) -> Result<VideoInfo, VideoError> {
             "stream=width,height,r_frame_rate,avg_frame_rate,nb_frames,duration:format=duration",
             "-of",
             "json",
-            input,
+            url,
         ])
         .stdin(Stdio::null())
         .output()
@@ -56,7 +59,9 @@ pub fn probe(input: &str) -> Result<VideoInfo, VideoError> {
             program: "ffprobe".into(),
             source,
         })?;
-    let stderr = String::from_utf8_lossy(&output.stderr).trim().to_string();
+    let stderr = String::from_utf8_lossy(&output.stderr)
+        .trim()
+        .replace(url, input);
     if !output.status.success() {
         return Err(VideoError::Unreadable {
             input: input.into(),
@@ -151,6 +156,9 @@ impl Decoder {
 
 /// Frames of a file or stream, decoded by an `ffmpeg` child process.
 pub struct FfmpegSource {
+    /// What ffmpeg opens.
+    url: String,
+    /// The input for messages: `url` without credentials.
     input: String,
     info: VideoInfo,
     options: VideoOptions,
@@ -167,10 +175,12 @@ pub struct FfmpegSource {
 
 impl FfmpegSource {
     /// Probes `input` and starts decoding; fails if the input has no frame to deliver.
-    pub fn open(input: &str, options: &VideoOptions) -> Result<Self, VideoError> {
+    pub fn open(url: &str, options: &VideoOptions) -> Result<Self, VideoError> {
         options.validate()?;
-        let is_stream = super::is_stream_url(input);
-        let mut info = probe(input)?;
+        let is_stream = super::is_stream_url(url);
+        let mut info = probe(url)?;
+        let name = super::redact_credentials(url);
+        let input = name.as_str();
         if let Some(fps) = options.fps_override {
             info.fps = fps;
         }
@@ -186,6 +196,7 @@ impl FfmpegSource {
             (options.start_s * info.fps).round() as u64
         };
         let mut source = Self {
+            url: url.into(),
             input: input.into(),
             info,
             options: options.clone(),
@@ -227,12 +238,12 @@ impl FfmpegSource {
         let mut cmd = super::ffmpeg_command("ffmpeg");
         cmd.args(["-nostdin", "-hide_banner", "-v", "error"]);
         if self.is_stream {
-            cmd.args(stream_input_args(&self.input));
+            cmd.args(stream_input_args(&self.url));
         } else if self.options.start_s > 0.0 {
             // Input seeking; with decoding it is frame-accurate.
             cmd.args(["-ss", &format!("{:.6}", self.options.start_s)]);
         }
-        cmd.args(["-i", &self.input]);
+        cmd.args(["-i", &self.url]);
         // Every decoded frame once (no duplication/dropping to a constant rate), scaled to the
         // probed size so a reconnected stream that changed resolution still fits.
         cmd.args([
@@ -264,9 +275,11 @@ impl FfmpegSource {
         let stderr_text = Arc::new(Mutex::new(String::new()));
         let stderr_thread = child.stderr.take().map(|mut stderr| {
             let text = Arc::clone(&stderr_text);
+            let (url, name) = (self.url.clone(), self.input.clone());
             std::thread::spawn(move || {
                 let mut raw = String::new();
                 let _ = stderr.read_to_string(&mut raw);
+                let raw = raw.replace(&url, &name);
                 // Passing every frame through unchanged makes the rawvideo muxer complain about
                 // timestamps it does not write anyway; that is not an error of the input.
                 let buf: String = raw

@@ -224,6 +224,19 @@ pub fn is_stream_url(input: &str) -> bool {
     .any(|scheme| lower.starts_with(scheme))
 }
 
+/// `input` for messages and logs: a URL's user name and password (`rtsp://user:pass@host/…`,
+/// as many cameras need) replaced by `***`; paths and URLs without credentials unchanged.
+pub fn redact_credentials(input: &str) -> String {
+    let Some((scheme, rest)) = input.split_once("://") else {
+        return input.to_string();
+    };
+    let authority_end = rest.find(['/', '?', '#']).unwrap_or(rest.len());
+    match rest[..authority_end].rfind('@') {
+        Some(at) => format!("{scheme}://***{}", &rest[at..]),
+        None => input.to_string(),
+    }
+}
+
 /// Opens a video: a folder of numbered images, a stream URL or a file `ffmpeg` reads.
 pub fn open(input: &str, options: &VideoOptions) -> Result<Box<dyn FrameSource>, VideoError> {
     options.validate()?;
@@ -278,6 +291,15 @@ mod tests {
     #[test]
     fn stream_urls_are_recognised() {
         assert!(is_stream_url("rtsp://10.0.0.1/cam"));
+        assert_eq!(
+            redact_credentials("rtsp://admin:s3cr@t@10.0.0.1:554/cam?ch=1"),
+            "rtsp://***@10.0.0.1:554/cam?ch=1"
+        );
+        assert_eq!(
+            redact_credentials("http://cam.example/live@2.ts"),
+            "http://cam.example/live@2.ts"
+        );
+        assert_eq!(redact_credentials("/data/a@b.mp4"), "/data/a@b.mp4");
         assert!(is_stream_url("HTTPS://example.org/live.m3u8"));
         assert!(!is_stream_url("/data/video.mp4"));
         assert!(!is_stream_url("video.mp4"));
