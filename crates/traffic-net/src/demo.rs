@@ -392,7 +392,12 @@ fn exact_mapper(sim: &Simulation) -> Result<traffic_bev::BevMapper, DemoError> {
 /// length of the road, so that the homography interpolates wherever vehicles are measured instead
 /// of extrapolating from a patch of the near field; each clicked with up to ±`noise_px` pixels
 /// of error (uniform) in the camera image and in the satellite image; fitted by DLT + LM.
-fn hand_calibration(
+///
+/// Returns the calibration and the clicked pairs (for the calibration overlay).
+///
+/// # Errors
+/// [`DemoError::Calibration`] when the simulator's mapping or the fit fails.
+pub fn hand_calibration(
     sim: &Simulation,
     noise_px: f64,
     seed: u64,
