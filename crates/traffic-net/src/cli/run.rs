@@ -1,6 +1,6 @@
 //! `traffic-net run`: video + calibration (+ model) → the output folder.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -70,6 +70,10 @@ pub struct RunArgs {
     /// Time at rest next to the road border before a vehicle counts as parked, seconds.
     #[arg(long, default_value_t = 60.0, value_name = "SECONDS")]
     parked_after_s: f64,
+    /// Typical class sizes for the 3D boxes, JSON: `{"car": {"length_m": 4.6, "width_m": 1.85,
+    /// "height_m": 1.5}, ...}` keyed by class name; classes left out keep the built-in sizes.
+    #[arg(long, value_name = "JSON")]
+    size_priors: Option<PathBuf>,
     /// A known road mask on the satellite image (PNG, white = road, e.g. a previous run's
     /// road_mask.png) instead of segmenting the road from the trajectories.
     #[arg(long, value_name = "PNG")]
@@ -196,6 +200,10 @@ pub fn run(args: RunArgs) -> Result<()> {
         parked_after_s: args.parked_after_s,
         ..traffic_bev::StateConfig::default()
     };
+    let size_priors = match &args.size_priors {
+        Some(p) => Some(load_size_priors(p)?),
+        None => None,
+    };
     let detector: Box<dyn FrameDetector> = match &args.detections {
         Some(det) => Box::new(
             PrecomputedDetector::from_mot_file(det, RoadUserClass::Car)
@@ -231,6 +239,9 @@ pub fn run(args: RunArgs) -> Result<()> {
     if let Some(l) = args.speed_limit_kmh {
         builder = builder.speed_limit_kmh(l);
     }
+    if let Some(p) = size_priors {
+        builder = builder.size_priors(p);
+    }
     let summary = builder.build()?.run()?;
     print_summary(&summary, args.json)?;
     // The outputs are written, but the run did not reach the end of its input: say so, exit ≠ 0.
@@ -241,6 +252,33 @@ pub fn run(args: RunArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The size table of `--size-priors`: the built-in one with the classes the file names replaced.
+fn load_size_priors(path: &Path) -> Result<traffic_bev::SizePriors> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("size priors {}", path.display()))?;
+    let sizes: std::collections::BTreeMap<String, traffic_bev::ClassSize> =
+        serde_json::from_str(&text).with_context(|| {
+            format!(
+                "size priors {}: expected {{\"car\": {{\"length_m\": 4.6, \"width_m\": 1.85, \"height_m\": 1.5}}, ...}}",
+                path.display()
+            )
+        })?;
+    let mut priors = traffic_bev::SizePriors::default();
+    for (name, size) in sizes {
+        let class: RoadUserClass = name.parse().map_err(|_| {
+            anyhow::anyhow!(
+                "size priors {}: unknown class `{name}`; the classes are {}",
+                path.display(),
+                RoadUserClass::ALL.map(|c| c.name()).join(", ")
+            )
+        })?;
+        priors = priors
+            .with(class, size)
+            .with_context(|| format!("size priors {}: class {name}", path.display()))?;
+    }
+    Ok(priors)
 }
 
 #[cfg(feature = "onnx")]

@@ -10,8 +10,8 @@ use std::sync::{Arc, OnceLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use traffic_bev::{
-    BevAnalyser, BevMapper, RoadMask, RoadSegmenter, RoadUserState, StateConfig, TrackObservation,
-    TrafficEvent,
+    BevAnalyser, BevMapper, CuboidBuilder, RoadMask, RoadSegmenter, RoadUserState, SizePriors,
+    StateConfig, TrackObservation, TrafficEvent,
 };
 use traffic_calib::{Calibration, Point2};
 use traffic_detect::{Detection, RoadUserClass};
@@ -212,6 +212,7 @@ pub(crate) struct Analytics {
 pub(crate) struct AnalyticsConfig {
     pub(crate) fps: f64,
     pub(crate) states: StateConfig,
+    pub(crate) size_priors: Option<SizePriors>,
     pub(crate) camera_size: [u32; 2],
     pub(crate) road: RoadSource,
 }
@@ -247,6 +248,9 @@ impl Analytics {
                     .fps(config.fps)
                     .image_size(width, height)
                     .states(config.states);
+                if let Some(priors) = config.size_priors {
+                    builder = builder.cuboids(CuboidBuilder::new().priors(priors));
+                }
                 match config.road {
                     RoadSource::None => {}
                     RoadSource::Given(mask) => {

@@ -143,6 +143,7 @@ pub struct PipelineBuilder {
     stop: Arc<AtomicBool>,
     speed_limit_kmh: Option<f64>,
     states: traffic_bev::StateConfig,
+    size_priors: Option<traffic_bev::SizePriors>,
     road_mask: Option<traffic_bev::RoadMask>,
     road_segmentation: bool,
     step: u64,
@@ -199,6 +200,13 @@ impl PipelineBuilder {
     /// Thresholds of the traffic states (default: the BEV crate's, e.g. parked after 60 s).
     pub fn states(mut self, states: traffic_bev::StateConfig) -> Self {
         self.states = states;
+        self
+    }
+    /// Typical sizes of each class (length, width, height in metres) for the 3D boxes and the
+    /// ground point read from them (default: the BEV crate's European table). A fleet whose
+    /// vehicles differ (US pickups, local buses) measures better with its own sizes.
+    pub fn size_priors(mut self, priors: traffic_bev::SizePriors) -> Self {
+        self.size_priors = Some(priors);
         self
     }
     /// A known road mask on the satellite image (e.g. a previous run's `road_mask.png`); the road
@@ -298,6 +306,7 @@ impl PipelineBuilder {
             analytics::AnalyticsConfig {
                 fps,
                 states,
+                size_priors: self.size_priors,
                 camera_size: [info.width, info.height],
                 road,
             },
@@ -387,6 +396,7 @@ impl Pipeline {
             stop: Arc::new(AtomicBool::new(false)),
             speed_limit_kmh: None,
             states: traffic_bev::StateConfig::default(),
+            size_priors: None,
             road_mask: None,
             road_segmentation: true,
             step: 1,
