@@ -1,6 +1,6 @@
 //! Per-frame BEV stage: mapping, motion filter, heading, cuboids and states for 50 tracks.
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group};
 use nalgebra::Matrix3;
 use std::hint::black_box;
 use traffic_bev::{BevAnalyser, BevMapper, CameraModel, CuboidBuilder, TrackObservation};
@@ -107,5 +107,51 @@ fn bench_bev(c: &mut Criterion) {
     }
 }
 
+/// CPU time this thread has run, nanoseconds (Linux `schedstat`): unlike wall time it does not
+/// count the time other processes held the core, so a busy machine changes it little.
+fn thread_cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
+
+/// `BEV_BENCH_FRAMES=N`: instead of criterion, N frames per configuration, printing wall and
+/// CPU time per frame (for side-by-side runs on a shared machine).
+fn fixed_frames(n: usize) {
+    let m = mapper();
+    let frames: Vec<Vec<TrackObservation>> = (0..1500).map(|k| observations(&m, k)).collect();
+    for (name, camera) in [("camera_fit", true), ("bottom_centre", false)] {
+        let mut builder = BevAnalyser::builder(m.clone())
+            .fps(25.0)
+            .image_size(1280, 720);
+        if !camera {
+            builder = builder.camera_model(None);
+        }
+        let mut bev = builder.build().expect("valid config");
+        for f in &frames[..50] {
+            bev.update(f);
+        }
+        let (wall, cpu) = (std::time::Instant::now(), thread_cpu_ns());
+        for k in 0..n {
+            black_box(bev.update(black_box(&frames[(50 + k) % frames.len()])));
+        }
+        let wall_us = wall.elapsed().as_secs_f64() * 1e6 / n as f64;
+        let cpu_us = thread_cpu_ns()
+            .zip(cpu)
+            .map(|(b, a)| (b - a) as f64 / 1e3 / n as f64);
+        println!("{name}: wall {wall_us:.1} us/frame, cpu {cpu_us:.1?} us/frame ({n} frames)");
+    }
+}
+
 criterion_group!(benches, bench_bev);
-criterion_main!(benches);
+
+fn main() {
+    if let Some(n) = std::env::var("BEV_BENCH_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        fixed_frames(n);
+        return;
+    }
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

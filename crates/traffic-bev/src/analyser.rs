@@ -401,6 +401,7 @@ struct Scratch {
     /// Per observation: edge weights and its range in `occluders`.
     context: Vec<([f64; 4], std::ops::Range<usize>)>,
     occluders: Vec<[f64; 4]>,
+    boxes: Vec<[f64; 4]>,
     ids: Vec<u64>,
     classify: ClassifyScratch,
 }
@@ -578,9 +579,7 @@ impl BevAnalyser {
         ids.sort_unstable();
         let mut out: Vec<RoadUserState> = Vec::with_capacity(ids.len());
         for &id in ids.iter() {
-            if let Some(s) = self.kinematics(id, frame, time_s) {
-                out.push(s);
-            }
+            self.kinematics(id, frame, time_s, &mut out);
         }
         self.classify(&mut out, frame, time_s, &mut scratch.classify);
         for s in &out {
@@ -599,6 +598,12 @@ impl BevAnalyser {
         let m = self.border_margin_px;
         scratch.context.clear();
         scratch.occluders.clear();
+        let boxes = &mut scratch.boxes;
+        boxes.clear();
+        boxes.extend(observations.iter().map(|o| {
+            let b = o.bbox;
+            [b.x1, b.y1, b.x2, b.y2]
+        }));
         for (i, o) in observations.iter().enumerate() {
             let b = o.bbox;
             let mut w = [1.0; 4];
@@ -613,21 +618,25 @@ impl BevAnalyser {
                     }
                 }
             }
+            // Every box is written at the end and kept (the length advanced) only when it
+            // occludes: no branch per pair to mispredict.
             let start = scratch.occluders.len();
-            for (j, other) in observations.iter().enumerate() {
-                let c = other.bbox;
-                // On a ground plane the nearer road user stands lower in the image. (`&`, not
-                // `&&`: one branch per pair instead of six.)
-                let overlaps = (c.y2 > b.y2)
-                    & (c.x1 <= b.x2)
-                    & (c.x2 >= b.x1)
-                    & (c.y1 <= b.y2)
-                    & (c.y2 >= b.y1);
-                if overlaps && j != i {
-                    scratch.occluders.push([c.x1, c.y1, c.x2, c.y2]);
-                }
+            scratch.occluders.resize(start + boxes.len(), [0.0; 4]);
+            let slots = &mut scratch.occluders[start..];
+            let mut kept = 0;
+            for (j, c) in boxes.iter().enumerate() {
+                // On a ground plane the nearer road user stands lower in the image.
+                let overlaps = (c[3] > b.y2)
+                    & (c[0] <= b.x2)
+                    & (c[2] >= b.x1)
+                    & (c[1] <= b.y2)
+                    & (c[3] >= b.y1)
+                    & (j != i);
+                slots[kept] = *c;
+                kept += usize::from(overlaps);
             }
-            scratch.context.push((w, start..scratch.occluders.len()));
+            scratch.occluders.truncate(start + kept);
+            scratch.context.push((w, start..start + kept));
         }
     }
 
@@ -745,10 +754,10 @@ impl BevAnalyser {
                         t.filter.predict_missed();
                     }
                 }
-                push_history(
-                    &mut t.history,
-                    obs.observed.then(|| BoxObservation::new(&box_obs)),
-                );
+                // The history is only ever replayed through a camera.
+                if self.camera.is_some() {
+                    push_history(&mut t.history, obs.observed.then_some(&box_obs));
+                }
                 if let Some(camera) = &self.camera {
                     switch_to_centres(
                         t,
@@ -797,10 +806,13 @@ impl BevAnalyser {
     }
 
     /// Speed, heading, cuboid and border distance of one track (no states yet).
-    fn kinematics(&mut self, id: u64, frame: u64, time_s: f64) -> Option<RoadUserState> {
+    /// (Pushed straight into `out`: the state is large, and a returned one is copied twice.)
+    fn kinematics(&mut self, id: u64, frame: u64, time_s: f64, out: &mut Vec<RoadUserState>) {
         let warmup = self.speed_warmup_frames;
         let min_heading_speed = self.min_heading_speed_mps;
-        let t = self.tracks.get_mut(&id)?;
+        let Some(t) = self.tracks.get_mut(&id) else {
+            return;
+        };
         let ground_m = t.filter.position_m();
         let velocity = t.filter.velocity_mps();
         let warm = t.filter.updates() >= warmup.max(1);
@@ -872,7 +884,7 @@ impl BevAnalyser {
                 r.nearest_boundary(satellite)
                     .map(|(_, d)| d * self.mapper.metres_per_pixel())
             });
-            return Some(RoadUserState {
+            out.push(RoadUserState {
                 id,
                 class: t.class,
                 frame,
@@ -889,6 +901,7 @@ impl BevAnalyser {
                 states: StateFlags::default(),
                 predicted: !t.observed_this_frame,
             });
+            return;
         }
         let cuboid = cuboid_heading.and_then(|h| {
             let g_img = self
@@ -919,7 +932,7 @@ impl BevAnalyser {
             r.nearest_boundary(satellite)
                 .map(|(_, d)| d * self.mapper.metres_per_pixel())
         });
-        Some(RoadUserState {
+        out.push(RoadUserState {
             id,
             class: t.class,
             frame,
@@ -935,7 +948,7 @@ impl BevAnalyser {
             road_border_distance_m,
             states: StateFlags::default(),
             predicted: !t.observed_this_frame,
-        })
+        });
     }
 
     /// Decides the traffic states of all road users of this frame and records transitions.
@@ -1240,8 +1253,28 @@ impl BevAnalyser {
     }
 }
 
-fn push_history(history: &mut VecDeque<Option<BoxObservation>>, entry: Option<BoxObservation>) {
-    history.push_back(entry);
+/// Appends a frame to a track's box history, dropping the oldest beyond [`MAX_HISTORY`] (whose
+/// occluder buffer the new entry reuses).
+fn push_history(history: &mut VecDeque<Option<BoxObservation>>, entry: Option<&BoxView<'_>>) {
+    let oldest = if history.len() >= MAX_HISTORY {
+        history.pop_front().flatten()
+    } else {
+        None
+    };
+    history.push_back(entry.map(|v| match oldest {
+        Some(mut o) => {
+            o.occluders.clear();
+            o.occluders.extend_from_slice(v.occluders);
+            BoxObservation {
+                bbox: v.bbox,
+                class: v.class,
+                edge_weights: v.edge_weights,
+                occluders: o.occluders,
+                image_region: v.image_region,
+            }
+        }
+        None => BoxObservation::new(v),
+    }));
     while history.len() > MAX_HISTORY {
         history.pop_front();
     }

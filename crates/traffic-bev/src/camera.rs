@@ -167,15 +167,45 @@ impl CameraModel {
     }
 
     /// A point (BEV metres, height z up) → observed (distorted) camera pixel.
+    #[inline]
     pub fn project(&self, p_m: [f64; 3]) -> Result<Point2<f64>, BevError> {
         let Some(u) = self.project_undistorted(p_m) else {
-            return Err(BevError::NotACamera(format!(
-                "point ({}, {}, {}) m is behind the camera",
-                p_m[0], p_m[1], p_m[2]
-            )));
+            return Err(behind_camera(p_m));
         };
         Ok(self.distortion.distort(u)?)
     }
+
+    /// The observed pixels of four floor corners (BEV metres) and of the same corners
+    /// `height_m` up: all eight projected first, then distorted, so the independent solves
+    /// overlap in the processor instead of waiting on each other.
+    pub(crate) fn project_box(
+        &self,
+        floor_m: &[[f64; 2]; 4],
+        height_m: f64,
+    ) -> Result<[[f64; 2]; 8], BevError> {
+        let mut undistorted = [Point2::origin(); 8];
+        for (k, u) in undistorted.iter_mut().enumerate() {
+            let [x, y] = floor_m[k % 4];
+            let p = [x, y, if k < 4 { 0.0 } else { height_m }];
+            *u = self
+                .project_undistorted(p)
+                .ok_or_else(|| behind_camera(p))?;
+        }
+        let mut out = [[0.0; 2]; 8];
+        for (o, u) in out.iter_mut().zip(undistorted) {
+            let p = self.distortion.distort(u)?;
+            *o = [p.x, p.y];
+        }
+        Ok(out)
+    }
+}
+
+#[cold]
+fn behind_camera(p_m: [f64; 3]) -> BevError {
+    BevError::NotACamera(format!(
+        "point ({}, {}, {}) m is behind the camera",
+        p_m[0], p_m[1], p_m[2]
+    ))
 }
 
 /// One 2D box to read as a projected cuboid; see [`CameraModel::fit_box`].
@@ -381,6 +411,8 @@ struct Corners {
     uv: [[f64; 2]; 8],
     /// Corner index of the left, top, right and bottom extreme.
     extremes: [usize; 4],
+    /// Cosine and sine of the heading.
+    cos_sin: (f64, f64),
 }
 
 /// A converged box fit: state `[x, y, θ]`, its information matrix and the edge residuals.
@@ -439,6 +471,7 @@ impl<'a> FitProblem<'a> {
             q: [Vector3::zeros(); 8],
             uv: [[0.0; 2]; 8],
             extremes: [0; 4],
+            cos_sin: (c, s),
         };
         let mut ext = [
             f64::INFINITY,
@@ -491,7 +524,7 @@ impl<'a> FitProblem<'a> {
         let mut residuals = [0.0; 4];
         for step in 0..=MAX_STEPS {
             let corners = self.corners(&x)?;
-            let (c, s) = (x[2].cos(), x[2].sin());
+            let (c, s) = corners.cos_sin;
             // d/dθ of the heading direction and its left.
             let (ddir, dleft) = ([-s, -c], [-c, s]);
             let mut a = Matrix3::<f64>::zeros();

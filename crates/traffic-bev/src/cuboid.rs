@@ -112,7 +112,16 @@ pub fn floor_corners_m(
     length_m: f64,
     width_m: f64,
 ) -> [[f64; 2]; 4] {
-    let f = heading_direction(heading_deg);
+    floor_corners_along(centre_m, heading_direction(heading_deg), length_m, width_m)
+}
+
+/// [`floor_corners_m`] with the heading as its unit direction (from [`heading_direction`]).
+fn floor_corners_along(
+    centre_m: [f64; 2],
+    f: [f64; 2],
+    length_m: f64,
+    width_m: f64,
+) -> [[f64; 2]; 4] {
     // Left of travel as seen on the satellite image (y down): f rotated by +90°.
     let l = [f[1], -f[0]];
     let (hl, hw) = (0.5 * length_m, 0.5 * width_m);
@@ -201,18 +210,17 @@ impl CuboidBuilder {
         let g = Point2::new(ground_point_px[0], ground_point_px[1]);
         let target = mapper.camera_to_metres(g)?;
         let mut centre = initial_centre_m.unwrap_or([target.x, target.y]);
+        let direction = heading_direction(heading_deg);
         let mut step = 0;
         loop {
-            let floor_m = floor_corners_m(centre, heading_deg, size.length_m, size.width_m);
-            let mut floor_image = [[0.0; 2]; 4];
+            let floor_m = floor_corners_along(centre, direction, size.length_m, size.width_m);
+            let floor_image = mapper.metres_to_camera4(&floor_m)?;
             let (mut min_x, mut max_x, mut max_y) =
                 (f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
-            for (img, c) in floor_image.iter_mut().zip(&floor_m) {
-                let p = mapper.metres_to_camera(Point2::new(c[0], c[1]))?;
-                min_x = min_x.min(p.x);
-                max_x = max_x.max(p.x);
-                max_y = max_y.max(p.y);
-                *img = [p.x, p.y];
+            for p in &floor_image {
+                min_x = min_x.min(p[0]);
+                max_x = max_x.max(p[0]);
+                max_y = max_y.max(p[1]);
             }
             let implied = Point2::new(0.5 * (min_x + max_x), max_y);
             step += 1;
@@ -270,14 +278,10 @@ impl CuboidBuilder {
     ) -> Result<Cuboid, BevError> {
         let size = self.priors.get(class);
         let floor_m = floor_corners_m(centre_m, heading_deg, size.length_m, size.width_m);
+        let corners = camera.project_box(&floor_m, size.height_m)?;
         let (mut floor_image, mut roof_image) = ([[0.0; 2]; 4], [[0.0; 2]; 4]);
-        for k in 0..4 {
-            let [x, y] = floor_m[k];
-            let f = camera.project([x, y, 0.0])?;
-            let r = camera.project([x, y, size.height_m])?;
-            floor_image[k] = [f.x, f.y];
-            roof_image[k] = [r.x, r.y];
-        }
+        floor_image.copy_from_slice(&corners[..4]);
+        roof_image.copy_from_slice(&corners[4..]);
         Ok(Cuboid {
             centre_m,
             heading_deg,

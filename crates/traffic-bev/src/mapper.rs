@@ -106,6 +106,33 @@ impl BevMapper {
         self.satellite_px_to_camera(self.metres_to_satellite_px(metres))
     }
 
+    /// Four BEV points (metres) → observed camera pixels, as [`BevMapper::metres_to_camera`] on
+    /// each; all four undistorted points are found before any is distorted, so the independent
+    /// solves overlap in the processor.
+    pub(crate) fn metres_to_camera4(
+        &self,
+        metres: &[[f64; 2]; 4],
+    ) -> Result<[[f64; 2]; 4], BevError> {
+        let mut corrected = [Point2::origin(); 4];
+        for (c, m) in corrected.iter_mut().zip(metres) {
+            let satellite = self.metres_to_satellite_px(Point2::new(m[0], m[1]));
+            if !(satellite.x.is_finite() && satellite.y.is_finite()) {
+                return Err(BevError::NonFinitePoint {
+                    what: "satellite point",
+                    x: satellite.x,
+                    y: satellite.y,
+                });
+            }
+            *c = self.camera_to_satellite.apply_inverse(satellite)?;
+        }
+        let mut out = [[0.0; 2]; 4];
+        for (o, c) in out.iter_mut().zip(corrected) {
+            let p = self.distortion.distort(c)?;
+            *o = [p.x, p.y];
+        }
+        Ok(out)
+    }
+
     /// Satellite pixel → metres (`× ι`).
     pub fn satellite_px_to_metres(&self, satellite: Point2<f64>) -> Point2<f64> {
         Point2::new(

@@ -89,41 +89,48 @@ impl RadialDistortion {
     }
 
     /// The observed (distorted) pixel whose correction is `q`: the distorted point is
-    /// `c + m·(q − c)` with `m·(1 + k1 m²ρ² + k2 m⁴ρ⁴) = 1` (`ρ = |q − c| / diagonal`), solved by
-    /// Newton's method on `m`. Fails when that has no positive solution (strong distortion far
-    /// out, where the model folds over).
+    /// `c + m·(q − c)` with `m·(1 + k1 m²ρ² + k2 m⁴ρ⁴) = 1` (`ρ = |q − c| / diagonal`). Fails when
+    /// that has no solution on the model's invertible branch (strong distortion far out, where
+    /// the model folds over).
     #[inline]
     pub fn distort(&self, q: Point2<f64>) -> Result<Point2<f64>, CalibError> {
         if self.is_identity() {
             return Ok(q);
         }
+        let (k1, k2) = (self.k1, self.k2);
         let (qx, qy) = (q.x - self.centre[0], q.y - self.centre[1]);
-        let rho2 = (qx * qx + qy * qy) / (self.diagonal * self.diagonal);
-        // Solving for the scale m instead of the distorted radius needs no square root. From the
-        // one-step start m₀ = 1/f(ρ²) (off by O(k1² ρ⁴)) Newton converges quadratically: a step
-        // below 1e-8 leaves an error of order its square, under rounding, so real lenses take
-        // two steps.
-        let mut m = 1.0 / self.factor(rho2);
+        // The reciprocal does not wait for `q`: off the chain of dependent operations.
+        let inv_d2 = 1.0 / (self.diagonal * self.diagonal);
+        let t = (qx * qx + qy * qy) * inv_d2;
+        // Solving for the scale m rather than the distorted radius needs no square root. Start
+        // from the series of the inverse (Lagrange inversion, 1 − k1 t + (3k1² − k2) t² + …; off
+        // by O(k1⁴ t⁴), 1e-5 for real lenses), then Halley steps (cubic convergence, one division
+        // each): one step reaches rounding. Strong distortion takes more, or the plain iteration.
+        let mut m = 1.0
+            + t * (-k1 + t * ((3.0 * k1 * k1 - k2) + t * (8.0 * k1 * k2 - 12.0 * k1 * k1 * k1)));
+        if !(m > 0.0 && m < 2.0) {
+            m = 1.0 / self.factor(t);
+        }
         for _ in 0..4 {
-            let m2r2 = m * m * rho2;
-            let g = m * self.factor(m2r2) - 1.0;
-            let dg = 1.0 + 3.0 * self.k1 * m2r2 + 5.0 * self.k2 * m2r2 * m2r2;
-            if !(dg > 1e-9 && dg.is_finite()) {
+            let m2t = m * m * t;
+            let h = m * self.factor(m2t) - 1.0;
+            let dh = 1.0 + 3.0 * k1 * m2t + 5.0 * k2 * m2t * m2t;
+            // On the branch where the model is invertible (increasing in m) only.
+            if !(dh > 1e-9 && dh.is_finite() && m > 0.0) {
                 break;
             }
-            let step = g / dg;
-            m -= step;
-            if step.abs() < 1e-8 {
-                // The image of the solution must map back (`m·f = 1`) and keep its side.
-                let f = self.factor(m * m * rho2);
-                if m > 0.0 && (m * f - 1.0).abs() <= 1e-12 {
-                    return Ok(Point2::new(
-                        self.centre[0] + qx * m,
-                        self.centre[1] + qy * m,
-                    ));
-                }
+            if h.abs() <= 1e-14 {
+                return Ok(Point2::new(
+                    self.centre[0] + qx * m,
+                    self.centre[1] + qy * m,
+                ));
+            }
+            let ddh = m * t * (6.0 * k1 + 20.0 * k2 * m2t);
+            let denom = 2.0 * dh * dh - h * ddh;
+            if denom.is_nan() || denom <= 0.0 {
                 break;
             }
+            m -= 2.0 * h * dh / denom;
         }
         self.distort_slow(q)
     }
