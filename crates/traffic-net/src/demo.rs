@@ -485,6 +485,20 @@ fn calibration_error_m(sim: &Simulation, cal: &Calibration) -> (f64, f64) {
     (percentile(&mut errors, 0.5), max)
 }
 
+/// The class-size table of the scene: every simulated road user of a class has its class's size,
+/// so this is the table a deployment would configure for its local fleet (traffic-bev's default
+/// European table differs, e.g. a single-unit truck 8.0 × 2.5 × 3.3 m instead of the scene's
+/// 8.5 × 2.5 × 3.4 m, and the 3D box reading moves the centre with such an error).
+fn scene_size_priors() -> Result<traffic_bev::SizePriors, DemoError> {
+    traffic_detect::RoadUserClass::ALL
+        .iter()
+        .try_fold(traffic_bev::SizePriors::default(), |p, &c| {
+            let [l, w, h] = traffic_sim::class_dimensions_m(c);
+            p.with(c, traffic_bev::ClassSize::new(l, w, h))
+        })
+        .map_err(|e| DemoError::Scene(e.to_string()))
+}
+
 /// Runs the demo and measures it against the ground truth.
 pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoReport, DemoError> {
     let mut config = options.scene.config();
@@ -611,6 +625,7 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         .calibration(calibration.clone())
         .satellite(sim.satellite_image().clone())
         .states(states)
+        .size_priors(scene_size_priors()?)
         .calibration_overlay(overlay)
         .videos(options.videos)
         .progress(options.progress)
@@ -622,6 +637,7 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         ))
         .report_line("scene", &sim.config().name)
         .report_line("seed", &options.seed.to_string())
+        .report_line("class sizes (3D boxes)", "the scene's (one size per class)")
         .report_line(
             "calibration ground error vs truth (m)",
             &format!("median {cal_median:.3}, max {cal_max:.3}"),
