@@ -52,7 +52,12 @@ pub struct TrackerBuilder {
     class_measurement_noise: f64,
     record_trajectories: bool,
     centre_gate: f64,
+    stationary_max_age: u32,
 }
+
+/// Below this filtered centre speed, pixels per frame, a track counts as standing still for
+/// [`TrackerBuilder::stationary_max_age`].
+const STATIONARY_PX_PER_FRAME: f64 = 0.3;
 
 impl Default for TrackerBuilder {
     fn default() -> Self {
@@ -68,6 +73,7 @@ impl Default for TrackerBuilder {
             class_measurement_noise: 1.0,
             record_trajectories: true,
             centre_gate: 0.5,
+            stationary_max_age: 60,
         }
     }
 }
@@ -146,6 +152,15 @@ impl TrackerBuilder {
     /// Kalman box lagging behind a fast change of size or aspect ratio. Default 0.5.
     pub fn centre_gate(mut self, gate: f64) -> Self {
         self.centre_gate = gate;
+        self
+    }
+
+    /// Frames a confirmed track whose filtered centre moves less than 0.3 px per frame survives
+    /// without a detection (not in SORT or the MOMCT paper; values below `max_age` change
+    /// nothing). A parked car hidden by passing traffic keeps its id: predicting a box that does
+    /// not move is safe for much longer than predicting a moving one. Default 60 (2 s at 30 fps).
+    pub fn stationary_max_age(mut self, frames: u32) -> Self {
+        self.stationary_max_age = frames;
         self
     }
 
@@ -267,7 +282,8 @@ impl Tracker {
                 .min_hits(3)
                 .iou_threshold(0.3)
                 .keep_confirmed(false)
-                .centre_gate(0.0),
+                .centre_gate(0.0)
+                .stationary_max_age(0),
         )
     }
 
@@ -398,7 +414,13 @@ impl Tracker {
                     time_since_update: t.time_since_update,
                 });
             }
-            if t.time_since_update > self.config.max_age {
+            let [.., vx, vy, _] = t.kalman.state();
+            let max_age = if t.confirmed && vx.hypot(vy) < STATIONARY_PX_PER_FRAME {
+                self.config.max_age.max(self.config.stationary_max_age)
+            } else {
+                self.config.max_age
+            };
+            if t.time_since_update > max_age {
                 let dead = self.tracks.remove(i);
                 self.retire(dead);
             } else {
@@ -626,6 +648,37 @@ mod tests {
         assert!(Tracker::builder().centre_gate(-1.0).build().is_err());
         assert!(Tracker::builder().centre_gate(f64::NAN).build().is_err());
         assert!(Tracker::builder().build().is_ok());
+    }
+
+    #[test]
+    fn a_standing_track_survives_longer_without_detections() {
+        let parked = || det(100.0, 50.0, RoadUserClass::Car);
+        let run = |tracker: &mut Tracker, gap: usize| {
+            for _ in 0..10 {
+                tracker.update(&[parked()]);
+            }
+            for _ in 0..gap {
+                tracker.update(&[]);
+            }
+            tracker
+                .update(&[parked()])
+                .iter()
+                .map(|t| t.id)
+                .collect::<Vec<_>>()
+        };
+        // Hidden for 40 frames: kept (60 allowed) by default, lost after max_age 3 without.
+        assert_eq!(run(&mut Tracker::new(), 40), vec![1]);
+        let mut plain = Tracker::builder().stationary_max_age(0).build().unwrap();
+        assert!(run(&mut plain, 40).is_empty());
+        // A moving track still goes after max_age.
+        let mut t = Tracker::new();
+        for f in 0..10 {
+            t.update(&[det(10.0 + 5.0 * f as f64, 10.0, RoadUserClass::Car)]);
+        }
+        for _ in 0..4 {
+            t.update(&[]);
+        }
+        assert_eq!(t.live_tracks(), 0);
     }
 
     #[test]
