@@ -402,6 +402,8 @@ struct Scratch {
     context: Vec<([f64; 4], std::ops::Range<usize>)>,
     occluders: Vec<[f64; 4]>,
     boxes: Vec<[f64; 4]>,
+    order: Vec<usize>,
+    hits: Vec<usize>,
     ids: Vec<u64>,
     classify: ClassifyScratch,
 }
@@ -604,7 +606,7 @@ impl BevAnalyser {
             let b = o.bbox;
             [b.x1, b.y1, b.x2, b.y2]
         }));
-        for (i, o) in observations.iter().enumerate() {
+        for o in observations {
             let b = o.bbox;
             let mut w = [1.0; 4];
             if let Some([iw, ih]) = self.image_size {
@@ -618,25 +620,38 @@ impl BevAnalyser {
                     }
                 }
             }
-            // Every box is written at the end and kept (the length advanced) only when it
-            // occludes: no branch per pair to mispredict.
-            let start = scratch.occluders.len();
-            scratch.occluders.resize(start + boxes.len(), [0.0; 4]);
-            let slots = &mut scratch.occluders[start..];
+            scratch.context.push((w, 0..0));
+        }
+        // On a ground plane the nearer road user stands lower in the image: only boxes whose
+        // bottom is lower can hide one, so with the boxes in order of their bottom edge each
+        // looks only at those after it (half the pairs).
+        let order = &mut scratch.order;
+        order.clear();
+        order.extend(0..boxes.len());
+        order.sort_unstable_by(|&a, &b| boxes[a][3].total_cmp(&boxes[b][3]));
+        let hits = &mut scratch.hits;
+        hits.clear();
+        hits.resize(boxes.len(), 0);
+        for (p, &i) in order.iter().enumerate() {
+            let b = boxes[i];
+            // Every index is written and kept (the count advanced) only when its box occludes:
+            // no branch per pair to mispredict.
             let mut kept = 0;
-            for (j, c) in boxes.iter().enumerate() {
-                // On a ground plane the nearer road user stands lower in the image.
-                let overlaps = (c[3] > b.y2)
-                    & (c[0] <= b.x2)
-                    & (c[2] >= b.x1)
-                    & (c[1] <= b.y2)
-                    & (c[3] >= b.y1)
-                    & (j != i);
-                slots[kept] = *c;
+            for &j in &order[p + 1..] {
+                let c = &boxes[j];
+                let overlaps = (c[3] > b[3])
+                    & (c[0] <= b[2])
+                    & (c[2] >= b[0])
+                    & (c[1] <= b[3])
+                    & (c[3] >= b[1]);
+                hits[kept] = j;
                 kept += usize::from(overlaps);
             }
-            scratch.occluders.truncate(start + kept);
-            scratch.context.push((w, start..start + kept));
+            let start = scratch.occluders.len();
+            scratch
+                .occluders
+                .extend(hits[..kept].iter().map(|&j| boxes[j]));
+            scratch.context[i].1 = start..start + kept;
         }
     }
 

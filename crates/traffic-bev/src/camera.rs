@@ -302,7 +302,8 @@ impl CameraModel {
         // An edge is hidden when the corner that sets it is behind a nearer box, and cut when
         // that corner is outside the image (judged at the start, e.g. the prediction).
         if !req.occluders.is_empty() || req.image_region.is_some() {
-            let corners = problem.corners(&start)?;
+            let mut corners = Corners::new();
+            problem.corners(&start, &mut corners)?;
             for (e, w) in weights.iter_mut().enumerate() {
                 let [u, v] = corners.uv[corners.extremes[e]];
                 // One fixed-point step of the distortion is plenty for a 1-pixel test.
@@ -415,6 +416,17 @@ struct Corners {
     cos_sin: (f64, f64),
 }
 
+impl Corners {
+    fn new() -> Self {
+        Self {
+            q: [Vector3::zeros(); 8],
+            uv: [[0.0; 2]; 8],
+            extremes: [0; 4],
+            cos_sin: (1.0, 0.0),
+        }
+    }
+}
+
 /// A converged box fit: state `[x, y, θ]`, its information matrix and the edge residuals.
 struct Solution {
     x: Vector3<f64>,
@@ -461,18 +473,16 @@ impl<'a> FitProblem<'a> {
         }
     }
 
-    fn corners(&self, x: &Vector3<f64>) -> Result<Corners, FitFailure> {
+    /// The corners at state `x`, into `out` (filled in place: the struct is a few hundred bytes,
+    /// and Gauss–Newton makes it every step).
+    fn corners(&self, x: &Vector3<f64>, out: &mut Corners) -> Result<(), FitFailure> {
         let [p0, p1, p2, p3] = &self.p;
         let (c, s) = (x[2].cos(), x[2].sin());
         // Heading direction and its left (BEV y down).
         let (dir, left) = ([c, -s], [-s, -c]);
         let centre_q = x[0] * p0 + x[1] * p1 + p3;
-        let mut out = Corners {
-            q: [Vector3::zeros(); 8],
-            uv: [[0.0; 2]; 8],
-            extremes: [0; 4],
-            cos_sin: (c, s),
-        };
+        out.extremes = [0; 4];
+        out.cos_sin = (c, s);
         let mut ext = [
             f64::INFINITY,
             f64::INFINITY,
@@ -498,7 +508,7 @@ impl<'a> FitProblem<'a> {
                 }
             }
         }
-        Ok(out)
+        Ok(())
     }
 
     /// Weighted Gauss–Newton from `start` over the edges with a positive weight.
@@ -522,8 +532,9 @@ impl<'a> FitProblem<'a> {
         }
         let mut information = Matrix3::zeros();
         let mut residuals = [0.0; 4];
+        let mut corners = Corners::new();
         for step in 0..=MAX_STEPS {
-            let corners = self.corners(&x)?;
+            self.corners(&x, &mut corners)?;
             let (c, s) = corners.cos_sin;
             // d/dθ of the heading direction and its left.
             let (ddir, dleft) = ([-s, -c], [-c, s]);
