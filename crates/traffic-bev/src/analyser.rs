@@ -986,11 +986,14 @@ impl BevAnalyser {
                 crate::cuboid::floor_corners_m(s.position_m, 0.0, size.width_m, size.width_m)
             }
         }));
-        sc.radius.clear();
-        sc.radius.extend(users.iter().map(|s| {
-            let size = priors.get(s.class);
+        // Half the footprint diagonal, per class (not per road user).
+        let class_radius = RoadUserClass::ALL.map(|c| {
+            let size = priors.get(c);
             0.5 * size.length_m.hypot(size.width_m)
-        }));
+        });
+        sc.radius.clear();
+        sc.radius
+            .extend(users.iter().map(|s| class_radius[s.class.index()]));
         let (prints, radius) = (&sc.prints, &sc.radius);
         // Parked (needed first: collision risk and congestion ignore parked vehicles).
         let (enter, exit) = (&mut sc.enter, &mut sc.exit);
@@ -1303,7 +1306,7 @@ fn heading_prior(t: &TrackMemory, min_heading_speed_mps: f64) -> (f64, f64) {
         .abf
         .heading_deg()
         .unwrap_or_else(|| heading_deg(v[0], v[1]));
-    let speed = v[0].hypot(v[1]);
+    let speed = (v[0] * v[0] + v[1] * v[1]).sqrt();
     if speed < min_heading_speed_mps.max(1e-6) {
         return (heading, 5.0); // at rest: the heading held from the motion
     }

@@ -335,7 +335,8 @@ impl MotionFilter {
     /// direction of motion (first-order propagation of `|v|`).
     pub fn speed(&self) -> Speed {
         let (vx, vy) = (self.state[2], self.state[3]);
-        let mps = vx.hypot(vy);
+        // (Not `hypot`: a libm call, several times slower; velocities are far from overflow.)
+        let mps = (vx * vx + vy * vy).sqrt();
         let p = &self.covariance;
         let (pxx, pxy, pyy) = (p[(2, 2)], p[(2, 3)], p[(3, 3)]);
         let var = if mps > 1e-9 {
