@@ -403,6 +403,7 @@ struct Scratch {
     occluders: Vec<[f64; 4]>,
     boxes: Vec<[f64; 4]>,
     order: Vec<usize>,
+    sorted: Vec<[f64; 4]>,
     hits: Vec<usize>,
     ids: Vec<u64>,
     classify: ClassifyScratch,
@@ -629,28 +630,31 @@ impl BevAnalyser {
         order.clear();
         order.extend(0..boxes.len());
         order.sort_unstable_by(|&a, &b| boxes[a][3].total_cmp(&boxes[b][3]));
+        // The boxes themselves in that order, so the inner loop reads memory in sequence.
+        let sorted = &mut scratch.sorted;
+        sorted.clear();
+        sorted.extend(order.iter().map(|&j| boxes[j]));
         let hits = &mut scratch.hits;
         hits.clear();
         hits.resize(boxes.len(), 0);
-        for (p, &i) in order.iter().enumerate() {
-            let b = boxes[i];
+        for (p, (&i, b)) in order.iter().zip(sorted.iter()).enumerate() {
+            let later = &sorted[p + 1..];
             // Every index is written and kept (the count advanced) only when its box occludes:
             // no branch per pair to mispredict.
             let mut kept = 0;
-            for &j in &order[p + 1..] {
-                let c = &boxes[j];
+            for (q, c) in later.iter().enumerate() {
                 let overlaps = (c[3] > b[3])
                     & (c[0] <= b[2])
                     & (c[2] >= b[0])
                     & (c[1] <= b[3])
                     & (c[3] >= b[1]);
-                hits[kept] = j;
+                hits[kept] = q;
                 kept += usize::from(overlaps);
             }
             let start = scratch.occluders.len();
             scratch
                 .occluders
-                .extend(hits[..kept].iter().map(|&j| boxes[j]));
+                .extend(hits[..kept].iter().map(|&q| later[q]));
             scratch.context[i].1 = start..start + kept;
         }
     }
