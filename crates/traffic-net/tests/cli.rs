@@ -143,10 +143,11 @@ fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
         report["speed_samples"].as_u64().unwrap_or(0) > 300,
         "{report}"
     );
-    // Measured on this clip: MAE 1.25 km/h, p95 3.04 km/h, position median 0.15 m. (With the
+    // Measured on this clip: MAE 1.23 km/h, p95 3.04 km/h, position median 0.15 m. (With the
     // earlier hand calibration, 8 points in the near field only, the homography's scale was off
     // by +1 to +5.5 % along the road's far part: MAE 2.14, p95 5.5.) The BEV issue's metrology
-    // goal (MAE <= 1 km/h, p95 <= 3 km/h) is not met end to end yet at this resolution.
+    // goal (MAE <= 1 km/h, p95 <= 3 km/h) is not met at this low resolution (truncated boxes at
+    // the image edges: MAE 2.1, p95 6.8); at the camera's 1280x720 it is (demo_accuracy.rs).
     assert!(
         f("speed_mae_kmh") <= 1.5,
         "speed MAE {}",
