@@ -315,6 +315,15 @@ struct TrackMemory {
     hysteresis: [Hysteresis; 4],
     seen_this_frame: bool,
     observed_this_frame: bool,
+    /// This frame's box was seen whole: no edge cut by the image border, no nearer road user
+    /// overlapping it. Only such views may start a speeding episode: a cut or partly hidden box
+    /// biases the ground point along the road, i.e. the speed.
+    whole_view_this_frame: bool,
+    /// Where the track's speed first settled, m, and whether it has since moved away from it
+    /// by more than [`MOVED_M`]: a vehicle standing since it was first seen (a car parked at
+    /// the kerb before the video began) forms no congestion queue.
+    first_position_m: Option<[f64; 2]>,
+    has_moved: bool,
     /// Position (m) and speed (m/s) last reported, for the events of a dropped track.
     last: Option<([f64; 2], f64)>,
     /// The filter runs on footprint centres from cuboid fits (not on bottom-centre points).
@@ -427,6 +436,10 @@ struct ClassifyScratch {
     c_enter: Vec<bool>,
     c_stay: Vec<bool>,
 }
+
+/// Distance from where a track's speed settled beyond which it has moved, m: more than a
+/// standing vehicle's position estimate wanders, less than a queue creeps in a few seconds.
+const MOVED_M: f64 = 2.0;
 
 /// Frames of box history kept for the replay (at least the speed warm-up).
 const MAX_HISTORY: usize = 40;
@@ -543,12 +556,18 @@ impl BevAnalyser {
         for t in self.tracks.values_mut() {
             t.seen_this_frame = false;
             t.observed_this_frame = false;
+            t.whole_view_this_frame = false;
             t.checked_this_frame = false;
         }
         let mut scratch = std::mem::take(&mut self.scratch);
         self.box_context(observations, &mut scratch);
         for (obs, (weights, range)) in observations.iter().zip(&scratch.context) {
             self.absorb(obs, *weights, &scratch.occluders[range.clone()]);
+            if let Some(t) = self.tracks.get_mut(&obs.id)
+                && t.observed_this_frame
+            {
+                t.whole_view_this_frame = range.is_empty() && weights.iter().all(|&w| w > 0.0);
+            }
         }
         // Unseen tracks: predict or drop.
         let max_missed = self.motion.max_predicted_frames;
@@ -784,6 +803,9 @@ impl BevAnalyser {
                         hysteresis: [Hysteresis::default(); 4],
                         seen_this_frame: true,
                         observed_this_frame: true,
+                        whole_view_this_frame: false,
+                        first_position_m: None,
+                        has_moved: false,
                         last: None,
                         centre_mode: false,
                         history: VecDeque::from([Some(BoxObservation::new(&box_obs))]),
@@ -979,6 +1001,11 @@ impl BevAnalyser {
                 exit[k][TrafficState::Parked.index()] = true;
                 continue;
             }
+            if s.speed.is_some() && !s.predicted && !t.has_moved {
+                let first = *t.first_position_m.get_or_insert(s.position_m);
+                let (dx, dy) = (s.position_m[0] - first[0], s.position_m[1] - first[1]);
+                t.has_moved = dx.hypot(dy) > MOVED_M;
+            }
             let v = speed_of(s);
             let stationary = s.speed.is_some() && v < cfg.stationary_speed_mps;
             if stationary {
@@ -1018,8 +1045,13 @@ impl BevAnalyser {
         for (k, s) in users.iter().enumerate() {
             if s.class.is_vehicle() {
                 if let Some(v) = s.speed {
-                    enter[k][TrafficState::Speeding.index()] =
-                        v.mps - cfg.speeding_confidence_sigmas * v.sigma_mps > cfg.speed_limit_mps;
+                    let whole = self
+                        .tracks
+                        .get(&s.id)
+                        .is_some_and(|t| t.whole_view_this_frame);
+                    enter[k][TrafficState::Speeding.index()] = whole
+                        && v.mps - cfg.speeding_confidence_sigmas * v.sigma_mps
+                            > cfg.speed_limit_mps;
                     exit[k][TrafficState::Speeding.index()] =
                         v.mps < cfg.speed_limit_mps - cfg.speeding_exit_margin_mps;
                 }
@@ -1055,13 +1087,17 @@ impl BevAnalyser {
             exit[k][TrafficState::CollisionRisk.index()] = nearest > cfg.collision_exit_distance_m;
         }
         // Congestion: groups of non-parked vehicles closer than the gap, slow on average.
-        // A vehicle whose speed has not settled yet is of unknown motion: it forms no queue.
+        // A vehicle whose speed has not settled yet is of unknown motion, and one that has stood
+        // since it was first seen is parked, not queued (the parked timer may still run): neither
+        // forms a queue.
         let vehicle = &mut sc.vehicle;
         vehicle.clear();
-        vehicle
-            .extend((0..n).map(|k| {
-                users[k].class.is_vehicle() && !parked_now[k] && users[k].speed.is_some()
-            }));
+        vehicle.extend((0..n).map(|k| {
+            users[k].class.is_vehicle()
+                && !parked_now[k]
+                && users[k].speed.is_some()
+                && self.tracks.get(&users[k].id).is_some_and(|t| t.has_moved)
+        }));
         let vehicles = &mut sc.vehicles;
         vehicles.clear();
         vehicles.extend((0..n).filter(|&k| vehicle[k]));
@@ -1766,6 +1802,45 @@ mod tests {
             b[0].position_m,
             a[0].position_m
         );
+    }
+
+    #[test]
+    fn speeding_starts_only_on_a_whole_view() {
+        // 54 km/h against a 35 km/h limit, alone or with a nearer car's box overlapping its own
+        // (lower in the image, so it hides part of the first) on every frame.
+        let run = |hidden: bool| {
+            let cfg = StateConfig::default().with_speed_limit_kmh(35.0).unwrap();
+            let mut bev = analyser(cfg).image_size(2000, 2000).build().unwrap();
+            let mut speeding = false;
+            for k in 0..60u64 {
+                let x = 10.0 + 1.5 * k as f64;
+                let mut frame = vec![car(1, x, 20.0)];
+                if hidden {
+                    frame.push(car(2, x + 1.0, 20.5));
+                }
+                speeding |= bev
+                    .update(&frame)
+                    .iter()
+                    .any(|s| s.id == 1 && s.states.speeding);
+            }
+            speeding
+        };
+        assert!(run(false));
+        assert!(!run(true));
+    }
+
+    #[test]
+    fn vehicles_standing_since_first_seen_form_no_queue() {
+        // Three cars 6 m apart at rest from the first frame (parked at the kerb before the video
+        // began, the parked timer still running): no congestion. Creeping ones are (above).
+        let mut bev = analyser(StateConfig::default()).build().unwrap();
+        for k in 0..100u64 {
+            let out = bev.update(&[car(1, 10.0, 20.0), car(2, 16.0, 20.0), car(3, 22.0, 20.0)]);
+            assert!(
+                out.iter().all(|s| !s.states.congested),
+                "congested at frame {k}"
+            );
+        }
     }
 
     #[test]
