@@ -81,22 +81,27 @@ impl Homography {
     }
 
     /// Maps a point; fails for points on the line that maps to infinity.
+    #[inline]
     pub fn apply(&self, p: Point2<f64>) -> Result<Point2<f64>, CalibError> {
         project(&self.forward, p)
     }
 
     /// Maps a point with the inverse homography.
+    #[inline]
     pub fn apply_inverse(&self, p: Point2<f64>) -> Result<Point2<f64>, CalibError> {
         project(&self.inverse, p)
     }
 
     /// The sign of the projective depth `w` at `p`: points with the same sign as the image centre
     /// lie on the same side of the horizon.
+    #[inline]
     pub fn depth_sign(&self, p: Point2<f64>) -> f64 {
         (self.forward.row(2) * Vector3::new(p.x, p.y, 1.0))[0].signum()
     }
 }
 
+// Inlinable across crates (no LTO): the BEV stage maps ~10 points per track per frame.
+#[inline]
 fn project(m: &Matrix3<f64>, p: Point2<f64>) -> Result<Point2<f64>, CalibError> {
     let v = m * Vector3::new(p.x, p.y, 1.0);
     let scale = m.row(2).abs().sum() * (1.0 + p.x.abs() + p.y.abs());
