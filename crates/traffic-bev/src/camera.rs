@@ -301,9 +301,10 @@ impl CameraModel {
             .map(|w| if w.is_finite() { w.max(0.0) } else { 0.0 });
         // An edge is hidden when the corner that sets it is behind a nearer box, and cut when
         // that corner is outside the image (judged at the start, e.g. the prediction).
+        let mut start_corners = None;
         if !req.occluders.is_empty() || req.image_region.is_some() {
-            let mut corners = Corners::new();
-            problem.corners(&start, &mut corners)?;
+            let corners = start_corners.insert(Corners::new());
+            problem.corners(&start, corners)?;
             for (e, w) in weights.iter_mut().enumerate() {
                 let [u, v] = corners.uv[corners.extremes[e]];
                 // One fixed-point step of the distortion is plenty for a 1-pixel test.
@@ -330,7 +331,9 @@ impl CameraModel {
         if used(&weights) < 2 {
             return Err(FitFailure::TooFewEdges(weights));
         }
-        let mut best = problem.solve(start, weights, false)?;
+        // The solves from the start begin with these corners (the same state).
+        let at_start = start_corners.as_ref();
+        let mut best = problem.solve(start, weights, false, at_start)?;
         // One edge off by more than `outlier_px` (an occluder nobody tracks): least squares
         // spreads its error over the others, so try leaving out each edge in turn and keep the
         // fit that explains the rest best. The trials hold the heading, or three edges would
@@ -340,7 +343,7 @@ impl CameraModel {
             for e in (0..4).filter(|&e| weights[e] > 0.0) {
                 let mut w = weights;
                 w[e] = 0.0;
-                let Ok(sol) = problem.solve(start, w, true) else {
+                let Ok(sol) = problem.solve(start, w, true, at_start) else {
                     continue;
                 };
                 let worst = sol.worst_px(&w);
@@ -351,7 +354,7 @@ impl CameraModel {
             if let Some((worst, sol, w)) = candidate
                 && worst <= req.outlier_px
             {
-                best = problem.solve(sol.x, w, false).unwrap_or(sol);
+                best = problem.solve(sol.x, w, false, None).unwrap_or(sol);
                 weights = w;
             }
         }
@@ -407,6 +410,7 @@ impl FitFailure {
 }
 
 /// The cuboid's eight image points at one state, and which corner sets each box edge.
+#[derive(Clone, Copy)]
 struct Corners {
     q: [Vector3<f64>; 8],
     uv: [[f64; 2]; 8],
@@ -512,12 +516,14 @@ impl<'a> FitProblem<'a> {
     }
 
     /// Weighted Gauss–Newton from `start` over the edges with a positive weight.
-    /// `hold_heading` keeps the heading at its prior whatever the prior's uncertainty.
+    /// `hold_heading` keeps the heading at its prior whatever the prior's uncertainty;
+    /// `at_start`, when given, are the corners at `start` (its heading being the prior).
     fn solve(
         &self,
         start: Vector3<f64>,
         weights: [f64; 4],
         hold_heading: bool,
+        at_start: Option<&Corners>,
     ) -> Result<Solution, FitFailure> {
         const MAX_STEPS: usize = 12;
         const STEP_TOLERANCE: f64 = 1e-5;
@@ -534,7 +540,10 @@ impl<'a> FitProblem<'a> {
         let mut residuals = [0.0; 4];
         let mut corners = Corners::new();
         for step in 0..=MAX_STEPS {
-            self.corners(&x, &mut corners)?;
+            match at_start {
+                Some(c) if step == 0 => corners = *c,
+                _ => self.corners(&x, &mut corners)?,
+            }
             let (c, s) = corners.cos_sin;
             // d/dθ of the heading direction and its left.
             let (ddir, dleft) = ([-s, -c], [-c, s]);
