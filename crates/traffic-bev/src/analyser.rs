@@ -319,9 +319,9 @@ struct TrackMemory {
     /// overlapping it. Only such views may start a speeding episode: a cut or partly hidden box
     /// biases the ground point along the road, i.e. the speed.
     whole_view_this_frame: bool,
-    /// Where the track's speed first settled, m, and whether it has since moved away from it
-    /// by more than [`MOVED_M`]: a vehicle standing since it was first seen (a car parked at
-    /// the kerb before the video began) forms no congestion queue.
+    /// Where the track's speed first settled (the filter's reference point), m, and whether it
+    /// has since moved away from it by more than [`MOVED_M`]: a vehicle standing since it was
+    /// first seen (a car parked at the kerb before the video began) forms no congestion queue.
     first_position_m: Option<[f64; 2]>,
     has_moved: bool,
     /// Position (m) and speed (m/s) last reported, for the events of a dropped track.
@@ -1036,10 +1036,12 @@ impl BevAnalyser {
                 exit[k][TrafficState::Parked.index()] = true;
                 continue;
             }
+            // On the filter's own reference point (the reported position gains the box centre
+            // offset once it is known, a jump of half a length that is no motion).
             if s.speed.is_some() && !s.predicted && !t.has_moved {
-                let first = *t.first_position_m.get_or_insert(s.position_m);
-                let (dx, dy) = (s.position_m[0] - first[0], s.position_m[1] - first[1]);
-                t.has_moved = dx.hypot(dy) > MOVED_M;
+                let p = t.filter.position_m();
+                let first = *t.first_position_m.get_or_insert(p);
+                t.has_moved = (p[0] - first[0]).hypot(p[1] - first[1]) > MOVED_M;
             }
             let v = speed_of(s);
             let stationary = s.speed.is_some() && v < cfg.stationary_speed_mps;
@@ -1502,6 +1504,8 @@ fn switch_to_centres(
         Some(f) => {
             t.filter = f;
             t.centre_mode = true;
+            // The reference point is now the footprint centre: measure motion from here on.
+            t.first_position_m = None;
             t.history.clear();
             t.centre_offset_m = None;
             t.abf = AngleBounceFilter::with_heading(heading);
