@@ -23,6 +23,28 @@ fn traffic_net(args: &[&str]) -> std::io::Result<Output> {
     Command::new(BIN).args(args).output()
 }
 
+/// `calibrate --satellite S --image I --points P --out C`, plus `extra` arguments.
+fn calibrate_points(
+    satellite: &Path,
+    camera: &Path,
+    points: &Path,
+    calib: &Path,
+    extra: &[&str],
+) -> std::io::Result<Output> {
+    Command::new(BIN)
+        .arg("calibrate")
+        .arg("--satellite")
+        .arg(satellite)
+        .arg("--image")
+        .arg(camera)
+        .arg("--points")
+        .arg(points)
+        .arg("--out")
+        .arg(calib)
+        .args(extra)
+        .output()
+}
+
 fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).to_string()
 }
@@ -100,19 +122,13 @@ fn points_file_of_a_simulated_scene_recovers_its_exact_mapping() -> TestResult {
     )?;
     let calib = dir.path().join("calib.json");
     let overlay = dir.path().join("overlay.png");
-    let r = traffic_net(&[
-        "calibrate",
-        "--satellite",
-        &satellite.to_string_lossy(),
-        "--image",
-        &camera.to_string_lossy(),
-        "--points",
-        &points.to_string_lossy(),
-        "--out",
-        &calib.to_string_lossy(),
-        "--overlay",
-        &overlay.to_string_lossy(),
-    ])?;
+    let r = calibrate_points(
+        &satellite,
+        &camera,
+        &points,
+        &calib,
+        &["--overlay", &overlay.to_string_lossy()],
+    )?;
     assert!(r.status.success(), "{}", text(&r.stderr));
     assert!(
         text(&r.stderr).contains("from 7 pairs: largest residual 0.00 satellite px"),
@@ -191,17 +207,7 @@ fn lat_lon_pairs_with_the_satellite_bounds_recover_the_exact_mapping() -> TestRe
         .to_string(),
     )?;
     let calib = dir.path().join("calib.json");
-    let r = traffic_net(&[
-        "calibrate",
-        "--satellite",
-        &satellite.to_string_lossy(),
-        "--image",
-        &camera.to_string_lossy(),
-        "--points",
-        &points.to_string_lossy(),
-        "--out",
-        &calib.to_string_lossy(),
-    ])?;
+    let r = calibrate_points(&satellite, &camera, &points, &calib, &[])?;
     assert!(r.status.success(), "{}", text(&r.stderr));
     let cal = Calibration::load(&calib)?;
     // The scale comes from the bounds: within 0.5% of the scene's (sphere vs ellipsoid).
@@ -248,17 +254,13 @@ fn hand_clicked_pairs_of_a_street_photo_fit_within_their_click_error() -> TestRe
     let points = dir.path().join("pairs.json");
     std::fs::write(&points, points_json(&pairs, 0.3))?;
     let calib = dir.path().join("calib.json");
-    let r = traffic_net(&[
-        "calibrate",
-        "--satellite",
-        &format!("{BEN8T}/satellite.png"),
-        "--image",
-        &format!("{BEN8T}/street_view.png"),
-        "--points",
-        &points.to_string_lossy(),
-        "--out",
-        &calib.to_string_lossy(),
-    ])?;
+    let r = calibrate_points(
+        Path::new(&format!("{BEN8T}/satellite.png")),
+        Path::new(&format!("{BEN8T}/street_view.png")),
+        &points,
+        &calib,
+        &[],
+    )?;
     assert!(r.status.success(), "{}", text(&r.stderr));
     let cal = Calibration::load(&calib)?;
     assert_eq!(cal.camera_size, [2818, 1074]);
@@ -503,17 +505,7 @@ fn points_file_errors_are_one_clear_line() -> TestResult {
         (&mixed, "one kind for all pairs"),
         (&missing_world_file, "nowhere.pgw"),
     ] {
-        let r = traffic_net(&[
-            "calibrate",
-            "--satellite",
-            &satellite.to_string_lossy(),
-            "--image",
-            &camera.to_string_lossy(),
-            "--points",
-            &points.to_string_lossy(),
-            "--out",
-            &calib.to_string_lossy(),
-        ])?;
+        let r = calibrate_points(&satellite, &camera, points, &calib, &[])?;
         let stderr = text(&r.stderr);
         assert!(!r.status.success(), "{stderr}");
         let line = one_error_line(&stderr);
