@@ -86,16 +86,7 @@ fn bench_bev(c: &mut Criterion) {
         ("bev_update_50_tracks", true),
         ("bev_update_50_tracks_bottom_centre", false),
     ] {
-        let mut builder = BevAnalyser::builder(m.clone())
-            .fps(25.0)
-            .image_size(1280, 720);
-        if !camera {
-            builder = builder.camera_model(None);
-        }
-        let mut bev = builder.build().expect("valid config");
-        for f in &frames[..50] {
-            bev.update(f);
-        }
+        let mut bev = warmed_up(&m, camera, &frames);
         let mut k = 50;
         c.bench_function(name, |b| {
             b.iter(|| {
@@ -105,6 +96,22 @@ fn bench_bev(c: &mut Criterion) {
             })
         });
     }
+}
+
+/// The analyser of the benchmark (with the camera recovered from G, or on bottom-centre
+/// points) after the first 50 frames, so every track is past its speed warm-up.
+fn warmed_up(m: &BevMapper, camera: bool, frames: &[Vec<TrackObservation>]) -> BevAnalyser {
+    let mut builder = BevAnalyser::builder(m.clone())
+        .fps(25.0)
+        .image_size(1280, 720);
+    if !camera {
+        builder = builder.camera_model(None);
+    }
+    let mut bev = builder.build().expect("valid config");
+    for f in &frames[..50] {
+        bev.update(f);
+    }
+    bev
 }
 
 /// CPU time this thread has run, nanoseconds (Linux `schedstat`): unlike wall time it does not
@@ -120,16 +127,7 @@ fn fixed_frames(n: usize) {
     let m = mapper();
     let frames: Vec<Vec<TrackObservation>> = (0..1500).map(|k| observations(&m, k)).collect();
     for (name, camera) in [("camera_fit", true), ("bottom_centre", false)] {
-        let mut builder = BevAnalyser::builder(m.clone())
-            .fps(25.0)
-            .image_size(1280, 720);
-        if !camera {
-            builder = builder.camera_model(None);
-        }
-        let mut bev = builder.build().expect("valid config");
-        for f in &frames[..50] {
-            bev.update(f);
-        }
+        let mut bev = warmed_up(&m, camera, &frames);
         let (wall, cpu) = (std::time::Instant::now(), thread_cpu_ns());
         for k in 0..n {
             black_box(bev.update(black_box(&frames[(50 + k) % frames.len()])));
