@@ -59,6 +59,18 @@ fn scene() -> Result<Simulation, Box<dyn std::error::Error>> {
     Ok(Simulation::new(config, 3)?)
 }
 
+/// The scene's background and satellite images, written into `dir`: (camera, satellite).
+fn scene_images(
+    sim: &Simulation,
+    dir: &Path,
+) -> Result<(std::path::PathBuf, std::path::PathBuf), Box<dyn std::error::Error>> {
+    let camera = dir.join("camera.png");
+    let satellite = dir.join("satellite.png");
+    sim.background_image().save(&camera)?;
+    sim.satellite_image().save(&satellite)?;
+    Ok((camera, satellite))
+}
+
 /// Ground points spread over the lower two thirds of the view and their exact satellite pixels.
 fn exact_pairs(sim: &Simulation) -> Result<Vec<Pair>, Box<dyn std::error::Error>> {
     let g = sim.camera_to_satellite();
@@ -111,10 +123,7 @@ fn one_error_line(stderr: &str) -> &str {
 fn points_file_of_a_simulated_scene_recovers_its_exact_mapping() -> TestResult {
     let sim = scene()?;
     let dir = tempfile::tempdir()?;
-    let camera = dir.path().join("camera.png");
-    let satellite = dir.path().join("satellite.png");
-    sim.background_image().save(&camera)?;
-    sim.satellite_image().save(&satellite)?;
+    let (camera, satellite) = scene_images(&sim, dir.path())?;
     let points = dir.path().join("pairs.json");
     std::fs::write(
         &points,
@@ -170,10 +179,7 @@ fn points_file_of_a_simulated_scene_recovers_its_exact_mapping() -> TestResult {
 fn lat_lon_pairs_with_the_satellite_bounds_recover_the_exact_mapping() -> TestResult {
     let sim = scene()?;
     let dir = tempfile::tempdir()?;
-    let camera = dir.path().join("camera.png");
-    let satellite = dir.path().join("satellite.png");
-    sim.background_image().save(&camera)?;
-    sim.satellite_image().save(&satellite)?;
+    let (camera, satellite) = scene_images(&sim, dir.path())?;
     // A north-up satellite image near Seattle with the scene's metres per pixel (spherical
     // degrees per metre; the calibration reads its scale back from the bounds on WGS84).
     let iota = sim.metres_per_pixel();
