@@ -62,7 +62,7 @@ const STATIONARY_PX_PER_FRAME: f64 = 0.3;
 impl Default for TrackerBuilder {
     fn default() -> Self {
         Self {
-            max_age: 3,
+            max_age: 8,
             min_hits: 3,
             iou_threshold: 0.3,
             class_vector: true,
@@ -80,7 +80,9 @@ impl Default for TrackerBuilder {
 
 impl TrackerBuilder {
     /// Frames a track survives without a detection (predicted through short occlusions) before
-    /// it is deleted. SORT uses 1.
+    /// it is deleted. SORT uses 1; the default 8 (a third of a second at 25 fps) rides out a
+    /// road user briefly hidden by another: TUD-Campus MOTA 0.630 -> 0.635, IDF1 0.664 -> 0.710
+    /// against 3, the demo's full clip IDF1 0.737 -> 0.757.
     pub fn max_age(mut self, frames: u32) -> Self {
         self.max_age = frames;
         self
@@ -666,7 +668,7 @@ mod tests {
                 .map(|t| t.id)
                 .collect::<Vec<_>>()
         };
-        // Hidden for 40 frames: kept (60 allowed) by default, lost after max_age 3 without.
+        // Hidden for 40 frames: kept (60 allowed) by default, lost after max_age 8 without.
         assert_eq!(run(&mut Tracker::new(), 40), vec![1]);
         let mut plain = Tracker::builder().stationary_max_age(0).build().unwrap();
         assert!(run(&mut plain, 40).is_empty());
@@ -675,7 +677,7 @@ mod tests {
         for f in 0..10 {
             t.update(&[det(10.0 + 5.0 * f as f64, 10.0, RoadUserClass::Car)]);
         }
-        for _ in 0..4 {
+        for _ in 0..9 {
             t.update(&[]);
         }
         assert_eq!(t.live_tracks(), 0);
