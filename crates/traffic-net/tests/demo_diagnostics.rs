@@ -195,7 +195,7 @@ fn demo_chain_diagnostics() {
             .build()
     };
     let mut tracker = Tracker::builder()
-        .max_age(env("DIAG_MAX_AGE", 3u32))
+        .max_age(env("DIAG_MAX_AGE", 8u32))
         .centre_gate(env("DIAG_GATE", 0.5f64))
         .build()
         .unwrap();
