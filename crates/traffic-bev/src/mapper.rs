@@ -90,6 +90,13 @@ impl BevMapper {
 
     /// Satellite pixel → observed (distorted) camera pixel.
     pub fn satellite_px_to_camera(&self, satellite: Point2<f64>) -> Result<Point2<f64>, BevError> {
+        Ok(self
+            .distortion
+            .distort(self.satellite_px_to_corrected(satellite)?)?)
+    }
+
+    /// Satellite pixel → undistorted camera pixel (G⁻¹).
+    fn satellite_px_to_corrected(&self, satellite: Point2<f64>) -> Result<Point2<f64>, BevError> {
         if !(satellite.x.is_finite() && satellite.y.is_finite()) {
             return Err(BevError::NonFinitePoint {
                 what: "satellite point",
@@ -97,8 +104,7 @@ impl BevMapper {
                 y: satellite.y,
             });
         }
-        let corrected = self.camera_to_satellite.apply_inverse(satellite)?;
-        Ok(self.distortion.distort(corrected)?)
+        Ok(self.camera_to_satellite.apply_inverse(satellite)?)
     }
 
     /// BEV metres → observed (distorted) camera pixel.
@@ -115,15 +121,8 @@ impl BevMapper {
     ) -> Result<[[f64; 2]; 4], BevError> {
         let mut corrected = [Point2::origin(); 4];
         for (c, m) in corrected.iter_mut().zip(metres) {
-            let satellite = self.metres_to_satellite_px(Point2::new(m[0], m[1]));
-            if !(satellite.x.is_finite() && satellite.y.is_finite()) {
-                return Err(BevError::NonFinitePoint {
-                    what: "satellite point",
-                    x: satellite.x,
-                    y: satellite.y,
-                });
-            }
-            *c = self.camera_to_satellite.apply_inverse(satellite)?;
+            *c = self
+                .satellite_px_to_corrected(self.metres_to_satellite_px(Point2::new(m[0], m[1])))?;
         }
         let mut out = [[0.0; 2]; 4];
         for (o, c) in out.iter_mut().zip(corrected) {
