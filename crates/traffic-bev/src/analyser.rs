@@ -1,7 +1,6 @@
 //! The per-frame stage: tracks in, metric road-user states and events out.
 
-use std::collections::{HashMap, VecDeque};
-use std::hash::{BuildHasherDefault, Hasher};
+use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 use traffic_calib::Point2;
@@ -383,26 +382,9 @@ impl BoxObservation {
     }
 }
 
-/// Track ids are the tracker's small integers, not an adversary's keys: Fibonacci hashing
-/// spreads them well and costs a multiply where SipHash costs tens of nanoseconds.
-#[derive(Debug, Clone, Copy, Default)]
-struct IdHasher(u64);
-
-impl Hasher for IdHasher {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-    fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.write_u64(u64::from(b));
-        }
-    }
-    fn write_u64(&mut self, n: u64) {
-        self.0 = (self.0.rotate_left(5) ^ n).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    }
-}
-
-type IdMap<V> = HashMap<u64, V, BuildHasherDefault<IdHasher>>;
+/// Track ids are the tracker's small integers, not an adversary's keys: Fx hashing costs a
+/// multiply where SipHash costs tens of nanoseconds.
+type IdMap<V> = rustc_hash::FxHashMap<u64, V>;
 
 /// Buffers reused from frame to frame.
 #[derive(Debug, Clone, Default)]
