@@ -240,7 +240,6 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
                     (fit, iota)
                 }
             };
-            let sat: Vec<Point2<f64>> = fit.satellite_px.clone();
             let worst = fit.residuals_px.iter().copied().fold(0.0, f64::max);
             eprintln!(
                 "manual calibration from {} pairs: largest residual {:.2} satellite px ({:.2} m)",
@@ -251,7 +250,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
             // The given pairs, drawn on the overlay like inlier matches.
             let pairs = cam
                 .iter()
-                .zip(&sat)
+                .zip(&fit.satellite_px)
                 .zip(&fit.residuals_px)
                 .map(|((&camera, &satellite), &error_px)| PointMatch {
                     camera,

@@ -4,7 +4,6 @@
 use super::PipelineError;
 use crate::video::Frame;
 use image::RgbImage;
-
 use std::collections::{BTreeSet, HashMap, VecDeque};
 use std::sync::{Arc, OnceLock};
 use std::thread::JoinHandle;

@@ -10,9 +10,10 @@ use std::thread::JoinHandle;
 
 /// Input options for a stream URL, the same for probing and decoding (an RTSP camera that
 /// only answers over TCP must be probed over TCP too).
+/// Files and other schemes: none.
 fn stream_input_args(input: &str) -> &'static [&'static str] {
     let lower = input.to_ascii_lowercase();
-    if lower.starts_with("http") {
+    if lower.starts_with("http://") || lower.starts_with("https://") {
         // ffmpeg rides out short network errors itself, but for at most a few seconds (its
         // default waits up to 120 s): past that our back-off takes over, which counts attempts
         // and reports a lost stream.
@@ -24,7 +25,7 @@ fn stream_input_args(input: &str) -> &'static [&'static str] {
             "-reconnect_delay_max",
             "4",
         ]
-    } else if lower.starts_with("rtsp") {
+    } else if lower.starts_with("rtsp://") || lower.starts_with("rtsps://") {
         &["-rtsp_transport", "tcp"]
     } else {
         &[]
@@ -37,11 +38,7 @@ pub fn probe(url: &str) -> Result<VideoInfo, VideoError> {
     let name = super::redact_credentials(url);
     let input = name.as_str();
     let output = super::ffmpeg_command("ffprobe")
-        .args(if super::is_stream_url(url) {
-            stream_input_args(url)
-        } else {
-            &[]
-        })
+        .args(stream_input_args(url))
         .args([
             "-v",
             "error",

@@ -15,19 +15,6 @@ pub use ffmpeg::{FfmpegSource, probe};
 pub use images::ImageFolderSource;
 pub use writer::VideoWriter;
 
-/// An `ffmpeg`/`ffprobe` command in a process group of its own: Ctrl-C in a terminal signals
-/// the whole foreground group, and an encoder killed by it would lose the video the run
-/// finalises on Ctrl-C. The children still end with us: their pipes to us close.
-fn ffmpeg_command(program: &str) -> Command {
-    let mut cmd = Command::new(program);
-    #[cfg(unix)]
-    {
-        use std::os::unix::process::CommandExt;
-        cmd.process_group(0);
-    }
-    cmd
-}
-
 use image::RgbImage;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -202,6 +189,19 @@ impl VideoOptions {
         }
         Ok(())
     }
+}
+
+/// An `ffmpeg`/`ffprobe` command in a process group of its own: Ctrl-C in a terminal signals
+/// the whole foreground group, and an encoder killed by it would lose the video the run
+/// finalises on Ctrl-C. The children still end with us: their pipes to us close.
+fn ffmpeg_command(program: &str) -> Command {
+    let mut cmd = Command::new(program);
+    #[cfg(unix)]
+    {
+        use std::os::unix::process::CommandExt;
+        cmd.process_group(0);
+    }
+    cmd
 }
 
 /// A source of decoded frames.
