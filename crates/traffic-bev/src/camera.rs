@@ -306,16 +306,8 @@ impl CameraModel {
             let corners = start_corners.insert(Corners::new());
             problem.corners(&start, corners)?;
             for (e, w) in weights.iter_mut().enumerate() {
-                let [u, v] = corners.uv[corners.extremes[e]];
-                // One fixed-point step of the distortion is plenty for a 1-pixel test.
-                let d = &self.distortion;
-                let (dx, dy) = (u - d.centre[0], v - d.centre[1]);
-                let r2 = (dx * dx + dy * dy) / (d.diagonal * d.diagonal);
-                let f = 1.0 + d.k1 * r2 + d.k2 * r2 * r2;
-                if f <= 0.0 {
-                    continue;
-                }
-                let o = Point2::new(d.centre[0] + dx / f, d.centre[1] + dy / f);
+                let [ox, oy] = corners.observed[corners.extremes[e]];
+                let o = Point2::new(ox, oy);
                 let hidden = req.occluders.iter().any(|b| {
                     o.x >= b[0] - 1.0 && o.x <= b[2] + 1.0 && o.y >= b[1] - 1.0 && o.y <= b[3] + 1.0
                 });
@@ -413,8 +405,11 @@ impl FitFailure {
 #[derive(Clone, Copy)]
 struct Corners {
     q: [Vector3<f64>; 8],
+    /// Undistorted pixels.
     uv: [[f64; 2]; 8],
-    /// Corner index of the left, top, right and bottom extreme.
+    /// Where the corners fall in the recorded image (the distortion's estimate).
+    observed: [[f64; 2]; 8],
+    /// Corner index of the left, top, right and bottom extreme in the recorded image.
     extremes: [usize; 4],
     /// Cosine and sine of the heading.
     cos_sin: (f64, f64),
@@ -425,6 +420,7 @@ impl Corners {
         Self {
             q: [Vector3::zeros(); 8],
             uv: [[0.0; 2]; 8],
+            observed: [[0.0; 2]; 8],
             extremes: [0; 4],
             cos_sin: (1.0, 0.0),
         }
@@ -505,7 +501,16 @@ impl<'a> FitProblem<'a> {
             let (u, v) = (qk[0] / qk[2], qk[1] / qk[2]);
             out.q[k] = qk;
             out.uv[k] = [u, v];
-            for (e, val, smaller) in [(0, u, true), (1, v, true), (2, u, false), (3, v, false)] {
+            // The box's edges are extremes in the recorded image: near its border the lens moves
+            // corners by more than their spread, so the outermost undistorted corner may not be.
+            let o = self.camera.distortion.distort_estimate(Point2::new(u, v));
+            out.observed[k] = [o.x, o.y];
+            for (e, val, smaller) in [
+                (0, o.x, true),
+                (1, o.y, true),
+                (2, o.x, false),
+                (3, o.y, false),
+            ] {
                 if (smaller && val < ext[e]) || (!smaller && val > ext[e]) {
                     ext[e] = val;
                     out.extremes[e] = k;
@@ -552,13 +557,15 @@ impl<'a> FitProblem<'a> {
             for e in 0..4 {
                 let k = corners.extremes[e];
                 let [u, v] = corners.uv[k];
+                let [ou, ov] = corners.observed[k];
                 let horizontal = e % 2 == 0; // left/right edges constrain u
-                // The observed edge, undistorted where the cuboid touches it.
+                // The observed edge, undistorted where the cuboid touches it (zero residual at
+                // the solution, whatever the lens).
                 let d = &self.camera.distortion;
                 let target = if horizontal {
-                    d.undistort(Point2::new(self.bbox[e], v)).x
+                    d.undistort(Point2::new(self.bbox[e], ov)).x
                 } else {
-                    d.undistort(Point2::new(u, self.bbox[e])).y
+                    d.undistort(Point2::new(ou, self.bbox[e])).y
                 };
                 let (val, row) = if horizontal { (u, 0) } else { (v, 1) };
                 residuals[e] = val - target;
@@ -822,8 +829,8 @@ pub(crate) mod tests {
     proptest! {
         #[test]
         fn box_fit_inverts_the_projection(
-            x in 30.0..70.0f64,
-            y in 52.0..68.0f64,
+            x in 28.0..90.0f64,
+            y in 35.0..85.0f64,
             heading in -180.0..180.0f64,
             dx in -2.0..2.0f64,
             dy in -2.0..2.0f64,
@@ -831,11 +838,10 @@ pub(crate) mod tests {
             let cam = CameraModel::from_mapper(&camera_mapper()).unwrap();
             let car = [4.5, 1.8, 1.5];
             let b = cuboid_box(&cam, [x, y], heading, car);
+            // Anywhere in the image, up to its border, where the lens moves corners most.
+            prop_assume!(b[0] >= 0.0 && b[1] >= 0.0 && b[2] <= 1280.0 && b[3] <= 720.0);
             let fit = cam.fit_box(&request(b, car, heading, [x + dx, y + dy])).unwrap();
-            // Centimetres: the edges are undistorted where the cuboid touches them, to first
-            // order; near a heading where two corners tie for an edge (e.g. x = 30, y = 52,
-            // heading -179.65°) that first-order step leaves 2.4 cm.
-            prop_assert!((fit.centre_m[0] - x).hypot(fit.centre_m[1] - y) < 5e-2, "{:?}", fit.centre_m);
+            prop_assert!((fit.centre_m[0] - x).hypot(fit.centre_m[1] - y) < 1e-3, "{:?}", fit.centre_m);
         }
     }
 }

@@ -103,14 +103,9 @@ impl RadialDistortion {
         let inv_d2 = 1.0 / (self.diagonal * self.diagonal);
         let t = (qx * qx + qy * qy) * inv_d2;
         // Solving for the scale m rather than the distorted radius needs no square root. Start
-        // from the series of the inverse (Lagrange inversion, 1 − k1 t + (3k1² − k2) t² + …; off
-        // by O(k1⁴ t⁴), 1e-5 for real lenses), then Halley steps (cubic convergence, one division
-        // each): one step reaches rounding. Strong distortion takes more, or the plain iteration.
-        let mut m = 1.0
-            + t * (-k1 + t * ((3.0 * k1 * k1 - k2) + t * (8.0 * k1 * k2 - 12.0 * k1 * k1 * k1)));
-        if !(m > 0.0 && m < 2.0) {
-            m = 1.0 / self.factor(t);
-        }
+        // from the series estimate, then Halley steps (cubic convergence, one division each):
+        // one step reaches rounding. Strong distortion takes more, or the plain iteration.
+        let mut m = self.scale_estimate(t);
         for _ in 0..4 {
             let m2t = m * m * t;
             let h = m * self.factor(m2t) - 1.0;
@@ -133,6 +128,34 @@ impl RadialDistortion {
             m -= 2.0 * h * dh / denom;
         }
         self.distort_slow(q)
+    }
+
+    /// A closed-form estimate of [`RadialDistortion::distort`], without iteration: for points
+    /// that fall inside the image, within 0.05 px for |k1| ≤ 0.1, |k2| ≤ 0.02 (most lenses) and
+    /// within about 2 px for |k1| ≤ 0.3.
+    /// For ordering points or testing where they fall, e.g. which corner of a projected shape is
+    /// outermost in the recorded image; not for output.
+    #[inline]
+    pub fn distort_estimate(&self, q: Point2<f64>) -> Point2<f64> {
+        let (qx, qy) = (q.x - self.centre[0], q.y - self.centre[1]);
+        let t = (qx * qx + qy * qy) / (self.diagonal * self.diagonal);
+        let m = self.scale_estimate(t);
+        Point2::new(self.centre[0] + qx * m, self.centre[1] + qy * m)
+    }
+
+    /// The distorted point's scale `m` (see [`RadialDistortion::distort`]) for `t = ρ²`: the
+    /// series of the inverse model (Lagrange inversion, 1 − k1 t + (3k1² − k2) t² + …, off by
+    /// O(k1⁴ t⁴)); where that series fails (strong distortion), one fixed-point step.
+    #[inline]
+    fn scale_estimate(&self, t: f64) -> f64 {
+        let (k1, k2) = (self.k1, self.k2);
+        let m = 1.0
+            + t * (-k1 + t * ((3.0 * k1 * k1 - k2) + t * (8.0 * k1 * k2 - 12.0 * k1 * k1 * k1)));
+        if m > 0.0 && m < 2.0 {
+            m
+        } else {
+            1.0 / self.factor(t)
+        }
     }
 
     /// [`RadialDistortion::distort`] for the cases its fast path does not settle: Newton's
@@ -214,6 +237,20 @@ mod tests {
                 (Err(_), Err(_)) => {}
                 (fast, slow) => prop_assert!(false, "{q:?}: {fast:?} vs {slow:?}"),
             }
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn the_distortion_estimate_is_within_its_stated_error(
+            x in 0.0..1280.0f64, y in 0.0..720.0f64,
+            k1 in -0.3..0.3f64, k2 in -0.05..0.05f64,
+        ) {
+            let d = RadialDistortion::centred(1280, 720, k1, k2);
+            let p = Point2::new(x, y);
+            let err = (d.distort_estimate(d.undistort(p)) - p).norm();
+            let bar = if k1.abs() <= 0.1 && k2.abs() <= 0.02 { 0.05 } else { 2.5 };
+            prop_assert!(err < bar, "{p:?} k1 {k1} k2 {k2}: {err} px");
         }
     }
 
