@@ -138,6 +138,13 @@ fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
 
     // Errors against the exact ground truth, bars from the BEV and tracking issues.
     let f = |k: &str| report[k].as_f64().unwrap_or(f64::NAN);
+    eprintln!(
+        "demo 480x270: speed MAE {:.3} p95 {:.3} km/h, position median {:.3} m, MOTA {:.3}",
+        f("speed_mae_kmh"),
+        f("speed_p95_kmh"),
+        f("position_median_m"),
+        f("mota")
+    );
     assert!(f("calibration_median_error_m") < 0.25, "{report}");
     assert!(
         report["speed_samples"].as_u64().unwrap_or(0) > 300,

@@ -17,6 +17,11 @@ fn demo_at_1280x720_meets_the_speed_metrology_bars() -> Result<(), Box<dyn std::
         ..DemoOptions::default()
     };
     let r = run_demo(&options, Arc::new(AtomicBool::new(false)))?;
+    eprintln!(
+        "demo 1280x720, 240 frames: speed MAE {:.3} p95 {:.3} km/h over {} samples, position \
+         median {:.3} m",
+        r.speed_mae_kmh, r.speed_p95_kmh, r.speed_samples, r.position_median_m
+    );
     // Measured: MAE 0.61 km/h, p95 1.69 km/h over 481 samples; position median 0.08 m.
     // Issue 6's bars: MAE <= 1 km/h, p95 <= 3 km/h over vehicles moving faster than 10 km/h.
     assert!(r.speed_samples > 400, "{} speed samples", r.speed_samples);
