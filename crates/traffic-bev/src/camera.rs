@@ -176,8 +176,7 @@ impl CameraModel {
     }
 
     /// The observed pixels of four floor corners (BEV metres) and of the same corners
-    /// `height_m` up: all eight projected first, then distorted, so the independent solves
-    /// overlap in the processor instead of waiting on each other.
+    /// `height_m` up: all eight projected first, then distorted together.
     pub(crate) fn project_box(
         &self,
         floor_m: &[[f64; 2]; 4],
@@ -191,12 +190,10 @@ impl CameraModel {
                 .project_undistorted(p)
                 .ok_or_else(|| behind_camera(p))?;
         }
-        let mut out = [[0.0; 2]; 8];
-        for (o, u) in out.iter_mut().zip(undistorted) {
-            let p = self.distortion.distort(u)?;
-            *o = [p.x, p.y];
-        }
-        Ok(out)
+        Ok(self
+            .distortion
+            .distort_batch(undistorted)?
+            .map(|p| [p.x, p.y]))
     }
 }
 
@@ -543,12 +540,15 @@ impl<'a> FitProblem<'a> {
         }
         let mut information = Matrix3::zeros();
         let mut residuals = [0.0; 4];
-        let mut corners = Corners::new();
+        let mut here = Corners::new();
         for step in 0..=MAX_STEPS {
-            match at_start {
-                Some(c) if step == 0 => corners = *c,
-                _ => self.corners(&x, &mut corners)?,
-            }
+            let corners = match at_start {
+                Some(c) if step == 0 => c,
+                _ => {
+                    self.corners(&x, &mut here)?;
+                    &here
+                }
+            };
             let (c, s) = corners.cos_sin;
             // d/dθ of the heading direction and its left.
             let (ddir, dleft) = ([-s, -c], [-c, s]);

@@ -113,8 +113,7 @@ impl BevMapper {
     }
 
     /// Four BEV points (metres) → observed camera pixels, as [`BevMapper::metres_to_camera`] on
-    /// each; all four undistorted points are found before any is distorted, so the independent
-    /// solves overlap in the processor.
+    /// each; all four undistorted points are found, then distorted together.
     pub(crate) fn metres_to_camera4(
         &self,
         metres: &[[f64; 2]; 4],
@@ -124,12 +123,10 @@ impl BevMapper {
             *c = self
                 .satellite_px_to_corrected(self.metres_to_satellite_px(Point2::new(m[0], m[1])))?;
         }
-        let mut out = [[0.0; 2]; 4];
-        for (o, c) in out.iter_mut().zip(corrected) {
-            let p = self.distortion.distort(c)?;
-            *o = [p.x, p.y];
-        }
-        Ok(out)
+        Ok(self
+            .distortion
+            .distort_batch(corrected)?
+            .map(|p| [p.x, p.y]))
     }
 
     /// Satellite pixel → metres (`× ι`).

@@ -130,6 +130,52 @@ impl RadialDistortion {
         self.distort_slow(q)
     }
 
+    /// [`RadialDistortion::distort`] of `N` points at once, with the same results: each point's
+    /// series start and one Halley step are computed for all points together, without a branch
+    /// (so the compiler can run them in vector lanes); a point that step leaves unsettled
+    /// (strong distortion, or beyond the invertible branch) goes through `distort` on its own.
+    pub fn distort_batch<const N: usize>(
+        &self,
+        q: [Point2<f64>; N],
+    ) -> Result<[Point2<f64>; N], CalibError> {
+        if self.is_identity() {
+            return Ok(q);
+        }
+        let (k1, k2) = (self.k1, self.k2);
+        let inv_d2 = 1.0 / (self.diagonal * self.diagonal);
+        let mut out = q;
+        let mut settled = [false; N];
+        for i in 0..N {
+            // The operations of `distort`'s first two rounds, in its order, so the values agree
+            // to the bit.
+            let (qx, qy) = (q[i].x - self.centre[0], q[i].y - self.centre[1]);
+            let t = (qx * qx + qy * qy) * inv_d2;
+            let m0 = self.scale_estimate(t);
+            let m2t = m0 * m0 * t;
+            let h0 = m0 * self.factor(m2t) - 1.0;
+            let dh0 = 1.0 + 3.0 * k1 * m2t + 5.0 * k2 * m2t * m2t;
+            let ok0 = dh0 > 1e-9 && dh0.is_finite() && m0 > 0.0;
+            let ddh0 = m0 * t * (6.0 * k1 + 20.0 * k2 * m2t);
+            let denom = 2.0 * dh0 * dh0 - h0 * ddh0;
+            let m1 = m0 - 2.0 * h0 * dh0 / denom;
+            let m2t = m1 * m1 * t;
+            let h1 = m1 * self.factor(m2t) - 1.0;
+            let dh1 = 1.0 + 3.0 * k1 * m2t + 5.0 * k2 * m2t * m2t;
+            let ok1 = dh1 > 1e-9 && dh1.is_finite() && m1 > 0.0;
+            let done0 = ok0 & (h0.abs() <= 1e-14);
+            let done1 = ok0 & (denom > 0.0) & ok1 & (h1.abs() <= 1e-14);
+            let m = if done0 { m0 } else { m1 };
+            settled[i] = done0 | done1;
+            out[i] = Point2::new(self.centre[0] + qx * m, self.centre[1] + qy * m);
+        }
+        for i in 0..N {
+            if !settled[i] {
+                out[i] = self.distort(q[i])?;
+            }
+        }
+        Ok(out)
+    }
+
     /// A closed-form estimate of [`RadialDistortion::distort`], without iteration: for points
     /// that fall inside the image, within 0.05 px for |k1| ≤ 0.1, |k2| ≤ 0.02 (most lenses) and
     /// within about 2 px for |k1| ≤ 0.3.
@@ -241,6 +287,24 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn batched_distortion_is_the_single_point_one(
+            xs in proptest::array::uniform8(-400.0..1680.0f64),
+            ys in proptest::array::uniform8(-400.0..1120.0f64),
+            k1 in -0.3..0.3f64, k2 in -0.05..0.05f64,
+        ) {
+            // Lenses from strong barrel to strong pincushion and points beyond the image, where
+            // some take the slow path or fail: the same values to the bit, or the same failure.
+            let d = RadialDistortion::centred(1280, 720, k1, k2);
+            let q: [Point2<f64>; 8] = std::array::from_fn(|i| Point2::new(xs[i], ys[i]));
+            let single: Result<Vec<_>, _> = q.iter().map(|&p| d.distort(p)).collect();
+            match (d.distort_batch(q), single) {
+                (Ok(batch), Ok(single)) => prop_assert_eq!(batch.to_vec(), single),
+                (Err(_), Err(_)) => {}
+                (batch, single) => prop_assert!(false, "{batch:?} vs {single:?}"),
+            }
+        }
+
         #[test]
         fn the_distortion_estimate_is_within_its_stated_error(
             x in 0.0..1280.0f64, y in 0.0..720.0f64,
