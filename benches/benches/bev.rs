@@ -126,7 +126,12 @@ fn thread_cpu_ns() -> Option<u64> {
 fn fixed_frames(n: usize) {
     let m = mapper();
     let frames: Vec<Vec<TrackObservation>> = (0..1500).map(|k| observations(&m, k)).collect();
+    // `BEV_BENCH_ONLY=camera_fit` (or `bottom_centre`): one configuration, e.g. for a profiler.
+    let only = std::env::var("BEV_BENCH_ONLY").ok();
     for (name, camera) in [("camera_fit", true), ("bottom_centre", false)] {
+        if only.as_deref().is_some_and(|o| o != name) {
+            continue;
+        }
         let mut bev = warmed_up(&m, camera, &frames);
         let (wall, cpu) = (std::time::Instant::now(), thread_cpu_ns());
         for k in 0..n {

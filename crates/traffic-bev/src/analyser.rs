@@ -1423,7 +1423,10 @@ fn switch_to_centres(
     }
     let (heading, heading_sigma) = heading_prior(t, min_heading_speed_mps);
     let mut filter: Option<MotionFilter> = None;
-    for entry in &t.history {
+    // The boxes before the first one a fit could use (hidden or cut) are dropped if this try
+    // fails: they would be tried in vain again.
+    let mut unusable = t.history.len();
+    for (i, entry) in t.history.iter().enumerate() {
         match filter.as_mut() {
             None => {
                 let Some(obs) = entry else { continue };
@@ -1446,6 +1449,9 @@ fn switch_to_centres(
                     outlier_px,
                 ) {
                     filter = MotionFilter::with_covariance(motion, centre, r).ok();
+                    if filter.is_some() {
+                        unusable = i;
+                    }
                 }
             }
             Some(f) => {
@@ -1492,7 +1498,10 @@ fn switch_to_centres(
             t.centre_offset_m = None;
             t.abf = AngleBounceFilter::with_heading(heading);
         }
-        None => t.switch_cooldown = SWITCH_RETRY_FRAMES,
+        None => {
+            t.switch_cooldown = SWITCH_RETRY_FRAMES;
+            t.history.drain(..unusable);
+        }
     }
 }
 
