@@ -486,7 +486,8 @@ impl<'a> FitProblem<'a> {
             f64::NEG_INFINITY,
             f64::NEG_INFINITY,
         ];
-        for k in 0..8 {
+        let mut uv = [Point2::origin(); 8];
+        for (k, uv) in uv.iter_mut().enumerate() {
             let (sa, sc) = corner_signs(k);
             let (a, b) = (sa * self.half[0], sc * self.half[1]);
             let off = [a * dir[0] + b * left[0], a * dir[1] + b * left[1]];
@@ -495,12 +496,15 @@ impl<'a> FitProblem<'a> {
             if qk[2] <= 0.0 {
                 return Err(FitFailure::BehindCamera([x[0], x[1]]));
             }
-            let (u, v) = (qk[0] / qk[2], qk[1] / qk[2]);
+            let w = 1.0 / qk[2];
+            *uv = Point2::new(qk[0] * w, qk[1] * w);
             out.q[k] = qk;
-            out.uv[k] = [u, v];
-            // The box's edges are extremes in the recorded image: near its border the lens moves
-            // corners by more than their spread, so the outermost undistorted corner may not be.
-            let o = self.camera.distortion.distort_estimate(Point2::new(u, v));
+            out.uv[k] = [uv.x, uv.y];
+        }
+        // The box's edges are extremes in the recorded image: near its border the lens moves
+        // corners by more than their spread, so the outermost undistorted corner may not be.
+        let observed = self.camera.distortion.distort_estimate_batch(uv);
+        for (k, o) in observed.iter().enumerate() {
             out.observed[k] = [o.x, o.y];
             for (e, val, smaller) in [
                 (0, o.x, true),

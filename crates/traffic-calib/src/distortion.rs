@@ -176,17 +176,19 @@ impl RadialDistortion {
         Ok(out)
     }
 
-    /// A closed-form estimate of [`RadialDistortion::distort`], without iteration: for points
-    /// that fall inside the image, within 0.05 px for |k1| ≤ 0.1, |k2| ≤ 0.02 (most lenses) and
-    /// within about 2 px for |k1| ≤ 0.3.
-    /// For ordering points or testing where they fall, e.g. which corner of a projected shape is
-    /// outermost in the recorded image; not for output.
+    /// A closed-form estimate of [`RadialDistortion::distort`] of `N` points, without
+    /// iteration: for points that fall inside the image, within 0.05 px for |k1| ≤ 0.1,
+    /// |k2| ≤ 0.02 (most lenses) and within about 2 px for |k1| ≤ 0.3. For ordering points or
+    /// testing where they fall, e.g. which corner of a projected shape is outermost in the
+    /// recorded image; not for output.
     #[inline]
-    pub fn distort_estimate(&self, q: Point2<f64>) -> Point2<f64> {
-        let (qx, qy) = (q.x - self.centre[0], q.y - self.centre[1]);
-        let t = (qx * qx + qy * qy) / (self.diagonal * self.diagonal);
-        let m = self.scale_estimate(t);
-        Point2::new(self.centre[0] + qx * m, self.centre[1] + qy * m)
+    pub fn distort_estimate_batch<const N: usize>(&self, q: [Point2<f64>; N]) -> [Point2<f64>; N] {
+        let inv_d2 = 1.0 / (self.diagonal * self.diagonal);
+        q.map(|q| {
+            let (qx, qy) = (q.x - self.centre[0], q.y - self.centre[1]);
+            let m = self.scale_estimate((qx * qx + qy * qy) * inv_d2);
+            Point2::new(self.centre[0] + qx * m, self.centre[1] + qy * m)
+        })
     }
 
     /// The distorted point's scale `m` (see [`RadialDistortion::distort`]) for `t = ρ²`: the
@@ -312,7 +314,7 @@ mod tests {
         ) {
             let d = RadialDistortion::centred(1280, 720, k1, k2);
             let p = Point2::new(x, y);
-            let err = (d.distort_estimate(d.undistort(p)) - p).norm();
+            let err = (d.distort_estimate_batch([d.undistort(p)])[0] - p).norm();
             let bar = if k1.abs() <= 0.1 && k2.abs() <= 0.02 { 0.05 } else { 2.5 };
             prop_assert!(err < bar, "{p:?} k1 {k1} k2 {k2}: {err} px");
         }
