@@ -448,6 +448,8 @@ struct FitProblem<'a> {
     half: [f64; 2],
     height: f64,
     prior: f64,
+    /// Cosine and sine of the prior (fits holding the heading need no others).
+    prior_cos_sin: (f64, f64),
     /// σ_px/σ_θ: the heading prior as one more residual in edge units; 0 holds the heading.
     prior_scale: f64,
 }
@@ -462,6 +464,10 @@ impl<'a> FitProblem<'a> {
             half: [0.5 * req.size_m[0], 0.5 * req.size_m[1]],
             height: req.size_m[2],
             prior: req.heading_deg.to_radians(),
+            prior_cos_sin: {
+                let h = req.heading_deg.to_radians();
+                (h.cos(), h.sin())
+            },
             prior_scale: if req.heading_sigma_deg > 0.0 {
                 req.sigma_px / req.heading_sigma_deg.to_radians()
             } else {
@@ -474,7 +480,11 @@ impl<'a> FitProblem<'a> {
     /// and Gauss–Newton makes it every step).
     fn corners(&self, x: &Vector3<f64>, out: &mut Corners) -> Result<(), FitFailure> {
         let [p0, p1, p2, p3] = &self.p;
-        let (c, s) = (x[2].cos(), x[2].sin());
+        let (c, s) = if x[2] == self.prior {
+            self.prior_cos_sin
+        } else {
+            (x[2].cos(), x[2].sin())
+        };
         // Heading direction and its left (BEV y down).
         let (dir, left) = ([c, -s], [-s, -c]);
         let centre_q = x[0] * p0 + x[1] * p1 + p3;
