@@ -730,10 +730,7 @@ impl BevAnalyser {
             obs.bbox.x1 <= m || obs.bbox.x2 >= f64::from(w) - m || obs.bbox.y2 >= f64::from(h) - m
         });
         let mapped = if obs.observed && !cut {
-            self.mapper
-                .camera_to_metres(g)
-                .and_then(|m| Ok((m, self.mapper.jacobian_metres_per_px(g)?)))
-                .ok()
+            self.mapper.camera_to_metres_with_jacobian(g).ok()
         } else {
             None
         };

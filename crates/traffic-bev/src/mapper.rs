@@ -145,19 +145,41 @@ impl BevMapper {
         )
     }
 
-    /// The 2×2 Jacobian `∂metres/∂camera px` at an observed pixel (central differences), rows
-    /// `[∂x/∂u, ∂x/∂v], [∂y/∂u, ∂y/∂v]`. Used to carry image-space noise into the BEV.
+    /// The 2×2 Jacobian `∂metres/∂camera px` at an observed pixel, rows
+    /// `[∂x/∂u, ∂x/∂v], [∂y/∂u, ∂y/∂v]`: the lens's times the homography's, times ι. Used to
+    /// carry image-space noise into the BEV.
     pub fn jacobian_metres_per_px(&self, observed: Point2<f64>) -> Result<[[f64; 2]; 2], BevError> {
-        const H: f64 = 0.5;
-        let xp = self.camera_to_metres(Point2::new(observed.x + H, observed.y))?;
-        let xm = self.camera_to_metres(Point2::new(observed.x - H, observed.y))?;
-        let yp = self.camera_to_metres(Point2::new(observed.x, observed.y + H))?;
-        let ym = self.camera_to_metres(Point2::new(observed.x, observed.y - H))?;
-        let s = 1.0 / (2.0 * H);
-        Ok([
-            [(xp.x - xm.x) * s, (yp.x - ym.x) * s],
-            [(xp.y - xm.y) * s, (yp.y - ym.y) * s],
-        ])
+        Ok(self.camera_to_metres_with_jacobian(observed)?.1)
+    }
+
+    /// [`BevMapper::camera_to_metres`] and [`BevMapper::jacobian_metres_per_px`] of one pixel.
+    pub(crate) fn camera_to_metres_with_jacobian(
+        &self,
+        observed: Point2<f64>,
+    ) -> Result<(Point2<f64>, [[f64; 2]; 2]), BevError> {
+        let satellite = self.camera_to_satellite_px(observed)?;
+        let c = self.distortion.undistort(observed);
+        let g = self.camera_to_satellite.matrix();
+        let w = g[(2, 0)] * c.x + g[(2, 1)] * c.y + g[(2, 2)];
+        // ∂(X/w)/∂c = (row 0 − X·row 2)/w, and the same for Y; times ι, then the lens.
+        let s = self.metres_per_pixel / w;
+        let (x, y) = (satellite.x, satellite.y);
+        let jg = [
+            [
+                s * (g[(0, 0)] - x * g[(2, 0)]),
+                s * (g[(0, 1)] - x * g[(2, 1)]),
+            ],
+            [
+                s * (g[(1, 0)] - y * g[(2, 0)]),
+                s * (g[(1, 1)] - y * g[(2, 1)]),
+            ],
+        ];
+        let ju = self.distortion.undistort_jacobian(observed);
+        let j = |r: usize, col: usize| jg[r][0] * ju[(0, col)] + jg[r][1] * ju[(1, col)];
+        Ok((
+            self.satellite_px_to_metres(satellite),
+            [[j(0, 0), j(0, 1)], [j(1, 0), j(1, 1)]],
+        ))
     }
 }
 
@@ -204,6 +226,35 @@ mod tests {
         assert!(m.camera_to_metres(Point2::new(320.0, -2500.0)).is_err());
         assert!(m.camera_to_metres(Point2::new(f64::NAN, 1.0)).is_err());
         assert!(BevMapper::new(Homography::identity(), RadialDistortion::none(4, 4), 0.0).is_err());
+    }
+
+    #[test]
+    fn jacobian_matches_central_differences_through_lens_and_perspective() {
+        let m = mapper();
+        for p in [[30.0, 40.0], [600.0, 20.0], [320.0, 470.0], [5.0, 300.0]] {
+            let p = Point2::new(p[0], p[1]);
+            let j = m.jacobian_metres_per_px(p).unwrap();
+            let h = 1e-3;
+            for (col, d) in [(0, [h, 0.0]), (1, [0.0, h])] {
+                let plus = m
+                    .camera_to_metres(Point2::new(p.x + d[0], p.y + d[1]))
+                    .unwrap();
+                let minus = m
+                    .camera_to_metres(Point2::new(p.x - d[0], p.y - d[1]))
+                    .unwrap();
+                let numeric = [
+                    (plus.x - minus.x) / (2.0 * h),
+                    (plus.y - minus.y) / (2.0 * h),
+                ];
+                for row in 0..2 {
+                    let tol = 1e-6 * j[row][col].abs().max(1e-3);
+                    assert!(
+                        (j[row][col] - numeric[row]).abs() < tol,
+                        "{p} {j:?} {numeric:?}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
