@@ -296,6 +296,7 @@ impl BevAnalyserBuilder {
             events: Vec::new(),
             road_seeds: Vec::new(),
             rejected: 0,
+            lost_spots: Vec::new(),
         })
     }
 }
@@ -336,7 +337,25 @@ struct TrackMemory {
     checked_this_frame: bool,
     /// Observations to wait before the next try at switching to footprint centres.
     switch_cooldown: u32,
+    /// Whether this track has looked for a lost stationary vehicle's spot to take up (once, when
+    /// it is first at rest).
+    spot_checked: bool,
+    /// The box of the latest frame this track was observed at rest.
+    rest_bbox: Option<BBox>,
 }
+
+/// Where a stationary vehicle's track was lost (its box when last seen at rest), and since when
+/// it had stood there.
+#[derive(Debug, Clone, Copy)]
+struct LostSpot {
+    bbox: BBox,
+    stationary_since_s: f64,
+    lost_at_s: f64,
+}
+
+/// Overlap (IoU) of a new track's box with a lost stationary vehicle's box above which it is that
+/// vehicle seen again: a parked vehicle's box changes little, its neighbours' overlap it little.
+const SPOT_IOU: f64 = 0.5;
 
 /// A box as the cuboid fit takes it.
 #[derive(Debug, Clone, Copy)]
@@ -466,6 +485,8 @@ pub struct BevAnalyser {
     events: Vec<TrafficEvent>,
     road_seeds: Vec<Point2<f64>>,
     rejected: u64,
+    /// Spots of stationary vehicles whose tracks were lost, oldest first.
+    lost_spots: Vec<LostSpot>,
 }
 
 impl BevAnalyser {
@@ -575,8 +596,20 @@ impl BevAnalyser {
         for &id in dropped.iter() {
             if let Some(t) = self.tracks.remove(&id) {
                 self.close_states(id, &t, frame, time_s);
+                if let (true, Some(since), Some(bbox)) =
+                    (t.class.is_vehicle(), t.stationary_since_s, t.rest_bbox)
+                {
+                    self.lost_spots.push(LostSpot {
+                        bbox,
+                        stationary_since_s: since,
+                        lost_at_s: time_s,
+                    });
+                }
             }
         }
+        let memory_s = self.states.parked_memory_s;
+        self.lost_spots
+            .retain(|spot| time_s - spot.lost_at_s <= memory_s);
         let ids = &mut scratch.ids;
         ids.clear();
         ids.extend(self.tracks.keys().copied());
@@ -819,6 +852,8 @@ impl BevAnalyser {
                         fit_heading_deg: None,
                         checked_this_frame: false,
                         switch_cooldown: 0,
+                        spot_checked: false,
+                        rest_bbox: None,
                     },
                 );
             }
@@ -1024,8 +1059,26 @@ impl BevAnalyser {
             }
             let v = speed_of(s);
             let stationary = s.speed.is_some() && v < cfg.stationary_speed_mps;
+            // A new track at rest where a stationary vehicle was lost is most likely that vehicle
+            // seen again (after a bus passed, say): it keeps the time it has stood there.
+            if stationary && !t.spot_checked {
+                t.spot_checked = true;
+                let taken = (!t.has_moved && t.stationary_since_s.is_none())
+                    .then(|| {
+                        self.lost_spots
+                            .iter()
+                            .position(|spot| spot.bbox.iou(&t.bbox) >= SPOT_IOU)
+                    })
+                    .flatten();
+                if let Some(i) = taken {
+                    t.stationary_since_s = Some(self.lost_spots.remove(i).stationary_since_s);
+                }
+            }
             if stationary {
                 t.stationary_since_s.get_or_insert(time_s);
+                if t.observed_this_frame {
+                    t.rest_bbox = Some(t.bbox);
+                }
             }
             if !s.predicted && s.speed.is_some() && v > cfg.moving_speed_mps {
                 let since = *t.moving_since_s.get_or_insert(time_s);
@@ -1591,6 +1644,32 @@ mod tests {
                 .iter()
                 .any(|e| e.state == TrafficState::Parked && e.transition == Transition::Left)
         );
+    }
+
+    #[test]
+    fn a_parked_car_seen_again_under_a_new_track_stays_parked() {
+        // Parked, then hidden for 4 s (its track is dropped after 1 s of predictions), then
+        // detected again under a new id on the same spot, or a car on another spot.
+        let road = road_up_to_y_50m();
+        let run = |memory_s: f64, x_again_m: f64| {
+            let cfg = StateConfig {
+                parked_after_s: 3.0,
+                parked_memory_s: memory_s,
+                ..StateConfig::default()
+            };
+            let mut bev = analyser(cfg).road(road.clone()).build().unwrap();
+            let parked = (0..50).map(|_| bev.update(&[car(1, 20.0, 49.5)])[0].states.parked);
+            assert!(parked.last() == Some(true));
+            for _ in 0..40 {
+                bev.update(&[]);
+            }
+            (0..20u64).find(|_| bev.update(&[car(2, x_again_m, 49.5)])[0].states.parked)
+        };
+        // The new track's speed is known from its 10th update (index 9) and the state holds
+        // over 3 frames (index 11): the time it has stood there is kept, not waited for again.
+        assert_eq!(run(60.0, 20.0), Some(11));
+        assert_eq!(run(0.0, 20.0), None);
+        assert_eq!(run(60.0, 26.0), None);
     }
 
     #[test]

@@ -136,6 +136,11 @@ pub struct StateConfig {
     pub moving_after_s: f64,
     /// Time stationary before a vehicle is parked, seconds (default 60).
     pub parked_after_s: f64,
+    /// How long the spot of a stationary vehicle whose track was lost (hidden behind passing
+    /// traffic, missed by the detector) is remembered, seconds (default 60): a new track
+    /// standing on it takes up its parked timer instead of starting over; 0 forgets at once.
+    #[serde(default = "default_parked_memory_s")]
+    pub parked_memory_s: f64,
     /// Largest distance from the footprint centre to the road border, less half the vehicle width,
     /// for a parked vehicle, metres (default 1). Ignored when no road mask is known.
     pub parked_border_distance_m: f64,
@@ -169,6 +174,7 @@ impl Default for StateConfig {
             moving_speed_mps: 1.5,
             moving_after_s: default_moving_after_s(),
             parked_after_s: 60.0,
+            parked_memory_s: default_parked_memory_s(),
             parked_border_distance_m: 1.0,
             collision_distance_m: 1.0,
             collision_exit_distance_m: 1.5,
@@ -188,6 +194,10 @@ fn default_speeding_sigmas() -> f64 {
 
 fn default_moving_after_s() -> f64 {
     0.5
+}
+
+fn default_parked_memory_s() -> f64 {
+    60.0
 }
 
 impl StateConfig {
@@ -217,6 +227,7 @@ impl StateConfig {
             ("stationary_speed_mps", self.stationary_speed_mps),
             ("moving_after_s", self.moving_after_s),
             ("parked_after_s", self.parked_after_s),
+            ("parked_memory_s", self.parked_memory_s),
             ("parked_border_distance_m", self.parked_border_distance_m),
             ("collision_distance_m", self.collision_distance_m),
             ("congestion_gap_m", self.congestion_gap_m),
