@@ -340,8 +340,9 @@ struct TrackMemory {
     /// Whether this track has looked for a lost stationary vehicle's spot to take up (once, when
     /// it is first at rest).
     spot_checked: bool,
-    /// The box of the latest frame this track was observed at rest.
+    /// The box and the filter's position of the latest frame this track was observed at rest.
     rest_bbox: Option<BBox>,
+    rest_position_m: Option<[f64; 2]>,
 }
 
 /// Where a stationary vehicle's track was lost (its box when last seen at rest), and since when
@@ -442,8 +443,9 @@ struct ClassifyScratch {
     c_stay: Vec<bool>,
 }
 
-/// Distance from where a track's speed settled beyond which it has moved, m: more than a
-/// standing vehicle's position estimate wanders, less than a queue creeps in a few seconds.
+/// Distance from where a track's speed settled (or from where it last stood) beyond which it has
+/// moved, m: more than a standing vehicle's position estimate wanders, less than a queue creeps
+/// in a few seconds.
 const MOVED_M: f64 = 2.0;
 
 /// Frames of box history kept for the replay (at least the speed warm-up).
@@ -854,6 +856,7 @@ impl BevAnalyser {
                         switch_cooldown: 0,
                         spot_checked: false,
                         rest_bbox: None,
+                        rest_position_m: None,
                     },
                 );
             }
@@ -1078,11 +1081,18 @@ impl BevAnalyser {
                 t.stationary_since_s.get_or_insert(time_s);
                 if t.observed_this_frame {
                     t.rest_bbox = Some(t.bbox);
+                    t.rest_position_m = Some(t.filter.position_m());
                 }
             }
             if !s.predicted && s.speed.is_some() && v > cfg.moving_speed_mps {
                 let since = *t.moving_since_s.get_or_insert(time_s);
-                if time_s - since >= cfg.moving_after_s {
+                // And away from where it stood: a box corrupted by passing traffic makes the speed
+                // estimate spike for a while, but moves the position little.
+                let p = t.filter.position_m();
+                let away = t
+                    .rest_position_m
+                    .is_none_or(|r| (p[0] - r[0]).hypot(p[1] - r[1]) > MOVED_M);
+                if time_s - since >= cfg.moving_after_s && away {
                     t.stationary_since_s = None;
                 }
             } else {
@@ -1544,6 +1554,7 @@ fn switch_to_centres(
             t.centre_mode = true;
             // The reference point is now the footprint centre: measure motion from here on.
             t.first_position_m = None;
+            t.rest_position_m = None;
             t.history.clear();
             t.centre_offset_m = None;
             t.abf = AngleBounceFilter::with_heading(heading);
@@ -1670,6 +1681,40 @@ mod tests {
         assert_eq!(run(60.0, 20.0), Some(11));
         assert_eq!(run(0.0, 20.0), None);
         assert_eq!(run(60.0, 26.0), None);
+    }
+
+    #[test]
+    fn a_parked_car_whose_box_is_disturbed_for_a_second_stays_parked() {
+        // A truck passing in front: for 1 s the parked car's box is merged with it, its observed
+        // position swings 1.5 m out and back. The speed stays over the moving speed for more than
+        // `moving_after_s`, but the car never gets 2 m from where it stood.
+        let road = road_up_to_y_50m();
+        let cfg = StateConfig {
+            parked_after_s: 3.0,
+            ..StateConfig::default()
+        };
+        let mut bev = analyser(cfg).road(road).build().unwrap();
+        let (mut fast_run, mut longest_fast_run) = (0, 0);
+        for k in 0..90u64 {
+            let swing = if (60..70).contains(&k) {
+                1.5 * (std::f64::consts::PI * (k - 60) as f64 / 10.0).sin()
+            } else {
+                0.0
+            };
+            let out = bev.update(&[car(1, 20.0 - swing, 49.5)]);
+            if out[0].speed.is_some_and(|s| s.mps > cfg.moving_speed_mps) {
+                fast_run += 1;
+                longest_fast_run = longest_fast_run.max(fast_run);
+            } else {
+                fast_run = 0;
+            }
+            if k >= 45 {
+                assert!(out[0].states.parked, "left parked at frame {k}");
+            }
+        }
+        // Over 0.5 s at 10 fps: long enough to restart the timer on speed alone.
+        assert!(longest_fast_run > 5, "{longest_fast_run} fast frames");
+        assert!(bev.drain_events().len() == 1, "one episode");
     }
 
     #[test]

@@ -129,9 +129,10 @@ pub struct StateConfig {
     pub stationary_speed_mps: f64,
     /// A stationary vehicle starts moving above this speed, m/s.
     pub moving_speed_mps: f64,
-    /// How long a stationary vehicle must stay above `moving_speed_mps` on observed frames before
-    /// its parked timer restarts, seconds (default 0.5): the speed noise of a parked car briefly
-    /// hidden by passing traffic is shorter, a car leaving its spot keeps moving.
+    /// How long a stationary vehicle must stay above `moving_speed_mps` on observed frames, and
+    /// be 2 m from where it stood, before its parked timer restarts, seconds (default 0.5): the
+    /// speed noise of a parked car briefly hidden by passing traffic is shorter or stays on the
+    /// spot, a car leaving its spot keeps moving.
     #[serde(default = "default_moving_after_s")]
     pub moving_after_s: f64,
     /// Time stationary before a vehicle is parked, seconds (default 60).
