@@ -117,6 +117,20 @@ fn distortion(c: &mut Criterion) {
             )
         })
     });
+    // Eight corners of a cuboid's image through a mild lens, one at a time and batched (the BEV
+    // stage's case), and the closed-form estimate the box fit orders corners by.
+    let mild = RadialDistortion::centred(1280, 720, -0.05, 0.0);
+    let corners: [Point2<f64>; 8] =
+        std::array::from_fn(|i| Point2::new(100.0 + 140.0 * i as f64, 80.0 + 70.0 * i as f64));
+    c.bench_function("distort_8_one_by_one", |b| {
+        b.iter(|| black_box(corners).map(|q| mild.distort(q)))
+    });
+    c.bench_function("distort_8_batch", |b| {
+        b.iter(|| mild.distort_batch(black_box(corners)))
+    });
+    c.bench_function("distort_estimate_8_batch", |b| {
+        b.iter(|| mild.distort_estimate_batch(black_box(corners)))
+    });
     let calib = Calibration::new(
         truth(),
         lens,
