@@ -345,6 +345,19 @@ struct TrackMemory {
     rest_position_m: Option<[f64; 2]>,
 }
 
+impl TrackMemory {
+    /// A frame without a usable observation: the filter predicts, except for a vehicle at rest,
+    /// which stays where it stood (its last speed estimate, maybe spoilt by the traffic hiding
+    /// it, is no motion to extrapolate).
+    fn miss(&mut self) {
+        if self.stationary_since_s.is_some() {
+            self.filter.count_miss();
+        } else {
+            self.filter.predict_missed();
+        }
+    }
+}
+
 /// Where a stationary vehicle's track was lost (its box when last seen at rest), and since when
 /// it had stood there.
 #[derive(Debug, Clone, Copy)]
@@ -441,6 +454,7 @@ struct ClassifyScratch {
     count: Vec<usize>,
     c_enter: Vec<bool>,
     c_stay: Vec<bool>,
+    claims: Vec<u64>,
 }
 
 /// Distance from where a track's speed settled (or from where it last stood) beyond which it has
@@ -579,18 +593,26 @@ impl BevAnalyser {
             }
         }
         // Unseen tracks: predict or drop.
-        let max_missed = self.motion.max_predicted_frames;
+        let (max_missed, max_held) = (
+            self.motion.max_predicted_frames,
+            self.motion.max_held_frames,
+        );
         let dropped = &mut scratch.ids;
         dropped.clear();
         for (&id, t) in self.tracks.iter_mut() {
             // Tracks seen without a usable observation were already predicted in `absorb`.
             if !t.seen_this_frame {
-                t.filter.predict_missed();
+                t.miss();
                 if !t.centre_mode {
                     push_history(&mut t.history, None);
                 }
             }
-            if t.filter.missed() > max_missed {
+            let limit = if t.stationary_since_s.is_some() {
+                max_missed.max(max_held)
+            } else {
+                max_missed
+            };
+            if t.filter.missed() > limit {
                 dropped.push(id);
             }
         }
@@ -752,9 +774,7 @@ impl BevAnalyser {
                             t.filter.count_miss();
                         }
                     }
-                    None => {
-                        t.filter.predict_missed();
-                    }
+                    None => t.miss(),
                 }
                 return;
             }
@@ -802,9 +822,7 @@ impl BevAnalyser {
                             t.observed_this_frame = true;
                         }
                     }
-                    _ => {
-                        t.filter.predict_missed();
-                    }
+                    _ => t.miss(),
                 }
                 // The history is only ever replayed through a camera.
                 if self.camera.is_some() {
@@ -1017,6 +1035,7 @@ impl BevAnalyser {
         time_s: f64,
         sc: &mut ClassifyScratch,
     ) {
+        self.take_up_spots(users, frame, time_s, &mut sc.claims);
         let cfg = self.states;
         let n = users.len();
         let speed_of = |s: &RoadUserState| s.speed.map_or(0.0, |v| v.mps);
@@ -1062,21 +1081,6 @@ impl BevAnalyser {
             }
             let v = speed_of(s);
             let stationary = s.speed.is_some() && v < cfg.stationary_speed_mps;
-            // A new track at rest where a stationary vehicle was lost is most likely that vehicle
-            // seen again (after a bus passed, say): it keeps the time it has stood there.
-            if stationary && !t.spot_checked {
-                t.spot_checked = true;
-                let taken = (!t.has_moved && t.stationary_since_s.is_none())
-                    .then(|| {
-                        self.lost_spots
-                            .iter()
-                            .position(|spot| spot.bbox.iou(&t.bbox) >= SPOT_IOU)
-                    })
-                    .flatten();
-                if let Some(i) = taken {
-                    t.stationary_since_s = Some(self.lost_spots.remove(i).stationary_since_s);
-                }
-            }
             if stationary {
                 t.stationary_since_s.get_or_insert(time_s);
                 if t.observed_this_frame {
@@ -1336,6 +1340,66 @@ impl BevAnalyser {
     }
 
     /// A dropped track leaves every state it was in.
+    /// A new track at rest where a vehicle at rest was lost, or is hidden (held), is most likely
+    /// that vehicle seen again (after a bus passed, say): it keeps the time the vehicle has stood
+    /// there, and the hidden one's track ends. Each track looks once, when first at rest.
+    fn take_up_spots(
+        &mut self,
+        users: &[RoadUserState],
+        frame: u64,
+        time_s: f64,
+        claims: &mut Vec<u64>,
+    ) {
+        let at_rest = self.states.stationary_speed_mps;
+        claims.clear();
+        claims.extend(
+            users
+                .iter()
+                .filter(|s| {
+                    s.class.is_vehicle()
+                        && s.speed.is_some_and(|v| v.mps < at_rest)
+                        && self.tracks.get(&s.id).is_some_and(|t| !t.spot_checked)
+                })
+                .map(|s| s.id),
+        );
+        for &id in claims.iter() {
+            let Some(t) = self.tracks.get_mut(&id) else {
+                continue;
+            };
+            t.spot_checked = true;
+            if t.has_moved || t.stationary_since_s.is_some() || !t.observed_this_frame {
+                continue;
+            }
+            let bbox = t.bbox;
+            let on_spot = |rest: Option<BBox>| rest.is_some_and(|b| b.iou(&bbox) >= SPOT_IOU);
+            let hidden = self
+                .tracks
+                .iter()
+                .filter(|&(&other, o)| {
+                    other != id
+                        && o.filter.missed() > 0
+                        && o.stationary_since_s.is_some()
+                        && on_spot(o.rest_bbox)
+                })
+                .map(|(&other, _)| other)
+                .min();
+            let since = match hidden.and_then(|other| Some((other, self.tracks.remove(&other)?))) {
+                Some((other, old)) => {
+                    self.close_states(other, &old, frame, time_s);
+                    old.stationary_since_s
+                }
+                None => self
+                    .lost_spots
+                    .iter()
+                    .position(|spot| on_spot(Some(spot.bbox)))
+                    .map(|i| self.lost_spots.remove(i).stationary_since_s),
+            };
+            if let Some(t) = self.tracks.get_mut(&id) {
+                t.stationary_since_s = since;
+            }
+        }
+    }
+
     fn close_states(&mut self, id: u64, t: &TrackMemory, frame: u64, time_s: f64) {
         for state in TrafficState::ALL {
             if t.hysteresis[state.index()].active {
@@ -1659,10 +1723,10 @@ mod tests {
 
     #[test]
     fn a_parked_car_seen_again_under_a_new_track_stays_parked() {
-        // Parked, then hidden for 4 s (its track is dropped after 1 s of predictions), then
-        // detected again under a new id on the same spot, or a car on another spot.
+        // Parked, then hidden for 2 s (its track held on its spot) or 8 s (dropped after 7.5 s
+        // held), then detected again under a new id on the same spot, or a car on another spot.
         let road = road_up_to_y_50m();
-        let run = |memory_s: f64, x_again_m: f64| {
+        let run = |memory_s: f64, hidden_frames: usize, x_again_m: f64| {
             let cfg = StateConfig {
                 parked_after_s: 3.0,
                 parked_memory_s: memory_s,
@@ -1671,16 +1735,70 @@ mod tests {
             let mut bev = analyser(cfg).road(road.clone()).build().unwrap();
             let parked = (0..50).map(|_| bev.update(&[car(1, 20.0, 49.5)])[0].states.parked);
             assert!(parked.last() == Some(true));
-            for _ in 0..40 {
+            for _ in 0..hidden_frames {
                 bev.update(&[]);
             }
-            (0..20u64).find(|_| bev.update(&[car(2, x_again_m, 49.5)])[0].states.parked)
+            let parked_at = (0..20u64).find(|_| {
+                let out = bev.update(&[car(2, x_again_m, 49.5)]);
+                out.iter().any(|s| s.id == 2 && s.states.parked)
+            });
+            // Taken up or not, the hidden car's own track is over by now.
+            let ids: Vec<u64> = bev
+                .update(&[car(2, x_again_m, 49.5)])
+                .iter()
+                .map(|s| s.id)
+                .collect();
+            (parked_at, ids)
         };
         // The new track's speed is known from its 10th update (index 9) and the state holds
         // over 3 frames (index 11): the time it has stood there is kept, not waited for again.
-        assert_eq!(run(60.0, 20.0), Some(11));
-        assert_eq!(run(0.0, 20.0), None);
-        assert_eq!(run(60.0, 26.0), None);
+        assert_eq!(run(60.0, 80, 20.0), (Some(11), vec![2]));
+        assert_eq!(run(60.0, 20, 20.0), (Some(11), vec![2]));
+        assert_eq!(run(0.0, 80, 20.0).0, None);
+        // On another spot: not the hidden car, which is still held after 2 s.
+        assert_eq!(run(60.0, 20, 26.0), (None, vec![1, 2]));
+    }
+
+    #[test]
+    fn a_parked_car_hidden_for_seconds_is_held_on_its_spot_then_lost() {
+        // Hidden for 4 s (over the 2.5 s a moving track is predicted at 10 fps), then seen again
+        // under the same id: one parked episode, and it did not drift while hidden.
+        let road = road_up_to_y_50m();
+        let cfg = StateConfig {
+            parked_after_s: 3.0,
+            ..StateConfig::default()
+        };
+        let mut bev = analyser(cfg).road(road).build().unwrap();
+        for _ in 0..50 {
+            bev.update(&[car(1, 20.0, 49.5)]);
+        }
+        let before = bev.update(&[car(1, 20.0, 49.5)])[0].position_m;
+        for _ in 0..40 {
+            let out = bev.update(&[]);
+            assert!(out[0].predicted && out[0].states.parked);
+            let p = out[0].position_m;
+            assert!(
+                (p[0] - before[0]).hypot(p[1] - before[1]) < 1e-9,
+                "{p:?} vs {before:?}"
+            );
+        }
+        for _ in 0..10 {
+            assert!(bev.update(&[car(1, 20.0, 49.5)])[0].states.parked);
+        }
+        assert_eq!(bev.drain_events().len(), 1, "one episode");
+        // Gone for longer than the hold (75 frames): lost, its episode closed.
+        for _ in 0..76 {
+            bev.update(&[]);
+        }
+        assert!(bev.update(&[]).is_empty());
+        let events = bev.drain_events();
+        assert_eq!(
+            events
+                .iter()
+                .map(|e| (e.state, e.transition))
+                .collect::<Vec<_>>(),
+            [(TrafficState::Parked, Transition::Left)]
+        );
     }
 
     #[test]

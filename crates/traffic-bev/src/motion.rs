@@ -55,6 +55,14 @@ pub struct MotionConfig {
     pub initial_acceleration_sigma_mps2: f64,
     /// Missed observations the filter predicts through before its track counts as lost.
     pub max_predicted_frames: u32,
+    /// Missed observations a vehicle at rest is held where it stood (not extrapolated) before
+    /// its track counts as lost: parked cars hide behind passing traffic for seconds.
+    #[serde(default = "default_max_held_frames")]
+    pub max_held_frames: u32,
+}
+
+fn default_max_held_frames() -> u32 {
+    75
 }
 
 impl Default for MotionConfig {
@@ -66,6 +74,7 @@ impl Default for MotionConfig {
             initial_velocity_sigma_mps: 15.0,
             initial_acceleration_sigma_mps2: 3.0,
             max_predicted_frames: 25,
+            max_held_frames: default_max_held_frames(),
         }
     }
 }
