@@ -1677,15 +1677,19 @@ mod tests {
         .unwrap()
     }
 
-    #[test]
-    fn parked_after_the_configured_time_next_to_the_border_then_leaves() {
-        // Road: rows 0..=1000 px (y ≤ 50 m); the car waits at y = 49.5 m, 0.5 m inside the border.
-        let road = road_up_to_y_50m();
+    /// An analyser over [`road_up_to_y_50m`] where 3 s at rest make a vehicle parked.
+    fn parked_after_3s() -> BevAnalyser {
         let cfg = StateConfig {
             parked_after_s: 3.0,
             ..StateConfig::default()
         };
-        let mut bev = analyser(cfg).road(road).build().unwrap();
+        analyser(cfg).road(road_up_to_y_50m()).build().unwrap()
+    }
+
+    #[test]
+    fn parked_after_the_configured_time_next_to_the_border_then_leaves() {
+        // Road: rows 0..=1000 px (y ≤ 50 m); the car waits at y = 49.5 m, 0.5 m inside the border.
+        let mut bev = parked_after_3s();
         let mut entered_at = None;
         for k in 0..80u64 {
             let out = bev.update(&[car(1, 20.0, 49.5)]);
@@ -1763,12 +1767,7 @@ mod tests {
     fn a_parked_car_hidden_for_seconds_is_held_on_its_spot_then_lost() {
         // Hidden for 4 s (over the 2.5 s a moving track is predicted at 10 fps), then seen again
         // under the same id: one parked episode, and it did not drift while hidden.
-        let road = road_up_to_y_50m();
-        let cfg = StateConfig {
-            parked_after_s: 3.0,
-            ..StateConfig::default()
-        };
-        let mut bev = analyser(cfg).road(road).build().unwrap();
+        let mut bev = parked_after_3s();
         for _ in 0..50 {
             bev.update(&[car(1, 20.0, 49.5)]);
         }
@@ -1806,12 +1805,7 @@ mod tests {
         // A truck passing in front: for 1 s the parked car's box is merged with it, its observed
         // position swings 1.5 m out and back. The speed stays over the moving speed for more than
         // `moving_after_s`, but the car never gets 2 m from where it stood.
-        let road = road_up_to_y_50m();
-        let cfg = StateConfig {
-            parked_after_s: 3.0,
-            ..StateConfig::default()
-        };
-        let mut bev = analyser(cfg).road(road).build().unwrap();
+        let mut bev = parked_after_3s();
         let (mut fast_run, mut longest_fast_run) = (0, 0);
         for k in 0..90u64 {
             let swing = if (60..70).contains(&k) {
@@ -1820,7 +1814,10 @@ mod tests {
                 0.0
             };
             let out = bev.update(&[car(1, 20.0 - swing, 49.5)]);
-            if out[0].speed.is_some_and(|s| s.mps > cfg.moving_speed_mps) {
+            if out[0]
+                .speed
+                .is_some_and(|s| s.mps > StateConfig::default().moving_speed_mps)
+            {
                 fast_run += 1;
                 longest_fast_run = longest_fast_run.max(fast_run);
             } else {
@@ -1839,12 +1836,7 @@ mod tests {
     fn a_brief_speed_spike_does_not_restart_the_parked_timer() {
         // As a parked car hidden for a moment by passing traffic: its observed position jumps
         // 1 m for 2 frames (0.2 s), so the filtered speed spikes above the moving speed.
-        let road = road_up_to_y_50m();
-        let cfg = StateConfig {
-            parked_after_s: 3.0,
-            ..StateConfig::default()
-        };
-        let mut bev = analyser(cfg).road(road).build().unwrap();
+        let mut bev = parked_after_3s();
         let (mut entered_at, mut peak_mps) = (None, 0.0f64);
         for k in 0..80u64 {
             let y = if (20..22).contains(&k) { 48.5 } else { 49.5 };
@@ -1856,7 +1848,10 @@ mod tests {
                 entered_at = Some(k);
             }
         }
-        assert!(peak_mps > cfg.moving_speed_mps, "no spike: {peak_mps} m/s");
+        assert!(
+            peak_mps > StateConfig::default().moving_speed_mps,
+            "no spike: {peak_mps} m/s"
+        );
         // The same frame as without the spike (see the test above).
         let entered = entered_at.expect("parked");
         assert!((41..=43).contains(&entered), "entered at frame {entered}");

@@ -286,9 +286,7 @@ mod tests {
                 (fast, slow) => prop_assert!(false, "{q:?}: {fast:?} vs {slow:?}"),
             }
         }
-    }
 
-    proptest! {
         #[test]
         fn batched_distortion_is_the_single_point_one(
             xs in proptest::array::uniform8(-400.0..1680.0f64),
