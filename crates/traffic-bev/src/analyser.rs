@@ -1339,7 +1339,6 @@ impl BevAnalyser {
         }
     }
 
-    /// A dropped track leaves every state it was in.
     /// A new track at rest where a vehicle at rest was lost, or is hidden (held), is most likely
     /// that vehicle seen again (after a bus passed, say): it keeps the time the vehicle has stood
     /// there, and the hidden one's track ends. Each track looks once, when first at rest.
@@ -1357,6 +1356,7 @@ impl BevAnalyser {
                 .iter()
                 .filter(|s| {
                     s.class.is_vehicle()
+                        && !s.predicted
                         && s.speed.is_some_and(|v| v.mps < at_rest)
                         && self.tracks.get(&s.id).is_some_and(|t| !t.spot_checked)
                 })
@@ -1367,7 +1367,7 @@ impl BevAnalyser {
                 continue;
             };
             t.spot_checked = true;
-            if t.has_moved || t.stationary_since_s.is_some() || !t.observed_this_frame {
+            if t.has_moved || t.stationary_since_s.is_some() {
                 continue;
             }
             let bbox = t.bbox;
@@ -1400,6 +1400,7 @@ impl BevAnalyser {
         }
     }
 
+    /// A dropped track leaves every state it was in.
     fn close_states(&mut self, id: u64, t: &TrackMemory, frame: u64, time_s: f64) {
         for state in TrafficState::ALL {
             if t.hysteresis[state.index()].active {
