@@ -343,6 +343,8 @@ struct TrackMemory {
     /// The box and the filter's position of the latest frame this track was observed at rest.
     rest_bbox: Option<BBox>,
     rest_position_m: Option<[f64; 2]>,
+    /// The parked track whose spot this one took up: its next parked episode continues that one.
+    continues_parked: Option<u64>,
 }
 
 impl TrackMemory {
@@ -362,6 +364,9 @@ impl TrackMemory {
 /// it had stood there.
 #[derive(Debug, Clone, Copy)]
 struct LostSpot {
+    id: u64,
+    /// Whether the lost track was parked.
+    parked: bool,
     bbox: BBox,
     stationary_since_s: f64,
     lost_at_s: f64,
@@ -624,6 +629,8 @@ impl BevAnalyser {
                     (t.class.is_vehicle(), t.stationary_since_s, t.rest_bbox)
                 {
                     self.lost_spots.push(LostSpot {
+                        id,
+                        parked: t.hysteresis[TrafficState::Parked.index()].active,
                         bbox,
                         stationary_since_s: since,
                         lost_at_s: time_s,
@@ -875,6 +882,7 @@ impl BevAnalyser {
                         spot_checked: false,
                         rest_bbox: None,
                         rest_position_m: None,
+                        continues_parked: None,
                     },
                 );
             }
@@ -1098,6 +1106,7 @@ impl BevAnalyser {
                     .is_none_or(|r| (p[0] - r[0]).hypot(p[1] - r[1]) > MOVED_M);
                 if time_s - since >= cfg.moving_after_s && away {
                     t.stationary_since_s = None;
+                    t.continues_parked = None;
                 }
             } else {
                 t.moving_since_s = None;
@@ -1332,6 +1341,10 @@ impl BevAnalyser {
                         time_s,
                         position_m: s.position_m,
                         speed_mps: speed_of(s),
+                        continues_id: (state == TrafficState::Parked
+                            && transition == Transition::Entered)
+                            .then(|| t.continues_parked.take())
+                            .flatten(),
                     });
                 }
                 s.states.set(state, t.hysteresis[i].active);
@@ -1383,19 +1396,26 @@ impl BevAnalyser {
                 })
                 .map(|(&other, _)| other)
                 .min();
-            let since = match hidden.and_then(|other| Some((other, self.tracks.remove(&other)?))) {
+            let parked = TrafficState::Parked.index();
+            let taken = match hidden.and_then(|other| Some((other, self.tracks.remove(&other)?))) {
                 Some((other, old)) => {
                     self.close_states(other, &old, frame, time_s);
+                    let was_parked = old.hysteresis[parked].active;
                     old.stationary_since_s
+                        .map(|since| (since, was_parked.then_some(other)))
                 }
                 None => self
                     .lost_spots
                     .iter()
                     .position(|spot| on_spot(Some(spot.bbox)))
-                    .map(|i| self.lost_spots.remove(i).stationary_since_s),
+                    .map(|i| {
+                        let spot = self.lost_spots.remove(i);
+                        (spot.stationary_since_s, spot.parked.then_some(spot.id))
+                    }),
             };
-            if let Some(t) = self.tracks.get_mut(&id) {
-                t.stationary_since_s = since;
+            if let (Some(t), Some((since, continues))) = (self.tracks.get_mut(&id), taken) {
+                t.stationary_since_s = Some(since);
+                t.continues_parked = continues;
             }
         }
     }
@@ -1414,6 +1434,7 @@ impl BevAnalyser {
                     time_s,
                     position_m,
                     speed_mps,
+                    continues_id: None,
                 });
             }
         }
@@ -1753,15 +1774,21 @@ mod tests {
                 .iter()
                 .map(|s| s.id)
                 .collect();
-            (parked_at, ids)
+            // The new track's parked episode says whose it continues.
+            let continues = bev
+                .drain_events()
+                .iter()
+                .find(|e| e.id == 2 && e.transition == Transition::Entered)
+                .map(|e| e.continues_id);
+            (parked_at, ids, continues)
         };
         // The new track's speed is known from its 10th update (index 9) and the state holds
         // over 3 frames (index 11): the time it has stood there is kept, not waited for again.
-        assert_eq!(run(60.0, 80, 20.0), (Some(11), vec![2]));
-        assert_eq!(run(60.0, 20, 20.0), (Some(11), vec![2]));
+        assert_eq!(run(60.0, 80, 20.0), (Some(11), vec![2], Some(Some(1))));
+        assert_eq!(run(60.0, 20, 20.0), (Some(11), vec![2], Some(Some(1))));
         assert_eq!(run(0.0, 80, 20.0).0, None);
         // On another spot: not the hidden car, which is still held after 2 s.
-        assert_eq!(run(60.0, 20, 26.0), (None, vec![1, 2]));
+        assert_eq!(run(60.0, 20, 26.0), (None, vec![1, 2], None));
     }
 
     #[test]

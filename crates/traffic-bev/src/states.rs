@@ -109,6 +109,11 @@ pub struct TrafficEvent {
     pub position_m: [f64; 2],
     /// Speed at that moment, m/s (0 while the filter is not yet warmed up).
     pub speed_mps: f64,
+    /// On a parked `Entered` event: the track whose parked episode this one continues, the same
+    /// vehicle seen again under a new track id (see [`StateConfig::parked_memory_s`]); `None` for
+    /// a new episode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub continues_id: Option<u64>,
 }
 
 /// Thresholds of the traffic states. Every threshold has an entry and a (looser) exit value, and

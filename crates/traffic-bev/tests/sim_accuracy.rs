@@ -326,11 +326,18 @@ fn summarise_events(r: &Run) -> HashMap<TrafficState, (f64, f64, usize, usize)> 
     let last_frame = r.frames.len() as u64;
     // Our episodes: (state, truth id, start frame, end frame).
     let mut open: HashMap<(TrafficState, u64), u64> = HashMap::new();
-    let mut ours = Vec::new();
+    let mut ours: Vec<(TrafficState, u64, u64, u64)> = Vec::new();
     for e in &r.events {
         match e.transition {
             Transition::Entered => {
-                open.insert((e.state, e.id), e.frame);
+                // A parked car seen again under a new track id: one episode with its old one.
+                let earlier = e.continues_id.and_then(|previous| {
+                    let i = ours
+                        .iter()
+                        .rposition(|o| o.0 == e.state && o.1 == previous)?;
+                    Some(ours.remove(i).2)
+                });
+                open.insert((e.state, e.id), earlier.unwrap_or(e.frame));
             }
             Transition::Left => {
                 if let Some(start) = open.remove(&(e.state, e.id)) {

@@ -211,14 +211,22 @@ struct Errors {
 }
 
 /// Episodes (state, track id, first frame, last frame) from a stream of events; those still
-/// open end at `last_frame`.
+/// open end at `last_frame`. An episode that continues another track's (a parked car seen again
+/// under a new id) is one with it, under the new id.
 fn episodes(events: &[TrafficEvent], last_frame: u64) -> Vec<(TrafficState, u64, u64, u64)> {
     let mut open: HashMap<(TrafficState, u64), u64> = HashMap::new();
-    let mut out = Vec::new();
+    let mut out: Vec<(TrafficState, u64, u64, u64)> = Vec::new();
     for e in events {
         match e.transition {
             Transition::Entered => {
-                open.entry((e.state, e.id)).or_insert(e.frame);
+                let earlier = e.continues_id.and_then(|previous| {
+                    let i = out
+                        .iter()
+                        .rposition(|o| o.0 == e.state && o.1 == previous)?;
+                    Some(out.remove(i).2)
+                });
+                open.entry((e.state, e.id))
+                    .or_insert(earlier.unwrap_or(e.frame));
             }
             Transition::Left => {
                 if let Some(start) = open.remove(&(e.state, e.id)) {

@@ -346,7 +346,8 @@ impl Analytics {
             }
         }
         for e in &events {
-            if e.transition == traffic_bev::Transition::Entered {
+            // A parked car seen again under a new track id goes on with its episode.
+            if e.transition == traffic_bev::Transition::Entered && e.continues_id.is_none() {
                 *self.entered.entry(e.state.name()).or_default() += 1;
             }
         }

@@ -316,7 +316,7 @@ impl Sinks {
             }
         }
         for e in &a.events {
-            let record = serde_json::json!({
+            let mut record = serde_json::json!({
                 "frame": a.frame.index,
                 "time_s": a.frame.time_s,
                 "id": e.id,
@@ -326,6 +326,9 @@ impl Sinks {
                 "position_m": e.position_m,
                 "speed_kmh": e.speed_mps * traffic_bev::MPS_TO_KMH,
             });
+            if let Some(previous) = e.continues_id {
+                record["continues_id"] = previous.into();
+            }
             self.events.write(&record)?;
             self.event_rows.push(vec![
                 a.frame.index.to_string(),
