@@ -92,4 +92,6 @@ pub use mapper::BevMapper;
 pub use metric::{DistanceSegment, GroundRectification, line_through, vanishing_point};
 pub use motion::{MPS_TO_KMH, MPS_TO_MPH, MotionConfig, MotionFilter, Speed};
 pub use road::{RoadMask, RoadSegmenter, RoadSegmenterBuilder, median_filter};
-pub use states::{StateConfig, StateFlags, TrafficEvent, TrafficState, Transition};
+pub use states::{
+    Episode, StateConfig, StateFlags, TrafficEvent, TrafficState, Transition, episodes,
+};

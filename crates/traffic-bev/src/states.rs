@@ -116,6 +116,55 @@ pub struct TrafficEvent {
     pub continues_id: Option<u64>,
 }
 
+/// One stretch of time a road user was in a state, from the event stream; see [`episodes`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Episode {
+    /// The state.
+    pub state: TrafficState,
+    /// The track in the state at the end (a continued parked episode began under another id).
+    pub id: u64,
+    /// Frame of the `Entered` event.
+    pub start_frame: u64,
+    /// Frame of the `Left` event; `None` while the state still holds.
+    pub end_frame: Option<u64>,
+}
+
+/// The episodes of an event stream, in order of their start (then id). A parked episode that
+/// continues another track's ([`TrafficEvent::continues_id`]: the same car seen again under a
+/// new id) is one episode with it.
+pub fn episodes(events: &[TrafficEvent]) -> Vec<Episode> {
+    let mut open: Vec<Episode> = Vec::new();
+    let mut out: Vec<Episode> = Vec::new();
+    for e in events {
+        let at = |list: &[Episode], id| list.iter().position(|o| o.state == e.state && o.id == id);
+        match e.transition {
+            Transition::Entered if at(&open, e.id).is_none() => {
+                let earlier = e
+                    .continues_id
+                    .and_then(|previous| at(&out, previous))
+                    .map(|i| out.remove(i).start_frame);
+                open.push(Episode {
+                    state: e.state,
+                    id: e.id,
+                    start_frame: earlier.unwrap_or(e.frame),
+                    end_frame: None,
+                });
+            }
+            Transition::Entered => {}
+            Transition::Left => {
+                if let Some(i) = at(&open, e.id) {
+                    let mut done = open.remove(i);
+                    done.end_frame = Some(e.frame);
+                    out.push(done);
+                }
+            }
+        }
+    }
+    out.extend(open);
+    out.sort_by_key(|e| (e.start_frame, e.id));
+    out
+}
+
 /// Thresholds of the traffic states. Every threshold has an entry and a (looser) exit value, and
 /// a state changes only after its condition has held for `enter_frames` / `exit_frames`
 /// consecutive frames, so a state does not flicker.
@@ -384,6 +433,46 @@ pub(crate) fn polygon_gap(a: &[[f64; 2]; 4], b: &[[f64; 2]; 4]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn episodes_pair_events_and_join_continued_parking() {
+        let event = |state, transition, id, frame, continues_id| TrafficEvent {
+            state,
+            transition,
+            id,
+            class: RoadUserClass::Car,
+            frame,
+            time_s: frame as f64 / 25.0,
+            position_m: [0.0, 0.0],
+            speed_mps: 0.0,
+            continues_id,
+        };
+        use {TrafficState::*, Transition::*};
+        let events = [
+            event(Parked, Entered, 1, 10, None),
+            event(Speeding, Entered, 3, 20, None),
+            event(Speeding, Left, 3, 30, None),
+            event(Parked, Left, 1, 50, None),
+            // Car 1 seen again as track 2; track 4 claims a track that was never parked.
+            event(Parked, Entered, 2, 52, Some(1)),
+            event(Parked, Entered, 4, 60, Some(9)),
+            event(Parked, Left, 4, 70, None),
+        ];
+        let episode = |state, id, start_frame, end_frame| Episode {
+            state,
+            id,
+            start_frame,
+            end_frame,
+        };
+        assert_eq!(
+            episodes(&events),
+            [
+                episode(Parked, 2, 10, None),
+                episode(Speeding, 3, 20, Some(30)),
+                episode(Parked, 4, 60, Some(70)),
+            ]
+        );
+    }
 
     #[test]
     fn hysteresis_needs_consecutive_frames_both_ways() {

@@ -5,8 +5,8 @@ use std::collections::HashMap;
 
 use traffic_bev::{
     BevAnalyser, BevMapper, ClassSize, CuboidBuilder, RoadMask, RoadSegmenter, RoadUserState,
-    SizePriors, StateConfig, TrackObservation, TrafficEvent, TrafficState, Transition,
-    floor_corners_m, wrap_deg,
+    SizePriors, StateConfig, TrackObservation, TrafficEvent, TrafficState, floor_corners_m,
+    wrap_deg,
 };
 use traffic_calib::Point2;
 use traffic_detect::RoadUserClass;
@@ -324,32 +324,18 @@ fn score_urban_straight() -> Scores {
 fn summarise_events(r: &Run) -> HashMap<TrafficState, (f64, f64, usize, usize)> {
     let fps = r.sim.fps();
     let last_frame = r.frames.len() as u64;
-    // Our episodes: (state, truth id, start frame, end frame).
-    let mut open: HashMap<(TrafficState, u64), u64> = HashMap::new();
-    let mut ours: Vec<(TrafficState, u64, u64, u64)> = Vec::new();
-    for e in &r.events {
-        match e.transition {
-            Transition::Entered => {
-                // A parked car seen again under a new track id: one episode with its old one.
-                let earlier = e.continues_id.and_then(|previous| {
-                    let i = ours
-                        .iter()
-                        .rposition(|o| o.0 == e.state && o.1 == previous)?;
-                    Some(ours.remove(i).2)
-                });
-                open.insert((e.state, e.id), earlier.unwrap_or(e.frame));
-            }
-            Transition::Left => {
-                if let Some(start) = open.remove(&(e.state, e.id)) {
-                    ours.push((e.state, e.id, start, e.frame));
-                }
-            }
-        }
-    }
-    ours.extend(
-        open.into_iter()
-            .map(|((s, id), start)| (s, id, start, last_frame)),
-    );
+    // Our episodes: (state, track id, start frame, end frame).
+    let ours: Vec<(TrafficState, u64, u64, u64)> = traffic_bev::episodes(&r.events)
+        .into_iter()
+        .map(|e| {
+            (
+                e.state,
+                e.id,
+                e.start_frame,
+                e.end_frame.unwrap_or(last_frame),
+            )
+        })
+        .collect();
     let ev = r.sim.events();
     let tol = (fps * 1.0) as u64;
     let truth: Vec<(TrafficState, u64, u64, u64)> = ev

@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
-use traffic_bev::{StateConfig, TrafficEvent, TrafficState, Transition};
+use traffic_bev::{StateConfig, TrafficEvent, TrafficState};
 use traffic_calib::auto::{PointMatch, calibration_overlay};
 use traffic_calib::{Calibration, ManualCalibration, Point2, Scale};
 use traffic_detect::BBox;
@@ -211,36 +211,19 @@ struct Errors {
 }
 
 /// Episodes (state, track id, first frame, last frame) from a stream of events; those still
-/// open end at `last_frame`. An episode that continues another track's (a parked car seen again
-/// under a new id) is one with it, under the new id.
+/// open end at `last_frame`.
 fn episodes(events: &[TrafficEvent], last_frame: u64) -> Vec<(TrafficState, u64, u64, u64)> {
-    let mut open: HashMap<(TrafficState, u64), u64> = HashMap::new();
-    let mut out: Vec<(TrafficState, u64, u64, u64)> = Vec::new();
-    for e in events {
-        match e.transition {
-            Transition::Entered => {
-                let earlier = e.continues_id.and_then(|previous| {
-                    let i = out
-                        .iter()
-                        .rposition(|o| o.0 == e.state && o.1 == previous)?;
-                    Some(out.remove(i).2)
-                });
-                open.entry((e.state, e.id))
-                    .or_insert(earlier.unwrap_or(e.frame));
-            }
-            Transition::Left => {
-                if let Some(start) = open.remove(&(e.state, e.id)) {
-                    out.push((e.state, e.id, start, e.frame));
-                }
-            }
-        }
-    }
-    out.extend(
-        open.into_iter()
-            .map(|((state, id), start)| (state, id, start, last_frame)),
-    );
-    out.sort_by_key(|e| (e.2, e.1));
-    out
+    traffic_bev::episodes(events)
+        .into_iter()
+        .map(|e| {
+            (
+                e.state,
+                e.id,
+                e.start_frame,
+                e.end_frame.unwrap_or(last_frame),
+            )
+        })
+        .collect()
 }
 
 fn score_events(
