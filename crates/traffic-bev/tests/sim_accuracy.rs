@@ -4,9 +4,9 @@
 use std::collections::HashMap;
 
 use traffic_bev::{
-    BevAnalyser, BevMapper, ClassSize, CuboidBuilder, RoadMask, RoadSegmenter, RoadUserState,
-    SizePriors, StateConfig, TrackObservation, TrafficEvent, TrafficState, floor_corners_m,
-    wrap_deg,
+    BevAnalyser, BevMapper, ClassSize, CuboidBuilder, Episode, RoadMask, RoadSegmenter,
+    RoadUserState, SizePriors, StateConfig, TrackObservation, TrafficEvent, TrafficState,
+    floor_corners_m, wrap_deg,
 };
 use traffic_calib::Point2;
 use traffic_detect::RoadUserClass;
@@ -324,18 +324,8 @@ fn score_urban_straight() -> Scores {
 fn summarise_events(r: &Run) -> HashMap<TrafficState, (f64, f64, usize, usize)> {
     let fps = r.sim.fps();
     let last_frame = r.frames.len() as u64;
-    // Our episodes: (state, track id, start frame, end frame).
-    let ours: Vec<(TrafficState, u64, u64, u64)> = traffic_bev::episodes(&r.events)
-        .into_iter()
-        .map(|e| {
-            (
-                e.state,
-                e.id,
-                e.start_frame,
-                e.end_frame.unwrap_or(last_frame),
-            )
-        })
-        .collect();
+    let ours = traffic_bev::episodes(&r.events);
+    let end = |m: &Episode| m.end_frame.unwrap_or(last_frame);
     let ev = r.sim.events();
     let tol = (fps * 1.0) as u64;
     let truth: Vec<(TrafficState, u64, u64, u64)> = ev
@@ -364,16 +354,16 @@ fn summarise_events(r: &Run) -> HashMap<TrafficState, (f64, f64, usize, usize)> 
         TrafficState::Parked,
         TrafficState::CollisionRisk,
     ] {
-        let mine: Vec<_> = ours.iter().filter(|e| e.0 == state).collect();
+        let mine: Vec<_> = ours.iter().filter(|e| e.state == state).collect();
         let theirs: Vec<_> = truth.iter().filter(|e| e.0 == state).collect();
         // Who an episode is about: the truth objects its track matched during the episode
         // (a tracker id switch hands a track to another road user), else the track's identity.
-        let about = |m: &(TrafficState, u64, u64, u64), truth_id: u64| {
-            let during = (m.2..=m.3.min(last_frame.saturating_sub(1)))
-                .filter_map(|f| r.matches.get(&(f, m.1)))
+        let about = |m: &Episode, truth_id: u64| {
+            let during = (m.start_frame..=end(m).min(last_frame.saturating_sub(1)))
+                .filter_map(|f| r.matches.get(&(f, m.id)))
                 .collect::<Vec<_>>();
             if during.is_empty() {
-                r.identity.get(&m.1) == Some(&truth_id)
+                r.identity.get(&m.id) == Some(&truth_id)
             } else {
                 during.contains(&&truth_id)
             }
@@ -383,14 +373,14 @@ fn summarise_events(r: &Run) -> HashMap<TrafficState, (f64, f64, usize, usize)> 
             .filter(|m| {
                 theirs
                     .iter()
-                    .any(|t| about(m, t.1) && overlaps((m.2, m.3), (t.2, t.3)))
+                    .any(|t| about(m, t.1) && overlaps((m.start_frame, end(m)), (t.2, t.3)))
             })
             .count();
         let tp_truth = theirs
             .iter()
             .filter(|t| {
                 mine.iter()
-                    .any(|m| about(m, t.1) && overlaps((m.2, m.3), (t.2, t.3)))
+                    .any(|m| about(m, t.1) && overlaps((m.start_frame, end(m)), (t.2, t.3)))
             })
             .count();
         let precision = if mine.is_empty() {
@@ -408,10 +398,10 @@ fn summarise_events(r: &Run) -> HashMap<TrafficState, (f64, f64, usize, usize)> 
                 eprintln!(
                     "  ours {} track {} truth {:?} frames {}..{}",
                     state.name(),
-                    m.1,
-                    r.identity.get(&m.1),
-                    m.2,
-                    m.3
+                    m.id,
+                    r.identity.get(&m.id),
+                    m.start_frame,
+                    end(m)
                 );
             }
             for t in &theirs {
