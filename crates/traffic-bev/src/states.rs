@@ -139,9 +139,13 @@ pub fn episodes(events: &[TrafficEvent]) -> Vec<Episode> {
         let at = |list: &[Episode], id| list.iter().position(|o| o.state == e.state && o.id == id);
         match e.transition {
             Transition::Entered if at(&open, e.id).is_none() => {
+                // The continued track's latest episode of this state.
                 let earlier = e
                     .continues_id
-                    .and_then(|previous| at(&out, previous))
+                    .and_then(|previous| {
+                        out.iter()
+                            .rposition(|o| o.state == e.state && o.id == previous)
+                    })
                     .map(|i| out.remove(i).start_frame);
                 open.push(Episode {
                     state: e.state,
@@ -449,6 +453,8 @@ mod tests {
         };
         use {TrafficState::*, Transition::*};
         let events = [
+            event(Parked, Entered, 1, 2, None),
+            event(Parked, Left, 1, 6, None),
             event(Parked, Entered, 1, 10, None),
             event(Speeding, Entered, 3, 20, None),
             event(Speeding, Left, 3, 30, None),
@@ -467,6 +473,7 @@ mod tests {
         assert_eq!(
             episodes(&events),
             [
+                episode(Parked, 1, 2, Some(6)),
                 episode(Parked, 2, 10, None),
                 episode(Speeding, 3, 20, Some(30)),
                 episode(Parked, 4, 60, Some(70)),
