@@ -372,6 +372,22 @@ struct LostSpot {
     lost_at_s: f64,
 }
 
+impl LostSpot {
+    /// The spot an ending track leaves: a vehicle that has stood, seen at rest at least once.
+    fn of(id: u64, t: &TrackMemory, lost_at_s: f64) -> Option<Self> {
+        if !t.class.is_vehicle() {
+            return None;
+        }
+        Some(Self {
+            id,
+            parked: t.hysteresis[TrafficState::Parked.index()].active,
+            bbox: t.rest_bbox?,
+            stationary_since_s: t.stationary_since_s?,
+            lost_at_s,
+        })
+    }
+}
+
 /// Overlap (IoU) of a new track's box with a lost stationary vehicle's box above which it is that
 /// vehicle seen again: a parked vehicle's box changes little, its neighbours' overlap it little.
 const SPOT_IOU: f64 = 0.5;
@@ -466,6 +482,11 @@ struct ClassifyScratch {
 /// moved, m: more than a standing vehicle's position estimate wanders, less than a queue creeps
 /// in a few seconds.
 const MOVED_M: f64 = 2.0;
+
+/// Whether `p` is more than [`MOVED_M`] from `from`.
+fn moved(p: [f64; 2], from: [f64; 2]) -> bool {
+    (p[0] - from[0]).hypot(p[1] - from[1]) > MOVED_M
+}
 
 /// Frames of box history kept for the replay (at least the speed warm-up).
 const MAX_HISTORY: usize = 40;
@@ -625,17 +646,7 @@ impl BevAnalyser {
         for &id in dropped.iter() {
             if let Some(t) = self.tracks.remove(&id) {
                 self.close_states(id, &t, frame, time_s);
-                if let (true, Some(since), Some(bbox)) =
-                    (t.class.is_vehicle(), t.stationary_since_s, t.rest_bbox)
-                {
-                    self.lost_spots.push(LostSpot {
-                        id,
-                        parked: t.hysteresis[TrafficState::Parked.index()].active,
-                        bbox,
-                        stationary_since_s: since,
-                        lost_at_s: time_s,
-                    });
-                }
+                self.lost_spots.extend(LostSpot::of(id, &t, time_s));
             }
         }
         let memory_s = self.states.parked_memory_s;
@@ -1085,7 +1096,7 @@ impl BevAnalyser {
             if s.speed.is_some() && !s.predicted && !t.has_moved {
                 let p = t.filter.position_m();
                 let first = *t.first_position_m.get_or_insert(p);
-                t.has_moved = (p[0] - first[0]).hypot(p[1] - first[1]) > MOVED_M;
+                t.has_moved = moved(p, first);
             }
             let v = speed_of(s);
             let stationary = s.speed.is_some() && v < cfg.stationary_speed_mps;
@@ -1101,9 +1112,7 @@ impl BevAnalyser {
                 // And away from where it stood: a box corrupted by passing traffic makes the speed
                 // estimate spike for a while, but moves the position little.
                 let p = t.filter.position_m();
-                let away = t
-                    .rest_position_m
-                    .is_none_or(|r| (p[0] - r[0]).hypot(p[1] - r[1]) > MOVED_M);
+                let away = t.rest_position_m.is_none_or(|r| moved(p, r));
                 if time_s - since >= cfg.moving_after_s && away {
                     t.stationary_since_s = None;
                     t.continues_parked = None;
@@ -1396,26 +1405,20 @@ impl BevAnalyser {
                 })
                 .map(|(&other, _)| other)
                 .min();
-            let parked = TrafficState::Parked.index();
             let taken = match hidden.and_then(|other| Some((other, self.tracks.remove(&other)?))) {
                 Some((other, old)) => {
                     self.close_states(other, &old, frame, time_s);
-                    let was_parked = old.hysteresis[parked].active;
-                    old.stationary_since_s
-                        .map(|since| (since, was_parked.then_some(other)))
+                    LostSpot::of(other, &old, time_s)
                 }
                 None => self
                     .lost_spots
                     .iter()
                     .position(|spot| on_spot(Some(spot.bbox)))
-                    .map(|i| {
-                        let spot = self.lost_spots.remove(i);
-                        (spot.stationary_since_s, spot.parked.then_some(spot.id))
-                    }),
+                    .map(|i| self.lost_spots.remove(i)),
             };
-            if let (Some(t), Some((since, continues))) = (self.tracks.get_mut(&id), taken) {
-                t.stationary_since_s = Some(since);
-                t.continues_parked = continues;
+            if let (Some(t), Some(spot)) = (self.tracks.get_mut(&id), taken) {
+                t.stationary_since_s = Some(spot.stationary_since_s);
+                t.continues_parked = spot.parked.then_some(spot.id);
             }
         }
     }
