@@ -136,16 +136,13 @@ pub fn episodes(events: &[TrafficEvent]) -> Vec<Episode> {
     let mut open: Vec<Episode> = Vec::new();
     let mut out: Vec<Episode> = Vec::new();
     for e in events {
-        let at = |list: &[Episode], id| list.iter().position(|o| o.state == e.state && o.id == id);
+        // The latest episode of this event's state and track `id` (one at most is open).
+        let at = |list: &[Episode], id| list.iter().rposition(|o| o.state == e.state && o.id == id);
         match e.transition {
             Transition::Entered if at(&open, e.id).is_none() => {
-                // The continued track's latest episode of this state.
                 let earlier = e
                     .continues_id
-                    .and_then(|previous| {
-                        out.iter()
-                            .rposition(|o| o.state == e.state && o.id == previous)
-                    })
+                    .and_then(|previous| at(&out, previous))
                     .map(|i| out.remove(i).start_frame);
                 open.push(Episode {
                     state: e.state,
