@@ -24,7 +24,7 @@ const FRAMES: u64 = 48;
 /// `traffic-net calibrate --points` of the points file beside it).
 fn calibration() -> Calibration {
     Calibration::from_json_str(include_str!(
-        "../../crates/traffic-net/tests/data/street_pole_640x352.calib.json"
+        "../../traffic-net/tests/data/street_pole_640x352.calib.json"
     ))
     .expect("the committed street calibration parses")
 }

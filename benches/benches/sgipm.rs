@@ -5,7 +5,7 @@
 //! coordinates) to `target/sgipm_bench/` for `benches/scripts/sgipm_opencv.py` (the OpenCV
 //! AffineFeature + USAC_MAGSAC side-by-side).
 
-#[path = "../../crates/traffic-calib/tests/auto_scene.rs"]
+#[path = "../../traffic-calib/tests/auto_scene.rs"]
 mod auto_scene;
 
 use std::time::Instant;

@@ -3,7 +3,7 @@
 (RANSAC and USAC_MAGSAC) on the same 500 synthetic pairs at 30 % and 70 % outliers.
 
 The pairs come from SplitMix64 (reimplemented bit for bit from
-crates/traffic-calib/examples/ransac_compare.rs): inliers = G·p + N(0, 1 px) per coordinate,
+traffic-calib/examples/ransac_compare.rs): inliers = G·p + N(0, 1 px) per coordinate,
 outliers uniform over the target. Error = mean |H_est(p) − G(p)| over the true inliers, averaged over 10 datasets (seeds 2024–2033).
 Time = median wall time of one call over all datasets. Threshold 3 px for all; one OpenCV thread.
 
