@@ -325,26 +325,33 @@ impl Calibration {
         Self::parse(&text, Some(&path.display().to_string()))
     }
 
-    /// Writes the calibration as JSON, atomically (temporary file in the same folder, then
+    /// Writes the calibration as JSON, atomically (a temporary file in the same folder, then
     /// rename), so a reader never sees half a file.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), CalibError> {
         let path = path.as_ref();
         let json = self.to_json_string()?;
-        let file_name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "calibration.json".into());
-        let tmp = path.with_file_name(format!(".{file_name}.tmp-{}", std::process::id()));
         let io = |source| CalibError::Io {
             action: "writing calibration",
             path: path.to_owned(),
             source,
         };
-        std::fs::write(&tmp, json.as_bytes()).map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            io(e)
-        })
+        let dir = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        // The workspace's one way of writing a file atomically: a `tempfile` beside the target
+        // (mode 0644 like any output, deleted if anything fails), then `persist`.
+        let mut builder = tempfile::Builder::new();
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            builder.permissions(std::fs::Permissions::from_mode(0o644));
+        }
+        let mut tmp = builder.tempfile_in(dir).map_err(io)?;
+        std::io::Write::write_all(&mut tmp, json.as_bytes()).map_err(io)?;
+        tmp.as_file().sync_all().map_err(io)?;
+        tmp.persist(path).map_err(|e| io(e.error))?;
+        Ok(())
     }
 }
 

@@ -115,15 +115,18 @@ pub(crate) fn atomic_write(
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
-    let tmp = tempfile::NamedTempFile::new_in(dir)
-        .map_err(|e| io_err("cannot create a temporary file beside", e))?;
-    // Temporary files are private (0600); outputs are ordinary files a user shares.
+    // The workspace's one way of writing a file atomically: a `tempfile` beside the target
+    // (temporary files are private, 0600; outputs are ordinary files a user shares), then
+    // `persist`.
+    let mut builder = tempfile::Builder::new();
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(0o644))
-            .map_err(|e| io_err("cannot set permissions of the temporary file for", e))?;
+        builder.permissions(std::fs::Permissions::from_mode(0o644));
     }
+    let tmp = builder
+        .tempfile_in(dir)
+        .map_err(|e| io_err("cannot create a temporary file beside", e))?;
     {
         let mut w = BufWriter::new(tmp.as_file());
         write(&mut w).map_err(|e| io_err("cannot write", e))?;

@@ -1,12 +1,16 @@
 //! The embedded demo: a synthetic traffic-sim scene through the whole pipeline with the simulated
 //! detector, measured against the scene's exact ground truth. No download, no model.
 
-use crate::pipeline::{FnDetector, FrameAnalysis, Pipeline, PipelineError, Progress, RunSummary};
+use crate::pipeline::{
+    DetectorError, FnDetector, FrameAnalysis, Pipeline, PipelineError, Progress, RunArtifacts,
+    RunSummary, Sink, SinkOutput,
+};
 use crate::video::{Frame, FrameSource, VideoError, VideoInfo};
 use std::collections::HashMap;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
-use std::sync::{Arc, Mutex};
+use std::sync::mpsc::{Receiver, Sender, channel};
 use traffic_bev::{StateConfig, TrafficEvent, TrafficState};
 use traffic_calib::auto::{PointMatch, calibration_overlay};
 use traffic_calib::{Calibration, ManualCalibration, Point2, Scale};
@@ -148,26 +152,34 @@ pub struct EventScore {
 
 /// Errors of the demo.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum DemoError {
     /// The simulator refused the scene.
     #[error("demo scene: {0}")]
-    Scene(String),
+    Scene(#[from] traffic_sim::SimError),
+    /// The class sizes of the scene are not valid size priors.
+    #[error("demo scene: {0}")]
+    SizePriors(#[source] traffic_bev::BevError),
     /// The calibration could not be made.
     #[error("demo calibration: {0}")]
-    Calibration(String),
+    Calibration(#[from] traffic_calib::CalibError),
+    /// The scene's exact mapping could not be set up.
+    #[error("demo calibration: {0}")]
+    ExactMapping(#[from] traffic_bev::BevError),
     /// The pipeline failed.
     #[error(transparent)]
     Pipeline(#[from] PipelineError),
+    /// The run ended without the demo's measurements (it stopped before its last frame).
+    #[error("demo: the run ended without measurements against the ground truth")]
+    NotMeasured,
 }
 
-type Truths = Arc<Mutex<HashMap<u64, FrameTruth>>>;
-
+/// The simulated camera: each frame carries its exact ground truth ([`FrameTruth`]).
 struct SimSource {
     sim: Arc<Simulation>,
     info: VideoInfo,
     next: u64,
     end: u64,
-    truths: Truths,
 }
 
 impl FrameSource for SimSource {
@@ -185,14 +197,10 @@ impl FrameSource for SimSource {
             input: self.name(),
             reason: e.to_string(),
         })?;
-        if let Ok(mut t) = self.truths.lock() {
-            t.insert(i, f.truth.clone());
-        }
-        Ok(Some(Frame {
-            index: i,
-            time_s: f.truth.time_s,
-            image: Arc::new(f.camera_image),
-        }))
+        Ok(Some(
+            Frame::new(i, f.truth.time_s, Arc::new(f.camera_image))
+                .with_ground_truth(Arc::new(f.truth)),
+        ))
     }
 
     fn name(&self) -> String {
@@ -208,6 +216,143 @@ struct Errors {
     /// Track id → truth id → frames matched.
     votes: HashMap<u64, HashMap<u64, u32>>,
     events: Vec<TrafficEvent>,
+}
+
+/// The demo's evaluation as a sink: each frame's tracks and states against the ground truth the
+/// frame carries; at the end the measurements go to the demo (and their lines to the report).
+struct Scoring {
+    accumulator: MotAccumulator,
+    errors: Errors,
+    scene_events: SceneEvents,
+    frames: u64,
+    fps: f64,
+    parked_after_s: f64,
+    /// The scene's lines for the report, before the measured ones.
+    scene_lines: Vec<(String, String)>,
+    measured: Sender<Measured>,
+}
+
+impl Scoring {
+    fn new(
+        scene_events: SceneEvents,
+        frames: u64,
+        fps: f64,
+        parked_after_s: f64,
+        scene_lines: Vec<(String, String)>,
+    ) -> (Self, Receiver<Measured>) {
+        let (measured, rx) = channel();
+        let scoring = Self {
+            accumulator: MotAccumulator::new(),
+            errors: Errors::default(),
+            scene_events,
+            frames,
+            fps,
+            parked_after_s,
+            scene_lines,
+            measured,
+        };
+        (scoring, rx)
+    }
+}
+
+impl Sink for Scoring {
+    fn frame(&mut self, a: &FrameAnalysis) -> Result<(), PipelineError> {
+        let Some(truth) = a.frame.ground_truth_as::<FrameTruth>() else {
+            return Ok(());
+        };
+        let objects: Vec<(i64, BBox)> = truth
+            .objects
+            .iter()
+            .filter(|o| visible(o))
+            .map(|o| (o.id as i64, o.bbox))
+            .collect();
+        let hyps: Vec<(i64, BBox)> = a.tracks.iter().map(|t| (t.id as i64, t.bbox)).collect();
+        self.accumulator.update(&objects, &hyps);
+        let err = &mut self.errors;
+        err.events.extend(a.events.iter().cloned());
+        for s in &a.states {
+            let Some(track) = a.tracks.iter().find(|t| t.id == s.id) else {
+                continue;
+            };
+            // The ground-truth object this track covers: best IoU, at least 0.5.
+            let best = truth
+                .objects
+                .iter()
+                .filter(|o| visible(o))
+                .map(|o| (o, o.bbox.iou(&track.bbox)))
+                .filter(|(_, iou)| *iou >= 0.5)
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            let Some((o, _)) = best else { continue };
+            *err.votes.entry(s.id).or_default().entry(o.id).or_default() += 1;
+            let dx = s.position_m[0] - o.position_m[0];
+            let dy = s.position_m[1] - o.position_m[1];
+            err.position_m.push((dx * dx + dy * dy).sqrt());
+            let true_kmh = o.speed_mps * 3.6;
+            if o.class.is_vehicle() && true_kmh > 10.0 {
+                if let Some(v) = s.speed {
+                    err.speed_abs_kmh.push((v.kmh() - true_kmh).abs());
+                }
+                if let Some(hd) = s.heading_deg {
+                    let d = (hd - o.heading_deg + 540.0).rem_euclid(360.0) - 180.0;
+                    err.heading_abs_deg.push(d.abs());
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, _run: &RunArtifacts) -> Result<SinkOutput, PipelineError> {
+        let m = measure(
+            &self.accumulator,
+            &self.errors,
+            &self.scene_events,
+            self.frames,
+            self.fps,
+            self.parked_after_s,
+        );
+        let mut out = SinkOutput::default();
+        for (k, v) in self.scene_lines.drain(..) {
+            out = out.summary_line(k, v);
+        }
+        out = out
+            .summary_line(
+                "tracking vs truth",
+                format!(
+                    "MOTA {:.3}, IDF1 {:.3}, {} identity switches",
+                    m.mota, m.idf1, m.id_switches
+                ),
+            )
+            .summary_line(
+                "speed error vs truth",
+                format!(
+                    "{} samples: mean {:.2} km/h, 95th percentile {:.2} km/h",
+                    m.speed_samples, m.speed_mae_kmh, m.speed_p95_kmh
+                ),
+            )
+            .summary_line(
+                "heading / position error vs truth",
+                format!(
+                    "median {:.1}° / median {:.2} m",
+                    m.heading_median_deg, m.position_median_m
+                ),
+            );
+        for (name, e) in [
+            ("parked", m.parked),
+            ("speeding", m.speeding),
+            ("collision risk", m.collision_risk),
+        ] {
+            out = out.summary_line(
+                format!("{name} episodes vs scripted"),
+                format!(
+                    "{} vs {}: precision {:.2}, recall {:.2}",
+                    e.ours, e.truth, e.precision, e.recall
+                ),
+            );
+        }
+        // The demo may have stopped listening (it failed); the report still gets the lines.
+        let _ = self.measured.send(m);
+        Ok(out)
+    }
 }
 
 /// Episodes (state, track id, first frame, last frame) from a stream of events; those still
@@ -375,7 +520,7 @@ fn exact_mapper(sim: &Simulation) -> Result<traffic_bev::BevMapper, DemoError> {
         sim.distortion(),
         sim.metres_per_pixel(),
     )
-    .map_err(|e| DemoError::Calibration(e.to_string()))
+    .map_err(DemoError::ExactMapping)
 }
 
 /// Hand-picked calibration as a person would make it for speed measurement: road-marking points
@@ -421,8 +566,7 @@ pub fn hand_calibration(
             &satellite_px,
             [sat.width(), sat.height()],
             Scale::MetresPerPixel(sim.metres_per_pixel()),
-        )
-        .map_err(|e| DemoError::Calibration(e.to_string()))?;
+        )?;
     // The clicked pairs, for the calibration overlay.
     let pairs = camera_px
         .iter()
@@ -487,7 +631,7 @@ fn scene_size_priors() -> Result<traffic_bev::SizePriors, DemoError> {
             let [l, w, h] = traffic_sim::class_dimensions_m(c);
             p.with(c, traffic_bev::ClassSize::new(l, w, h))
         })
-        .map_err(|e| DemoError::Scene(e.to_string()))
+        .map_err(DemoError::SizePriors)
 }
 
 /// Runs the demo and measures it against the ground truth.
@@ -496,9 +640,7 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
     if let Some(size) = options.image_size {
         config.camera.image_size = size;
     }
-    let sim = Arc::new(
-        Simulation::new(config, options.seed).map_err(|e| DemoError::Scene(e.to_string()))?,
-    );
+    let sim = Arc::new(Simulation::new(config, options.seed)?);
     let [w, h] = sim.camera_size();
     let frames = options
         .frames
@@ -522,7 +664,6 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
     };
     let (cal_median, cal_max) = calibration_error_m(&sim, &calibration);
 
-    let truths: Truths = Arc::new(Mutex::new(HashMap::new()));
     let source = SimSource {
         sim: Arc::clone(&sim),
         info: VideoInfo {
@@ -534,7 +675,6 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         },
         next: 0,
         end: frames,
-        truths: Arc::clone(&truths),
     };
     let mut sim_detector = SimulatedDetector::builder()
         .miss_rate(options.miss_rate)
@@ -544,74 +684,36 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         .image_size(w, h)
         .seed(options.seed)
         .build();
-    let detector_truths = Arc::clone(&truths);
     let detector = FnDetector::new("simulated detector", move |frame: &Frame| {
-        let truth = detector_truths
-            .lock()
-            .map_err(|_| "truth table poisoned".to_string())?
-            .get(&frame.index)
-            .cloned()
-            .ok_or_else(|| format!("no ground truth for frame {}", frame.index))?;
-        Ok(sim_detector.detect(&truth))
+        let truth = frame.ground_truth_as::<FrameTruth>().ok_or_else(|| {
+            DetectorError::other(format!("frame {} has no ground truth", frame.index))
+        })?;
+        Ok(sim_detector.detect(truth))
     });
 
-    let accumulator = Arc::new(Mutex::new(MotAccumulator::new()));
-    let errors = Arc::new(Mutex::new(Errors::default()));
-    let (acc_obs, err_obs, truth_obs) = (
-        Arc::clone(&accumulator),
-        Arc::clone(&errors),
-        Arc::clone(&truths),
+    let (fps, parked_after_s) = (sim.fps(), options.parked_after_s);
+    let (scoring, measured) = Scoring::new(
+        scene_events.clone(),
+        frames,
+        fps,
+        parked_after_s,
+        vec![
+            ("scene".into(), sim.config().name.clone()),
+            ("seed".into(), options.seed.to_string()),
+            (
+                "class sizes (3D boxes)".into(),
+                "the scene's (one size per class)".into(),
+            ),
+            (
+                "calibration ground error vs truth (m)".into(),
+                format!("median {cal_median:.3}, max {cal_max:.3}"),
+            ),
+            (
+                "parked after (s)".into(),
+                format!("{parked_after_s} (a short clip; real runs default to 60)"),
+            ),
+        ],
     );
-    let observer = move |a: &FrameAnalysis| {
-        let Some(truth) = truth_obs
-            .lock()
-            .ok()
-            .and_then(|mut t| t.remove(&a.frame.index))
-        else {
-            return;
-        };
-        let objects: Vec<(i64, BBox)> = truth
-            .objects
-            .iter()
-            .filter(|o| visible(o))
-            .map(|o| (o.id as i64, o.bbox))
-            .collect();
-        let hyps: Vec<(i64, BBox)> = a.tracks.iter().map(|t| (t.id as i64, t.bbox)).collect();
-        if let Ok(mut acc) = acc_obs.lock() {
-            acc.update(&objects, &hyps);
-        }
-        let Ok(mut err) = err_obs.lock() else { return };
-        err.events.extend(a.events.iter().cloned());
-        for s in &a.states {
-            let Some(track) = a.tracks.iter().find(|t| t.id == s.id) else {
-                continue;
-            };
-            // The ground-truth object this track covers: best IoU, at least 0.5.
-            let best = truth
-                .objects
-                .iter()
-                .filter(|o| visible(o))
-                .map(|o| (o, o.bbox.iou(&track.bbox)))
-                .filter(|(_, iou)| *iou >= 0.5)
-                .max_by(|a, b| a.1.total_cmp(&b.1));
-            let Some((o, _)) = best else { continue };
-            *err.votes.entry(s.id).or_default().entry(o.id).or_default() += 1;
-            let dx = s.position_m[0] - o.position_m[0];
-            let dy = s.position_m[1] - o.position_m[1];
-            err.position_m.push((dx * dx + dy * dy).sqrt());
-            let true_kmh = o.speed_mps * 3.6;
-            if o.class.is_vehicle() && true_kmh > 10.0 {
-                if let Some(v) = s.speed {
-                    err.speed_abs_kmh.push((v.kmh() - true_kmh).abs());
-                }
-                if let Some(hd) = s.heading_deg {
-                    let d = (hd - o.heading_deg + 540.0).rem_euclid(360.0) - 180.0;
-                    err.heading_abs_deg.push(d.abs());
-                }
-            }
-        }
-    };
-
     let mut builder = Pipeline::builder(Box::new(source), Box::new(detector))
         .calibration(calibration.clone())
         .satellite(sim.satellite_image().clone())
@@ -621,92 +723,21 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         .videos(options.videos)
         .progress(options.progress)
         .stop_flag(stop)
-        .on_frame(observer)
+        .sink(Box::new(scoring))
         .title(&format!(
             "Traffic-Net demo: simulated scene {}",
             sim.config().name
-        ))
-        .report_line("scene", &sim.config().name)
-        .report_line("seed", &options.seed.to_string())
-        .report_line("class sizes (3D boxes)", "the scene's (one size per class)")
-        .report_line(
-            "calibration ground error vs truth (m)",
-            &format!("median {cal_median:.3}, max {cal_max:.3}"),
-        )
-        .report_line(
-            "parked after (s)",
-            &format!(
-                "{} (a short clip; real runs default to 60)",
-                options.parked_after_s
-            ),
-        );
+        ));
     if let Some(dir) = &options.out_dir {
         builder = builder.output_dir(dir);
     }
-    let (final_acc, final_err, final_events) = (
-        Arc::clone(&accumulator),
-        Arc::clone(&errors),
-        scene_events.clone(),
-    );
-    let (fps, parked_after_s) = (sim.fps(), options.parked_after_s);
-    builder = builder.report_lines_at_end(move || {
-        let (Ok(acc), Ok(err)) = (final_acc.lock(), final_err.lock()) else {
-            return Vec::new();
-        };
-        let m = measure(&acc, &err, &final_events, frames, fps, parked_after_s);
-        let mut lines = vec![
-            (
-                "tracking vs truth".to_string(),
-                format!(
-                    "MOTA {:.3}, IDF1 {:.3}, {} identity switches",
-                    m.mota, m.idf1, m.id_switches
-                ),
-            ),
-            (
-                "speed error vs truth".to_string(),
-                format!(
-                    "{} samples: mean {:.2} km/h, 95th percentile {:.2} km/h",
-                    m.speed_samples, m.speed_mae_kmh, m.speed_p95_kmh
-                ),
-            ),
-            (
-                "heading / position error vs truth".to_string(),
-                format!(
-                    "median {:.1}° / median {:.2} m",
-                    m.heading_median_deg, m.position_median_m
-                ),
-            ),
-        ];
-        for (name, e) in [
-            ("parked", m.parked),
-            ("speeding", m.speeding),
-            ("collision risk", m.collision_risk),
-        ] {
-            lines.push((
-                format!("{name} episodes vs scripted"),
-                format!(
-                    "{} vs {}: precision {:.2}, recall {:.2}",
-                    e.ours, e.truth, e.precision, e.recall
-                ),
-            ));
-        }
-        lines
-    });
     let outcome = builder.build()?.run_full()?;
     let run = outcome.summary;
     let road_iou = outcome
         .road_mask
         .as_ref()
         .map_or(f64::NAN, |mask| carriageway_iou(&sim, mask));
-    let m = {
-        let acc = accumulator
-            .lock()
-            .map_err(|_| DemoError::Scene("metrics poisoned".into()))?;
-        let err = errors
-            .lock()
-            .map_err(|_| DemoError::Scene("errors poisoned".into()))?;
-        measure(&acc, &err, &scene_events, frames, fps, parked_after_s)
-    };
+    let m = measured.try_recv().map_err(|_| DemoError::NotMeasured)?;
     Ok(DemoReport {
         run,
         calibration_method: format!(

@@ -25,7 +25,6 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-#![deny(missing_docs)]
 
 //! The pipeline as a library: any [`video::FrameSource`] and any [`pipeline::FrameDetector`]
 //! (here three blank frames and a detector that always sees the same car), tracked and counted:
@@ -43,7 +42,7 @@
 //!         if self.next == 5 { return Ok(None); }
 //!         self.next += 1;
 //!         let image = Arc::new(image::RgbImage::new(self.info.width, self.info.height));
-//!         Ok(Some(Frame { index: self.next - 1, time_s: (self.next - 1) as f64 / 25.0, image }))
+//!         Ok(Some(Frame::new(self.next - 1, (self.next - 1) as f64 / 25.0, image)))
 //!     }
 //!     fn name(&self) -> String { "blank".into() }
 //! }
@@ -58,6 +57,8 @@
 //! assert_eq!((summary.frames, summary.detections, summary.tracks), (5, 5, 1));
 //! # Ok::<(), traffic_net::PipelineError>(())
 //! ```
+
+#![deny(missing_docs)]
 
 pub mod demo;
 pub mod output;

@@ -4,7 +4,6 @@
 //! Frames are 1-based; detections carry id −1. Fields may be separated by commas or
 //! whitespace; rows need at least the first seven fields (MOT16+ ground truth has 9, MOT15 10).
 
-use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
@@ -201,28 +200,23 @@ pub fn track_sequence(
 #[derive(Debug)]
 pub struct MotWriter {
     path: PathBuf,
-    temp: PathBuf,
-    out: Option<BufWriter<File>>,
+    out: Option<BufWriter<tempfile::NamedTempFile>>,
 }
 
 impl MotWriter {
-    /// Starts writing `path` (through `path` + `.tmp`).
+    /// Starts writing `path`, through a hidden temporary file beside it.
     ///
     /// # Errors
     /// [`TrackError::Io`] if the temporary file cannot be created.
     pub fn create(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref().to_path_buf();
-        let mut temp = path.clone().into_os_string();
-        temp.push(".tmp");
-        let temp = PathBuf::from(temp);
-        let file = File::create(&temp).map_err(|source| TrackError::Io {
-            action: "creating",
-            path: temp.clone(),
+        let file = temp_file_beside(&path).map_err(|source| TrackError::Io {
+            action: "creating a temporary file for",
+            path: path.clone(),
             source,
         })?;
         Ok(Self {
             path,
-            temp,
             out: Some(BufWriter::new(file)),
         })
     }
@@ -251,7 +245,7 @@ impl MotWriter {
         )
         .map_err(|source| TrackError::Io {
             action: "writing",
-            path: self.temp.clone(),
+            path: self.path.clone(),
             source,
         })
     }
@@ -272,33 +266,45 @@ impl MotWriter {
     /// # Errors
     /// [`TrackError::Io`] if flushing or renaming fails.
     pub fn finish(mut self) -> Result<()> {
-        if let Some(out) = self.out.take() {
-            let file = out.into_inner().map_err(|e| TrackError::Io {
-                action: "flushing",
-                path: self.temp.clone(),
-                source: e.into_error(),
-            })?;
-            file.sync_all().map_err(|source| TrackError::Io {
-                action: "flushing",
-                path: self.temp.clone(),
-                source,
-            })?;
-        }
-        std::fs::rename(&self.temp, &self.path).map_err(|source| TrackError::Io {
-            action: "renaming into place",
+        let Some(out) = self.out.take() else {
+            return Ok(());
+        };
+        let io = |action, source| TrackError::Io {
+            action,
             path: self.path.clone(),
             source,
-        })
+        };
+        let file = out
+            .into_inner()
+            .map_err(|e| io("flushing", e.into_error()))?;
+        file.as_file().sync_all().map_err(|e| io("flushing", e))?;
+        file.persist(&self.path)
+            .map_err(|e| io("renaming into place", e.error))?;
+        Ok(())
     }
 }
 
-impl Drop for MotWriter {
-    fn drop(&mut self) {
-        if self.out.take().is_some() {
-            // Unfinished: leave nothing half-written behind.
-            let _ = std::fs::remove_file(&self.temp);
-        }
+/// A temporary file beside `path` that becomes it when persisted (same folder, so the rename is
+/// atomic; mode 0644 like any output; deleted if dropped) — the workspace's one way of writing
+/// a file atomically, on the `tempfile` crate.
+fn temp_file_beside(path: &Path) -> std::io::Result<tempfile::NamedTempFile> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let prefix = format!(".{name}.");
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(&prefix).suffix(".partial");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o644));
     }
+    builder.tempfile_in(dir)
 }
 
 fn read(path: &Path, kind: Kind) -> Result<MotSequence> {

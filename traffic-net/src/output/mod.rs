@@ -27,13 +27,21 @@ pub enum OutputError {
         /// The operating-system error.
         source: std::io::Error,
     },
-    /// Encoding a PNG or a JSON record failed.
-    #[error("output file {path}: {reason}")]
-    Encode {
+    /// Encoding a PNG failed.
+    #[error("output file {path}: {source}")]
+    Image {
         /// The file.
         path: PathBuf,
-        /// What went wrong.
-        reason: String,
+        /// The encoder's error.
+        source: image::ImageError,
+    },
+    /// Encoding a JSON record failed.
+    #[error("output file {path}: {source}")]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The encoder's error.
+        source: serde_json::Error,
     },
 }
 
@@ -63,22 +71,10 @@ pub struct AtomicFile {
 impl AtomicFile {
     /// Starts writing the file that will become `path`.
     pub fn create(path: &Path) -> Result<Self, OutputError> {
-        let dir = match path.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p,
-            _ => Path::new("."),
-        };
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().to_string())
-            .unwrap_or_default();
-        let temp = tempfile::Builder::new()
-            .prefix(&format!(".{name}."))
-            .suffix(".partial")
-            .tempfile_in(dir)
-            .map_err(|source| OutputError::Write {
-                path: path.into(),
-                source,
-            })?;
+        let temp = temp_file_beside(path).map_err(|source| OutputError::Write {
+            path: path.into(),
+            source,
+        })?;
         Ok(Self {
             path: path.into(),
             writer: BufWriter::new(temp),
@@ -119,6 +115,31 @@ impl AtomicFile {
     }
 }
 
+/// The one way every output of this crate is written atomically (also the videos, which ffmpeg
+/// writes to the file's path): a temporary file in the destination's folder (so the final
+/// rename stays on one file system), hidden (`.name.XXXX.partial`), readable by others like an
+/// ordinary output (the temporary file's default mode is 0600), deleted when dropped
+/// uncommitted, and moved into place with `persist`.
+pub fn temp_file_beside(path: &Path) -> std::io::Result<tempfile::NamedTempFile> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let prefix = format!(".{name}.");
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(&prefix).suffix(".partial");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o644));
+    }
+    builder.tempfile_in(dir)
+}
+
 /// Writes `bytes` to `path` atomically.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), OutputError> {
     let mut f = AtomicFile::create(path)?;
@@ -127,22 +148,23 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), OutputError> {
 }
 
 /// Encodes `image` as PNG bytes.
-pub fn png_bytes(image: &image::RgbImage) -> Result<Vec<u8>, String> {
+fn png_bytes<P>(image: &image::ImageBuffer<P, Vec<u8>>) -> Result<Vec<u8>, image::ImageError>
+where
+    P: image::Pixel<Subpixel = u8> + image::PixelWithColorType,
+{
     let mut bytes = Vec::new();
-    image
-        .write_to(
-            &mut std::io::Cursor::new(&mut bytes),
-            image::ImageFormat::Png,
-        )
-        .map_err(|e| e.to_string())?;
+    image.write_to(
+        &mut std::io::Cursor::new(&mut bytes),
+        image::ImageFormat::Png,
+    )?;
     Ok(bytes)
 }
 
 /// Writes `image` as a PNG file atomically; returns the PNG bytes (for inlining in the report).
 pub fn save_png(path: &Path, image: &image::RgbImage) -> Result<Vec<u8>, OutputError> {
-    let bytes = png_bytes(image).map_err(|reason| OutputError::Encode {
+    let bytes = png_bytes(image).map_err(|source| OutputError::Image {
         path: path.into(),
-        reason,
+        source,
     })?;
     write_atomic(path, &bytes)?;
     Ok(bytes)
@@ -150,24 +172,18 @@ pub fn save_png(path: &Path, image: &image::RgbImage) -> Result<Vec<u8>, OutputE
 
 /// Encodes `image` as PNG bytes, with the error type of the output files.
 pub fn encode_png(image: &image::RgbImage) -> Result<Vec<u8>, OutputError> {
-    png_bytes(image).map_err(|reason| OutputError::Encode {
+    png_bytes(image).map_err(|source| OutputError::Image {
         path: PathBuf::from("(in-memory figure)"),
-        reason,
+        source,
     })
 }
 
 /// Writes a grey image (e.g. a mask) as a PNG file atomically.
 pub fn save_png_gray(path: &Path, image: &image::GrayImage) -> Result<(), OutputError> {
-    let mut bytes = Vec::new();
-    image
-        .write_to(
-            &mut std::io::Cursor::new(&mut bytes),
-            image::ImageFormat::Png,
-        )
-        .map_err(|e| OutputError::Encode {
-            path: path.into(),
-            reason: e.to_string(),
-        })?;
+    let bytes = png_bytes(image).map_err(|source| OutputError::Image {
+        path: path.into(),
+        source,
+    })?;
     write_atomic(path, &bytes)
 }
 

@@ -161,9 +161,9 @@ impl EventsWriter {
     /// Appends one record.
     pub fn write<T: Serialize>(&mut self, record: &T) -> Result<(), OutputError> {
         let path = self.file.path().to_path_buf();
-        serde_json::to_writer(self.file.writer(), record).map_err(|e| OutputError::Encode {
+        serde_json::to_writer(self.file.writer(), record).map_err(|source| OutputError::Json {
             path: path.clone(),
-            reason: e.to_string(),
+            source,
         })?;
         self.count += 1;
         self.file

@@ -1,5 +1,6 @@
 //! The detection stage: anything that turns a batch of frames into detections.
 
+use super::DetectorError;
 use crate::video::Frame;
 use std::collections::HashMap;
 use std::path::Path;
@@ -8,7 +9,7 @@ use traffic_detect::{Detection, RoadUserClass};
 /// A detector the pipeline can drive: called with batches of consecutive frames.
 pub trait FrameDetector: Send {
     /// Detections for each frame of `frames`, in order (one `Vec` per frame).
-    fn detect_batch(&mut self, frames: &[Frame]) -> Result<Vec<Vec<Detection>>, String>;
+    fn detect_batch(&mut self, frames: &[Frame]) -> Result<Vec<Vec<Detection>>, DetectorError>;
     /// How many frames to hand over at once (1 = no batching).
     fn batch_size(&self) -> usize {
         1
@@ -27,8 +28,8 @@ pub struct PrecomputedDetector {
 impl PrecomputedDetector {
     /// Reads `path`; every box gets class `class` (det.txt carries no class) and its confidence
     /// as the score (boxes with a negative confidence get 1).
-    pub fn from_mot_file(path: &Path, class: RoadUserClass) -> Result<Self, String> {
-        let seq = traffic_track::MotSequence::read_detections(path).map_err(|e| e.to_string())?;
+    pub fn from_mot_file(path: &Path, class: RoadUserClass) -> Result<Self, DetectorError> {
+        let seq = traffic_track::MotSequence::read_detections(path)?;
         let mut by_frame: HashMap<u64, Vec<Detection>> = HashMap::new();
         for row in seq.rows() {
             let frame = u64::from(row.frame.max(1)) - 1;
@@ -45,7 +46,7 @@ impl PrecomputedDetector {
 }
 
 impl FrameDetector for PrecomputedDetector {
-    fn detect_batch(&mut self, frames: &[Frame]) -> Result<Vec<Vec<Detection>>, String> {
+    fn detect_batch(&mut self, frames: &[Frame]) -> Result<Vec<Vec<Detection>>, DetectorError> {
         Ok(frames
             .iter()
             .map(|f| self.by_frame.remove(&f.index).unwrap_or_default())
@@ -65,7 +66,7 @@ pub struct FnDetector<F> {
 
 impl<F> FnDetector<F>
 where
-    F: FnMut(&Frame) -> Result<Vec<Detection>, String> + Send,
+    F: FnMut(&Frame) -> Result<Vec<Detection>, DetectorError> + Send,
 {
     /// Wraps `detect`, called once per frame.
     pub fn new(name: &str, detect: F) -> Self {
@@ -78,9 +79,9 @@ where
 
 impl<F> FrameDetector for FnDetector<F>
 where
-    F: FnMut(&Frame) -> Result<Vec<Detection>, String> + Send,
+    F: FnMut(&Frame) -> Result<Vec<Detection>, DetectorError> + Send,
 {
-    fn detect_batch(&mut self, frames: &[Frame]) -> Result<Vec<Vec<Detection>>, String> {
+    fn detect_batch(&mut self, frames: &[Frame]) -> Result<Vec<Vec<Detection>>, DetectorError> {
         frames.iter().map(|f| (self.detect)(f)).collect()
     }
 
@@ -112,11 +113,9 @@ impl OnnxFrameDetector {
 
 #[cfg(feature = "onnx")]
 impl FrameDetector for OnnxFrameDetector {
-    fn detect_batch(&mut self, frames: &[Frame]) -> Result<Vec<Vec<Detection>>, String> {
+    fn detect_batch(&mut self, frames: &[Frame]) -> Result<Vec<Vec<Detection>>, DetectorError> {
         let images: Vec<&image::RgbImage> = frames.iter().map(|f| f.image.as_ref()).collect();
-        self.detector
-            .detect_batch(&images)
-            .map_err(|e| e.to_string())
+        Ok(self.detector.detect_batch(&images)?)
     }
 
     fn batch_size(&self) -> usize {

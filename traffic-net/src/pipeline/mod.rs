@@ -4,68 +4,29 @@
 
 mod analytics;
 mod detector;
+mod error;
+mod road;
+mod sink;
 mod sinks;
 
 pub use analytics::FrameAnalysis;
 #[cfg(feature = "onnx")]
 pub use detector::OnnxFrameDetector;
 pub use detector::{FnDetector, FrameDetector, PrecomputedDetector};
+pub use error::{DetectorError, PipelineError};
+pub use sink::{Figure, RunArtifacts, Sink, SinkOutput};
 pub use sinks::OutputFiles;
 
-use crate::output::OutputError;
 use crate::video::{Frame, FrameSource, VideoError};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::time::{Duration, Instant};
+use traffic_bev::{TrafficEvent, Transition};
 use traffic_calib::Calibration;
 use traffic_detect::Detection;
 use traffic_track::Tracker;
-
-/// Errors of a pipeline run. Each says which input or stage failed.
-#[derive(Debug, thiserror::Error)]
-pub enum PipelineError {
-    /// Reading the video failed.
-    #[error(transparent)]
-    Video(#[from] VideoError),
-    /// Writing an output failed.
-    #[error(transparent)]
-    Output(#[from] OutputError),
-    /// The calibration does not fit the video, or is unusable.
-    #[error("calibration: {0}")]
-    Calibration(String),
-    /// The detector failed.
-    #[error("detector {name}: {reason}")]
-    Detector {
-        /// The detector.
-        name: String,
-        /// What went wrong.
-        reason: String,
-    },
-    /// A configuration value is out of range.
-    #[error("pipeline option {name}: {reason}")]
-    Config {
-        /// The option.
-        name: &'static str,
-        /// What was wrong.
-        reason: String,
-    },
-    /// An analytics stage failed.
-    #[error("{stage}: {reason}")]
-    Stage {
-        /// The stage.
-        stage: &'static str,
-        /// What went wrong.
-        reason: String,
-    },
-}
-
-/// A callback that sees every frame's analysis.
-type Observer = Box<dyn FnMut(&FrameAnalysis) + Send>;
-
-/// A callback that gives report lines once the last frame is analysed.
-pub(crate) type FinalLines = Box<dyn FnOnce() -> Vec<(String, String)> + Send>;
 
 /// How a run reports progress on standard error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -147,10 +108,9 @@ pub struct PipelineBuilder {
     road_mask: Option<traffic_bev::RoadMask>,
     road_segmentation: bool,
     step: u64,
-    observer: Option<Observer>,
+    sinks: Vec<Box<dyn Sink>>,
     title: String,
     extra_report: Vec<(String, String)>,
-    final_report: Option<FinalLines>,
     calibration_overlay: Option<image::RgbImage>,
 }
 
@@ -227,9 +187,11 @@ impl PipelineBuilder {
         self.step = step.max(1);
         self
     }
-    /// Called with every frame's analysis, in order (for evaluation against ground truth).
-    pub fn on_frame(mut self, observer: impl FnMut(&FrameAnalysis) + Send + 'static) -> Self {
-        self.observer = Some(Box::new(observer));
+    /// An output of its own (a live view, a publisher, an evaluation against ground truth):
+    /// it sees every frame's analysis and the run's artifacts, after the output folder's files
+    /// and before the report, whose summary shows the lines it returns.
+    pub fn sink(mut self, sink: Box<dyn Sink>) -> Self {
+        self.sinks.push(sink);
         self
     }
     /// Title of the report.
@@ -240,15 +202,6 @@ impl PipelineBuilder {
     /// An extra line for the report's summary table.
     pub fn report_line(mut self, key: &str, value: &str) -> Self {
         self.extra_report.push((key.into(), value.into()));
-        self
-    }
-    /// Called once after the last frame, before the report is written: more summary lines
-    /// (e.g. errors against ground truth measured by an [`PipelineBuilder::on_frame`] observer).
-    pub fn report_lines_at_end(
-        mut self,
-        lines: impl FnOnce() -> Vec<(String, String)> + Send + 'static,
-    ) -> Self {
-        self.final_report = Some(Box::new(lines));
         self
     }
     /// The calibration overlay image shown in the report (and written as `calibration_overlay.png`).
@@ -263,25 +216,19 @@ impl PipelineBuilder {
         let info = self.source.info().clone();
         if let Some(cal) = &self.calibration {
             if cal.camera_size != [info.width, info.height] {
-                return Err(PipelineError::Calibration(format!(
-                    "it is for {}×{} camera images but the video {} is {}×{}; calibrate this camera's view (traffic-net calibrate)",
-                    cal.camera_size[0],
-                    cal.camera_size[1],
-                    self.source.name(),
-                    info.width,
-                    info.height
-                )));
+                return Err(PipelineError::CameraSizeMismatch {
+                    expected: cal.camera_size,
+                    found: [info.width, info.height],
+                    input: self.source.name(),
+                });
             }
             if let Some(sat) = &self.satellite
                 && cal.satellite_size != [sat.width(), sat.height()]
             {
-                return Err(PipelineError::Calibration(format!(
-                    "it is for a {}×{} satellite image but the one given is {}×{}",
-                    cal.satellite_size[0],
-                    cal.satellite_size[1],
-                    sat.width(),
-                    sat.height()
-                )));
+                return Err(PipelineError::SatelliteSizeMismatch {
+                    expected: cal.satellite_size,
+                    found: [sat.width(), sat.height()],
+                });
             }
         }
         let fps = info.fps / self.step as f64;
@@ -296,9 +243,9 @@ impl PipelineBuilder {
             states.speed_limit_mps = limit / traffic_bev::MPS_TO_KMH;
         }
         let road = match (self.road_mask, &self.satellite) {
-            (Some(mask), _) => analytics::RoadSource::Given(mask),
-            (None, Some(sat)) if self.road_segmentation => analytics::RoadSource::Grow(sat.clone()),
-            _ => analytics::RoadSource::None,
+            (Some(mask), _) => road::RoadSource::Given(mask),
+            (None, Some(sat)) if self.road_segmentation => road::RoadSource::Grow(sat.clone()),
+            _ => road::RoadSource::None,
         };
         let analytics = analytics::Analytics::new(
             self.tracker.unwrap_or_default(),
@@ -311,32 +258,37 @@ impl PipelineBuilder {
                 road,
             },
         )?;
-        let outputs = match &self.out_dir {
-            Some(dir) => Some(sinks::Sinks::create(
+        // The output folder's files, then the caller's sinks, then the report (which shows
+        // what the others added).
+        let mut sinks = match &self.out_dir {
+            Some(dir) => sinks::OutputFolder {
                 dir,
-                [info.width, info.height],
+                camera_size: [info.width, info.height],
                 fps,
-                self.videos,
-                self.calibration.as_ref(),
-                self.satellite.as_ref(),
-            )?),
-            None => None,
+                videos: self.videos,
+                calibration: self.calibration.as_ref(),
+                satellite: self.satellite.as_ref(),
+                calibration_overlay: self.calibration_overlay,
+            }
+            .sinks()?,
+            None => Vec::new(),
         };
+        sinks.extend(self.sinks);
+        if let Some(dir) = &self.out_dir {
+            sinks.push(Box::new(sinks::ReportSink::new(
+                dir,
+                self.title,
+                self.extra_report,
+            )));
+        }
         Ok(Pipeline {
             source: self.source,
             detector: self.detector,
             analytics,
-            sinks: outputs,
+            sinks,
             progress: self.progress,
             stop: self.stop,
-            observer: self.observer,
             fps,
-            report: sinks::ReportExtras {
-                title: self.title,
-                lines: self.extra_report,
-                final_lines: self.final_report,
-                calibration_overlay: self.calibration_overlay,
-            },
         })
     }
 }
@@ -356,12 +308,10 @@ pub struct Pipeline {
     source: Box<dyn FrameSource>,
     detector: Box<dyn FrameDetector>,
     analytics: analytics::Analytics,
-    sinks: Option<sinks::Sinks>,
+    sinks: Vec<Box<dyn Sink>>,
     progress: Progress,
     stop: Arc<AtomicBool>,
-    observer: Option<Observer>,
     fps: f64,
-    report: sinks::ReportExtras,
 }
 
 enum Decoded {
@@ -372,7 +322,7 @@ enum Decoded {
 enum Detected {
     Frames(Vec<(Frame, Vec<Detection>)>, Duration),
     VideoFailed(VideoError),
-    DetectorFailed(String),
+    DetectorFailed(DetectorError),
 }
 
 /// Frames held between two stages; small, so memory stays bounded and the stages stay in step.
@@ -400,10 +350,9 @@ impl Pipeline {
             road_mask: None,
             road_segmentation: true,
             step: 1,
-            observer: None,
+            sinks: Vec::new(),
             title: "Traffic-Net report".into(),
             extra_report: Vec::new(),
-            final_report: None,
             calibration_overlay: None,
         }
     }
@@ -424,9 +373,7 @@ impl Pipeline {
             mut sinks,
             progress,
             stop,
-            mut observer,
             fps,
-            report,
         } = self;
         let started = Instant::now();
         let info = source.info().clone();
@@ -469,10 +416,10 @@ impl Pipeline {
                     result = Err(PipelineError::Video(e));
                     break;
                 }
-                Detected::DetectorFailed(reason) => {
+                Detected::DetectorFailed(source) => {
                     result = Err(PipelineError::Detector {
                         name: detector_name.clone(),
-                        reason,
+                        source,
                     });
                     break;
                 }
@@ -482,16 +429,9 @@ impl Pipeline {
                         let t0 = Instant::now();
                         let analysis = analytics.process(frame, detections);
                         analytics_time += t0.elapsed();
-                        let step = match &mut sinks {
-                            Some(s) => s.write_frame(&analysis, &analytics),
-                            None => Ok(()),
-                        };
-                        if let Err(e) = step {
+                        if let Err(e) = sinks.iter_mut().try_for_each(|s| s.frame(&analysis)) {
                             result = Err(e);
                             break;
-                        }
-                        if let Some(obs) = observer.as_mut() {
-                            obs(&analysis);
                         }
                         frames += 1;
                         bar.tick(frames, started.elapsed());
@@ -522,11 +462,10 @@ impl Pipeline {
             }));
         }
 
-        // The last road segmentation uses every trajectory point of the run.
-        let _ = analytics.final_road();
         let wall_s = started.elapsed().as_secs_f64();
         let detector_s = detector_time.as_secs_f64();
-        let mut summary = RunSummary {
+        let render_time: Duration = sinks.iter().map(|s| s.background_time()).sum();
+        let summary = RunSummary {
             frames,
             fps,
             wall_s,
@@ -537,26 +476,43 @@ impl Pipeline {
             } else {
                 f64::INFINITY
             },
-            analytics_ms_per_frame: 0.0,
-            render_ms_per_frame: 0.0,
-            detections: analytics.detections(),
-            tracks: analytics.confirmed_tracks(),
-            events: analytics.event_count(),
-            road_segmentations: analytics.road_segmentations().0,
-            road_segmentation_ms: analytics.road_segmentations().1.as_secs_f64() * 1e3,
+            analytics_ms_per_frame: analytics_time.as_secs_f64() * 1e3 / frames as f64,
+            render_ms_per_frame: render_time.as_secs_f64() * 1e3 / frames as f64,
+            // The counts and notes are the analytics stage's, filled in by `finish`.
+            detections: 0,
+            tracks: 0,
+            events: 0,
+            road_segmentations: 0,
+            road_segmentation_ms: 0.0,
             interrupted,
             stream_lost,
             outputs: Vec::new(),
-            notes: analytics.notes(),
+            notes: Vec::new(),
         };
-        let render_time = sinks.as_ref().map(|s| s.render_time()).unwrap_or_default();
-        summary.analytics_ms_per_frame = analytics_time.as_secs_f64() * 1e3 / frames as f64;
-        summary.render_ms_per_frame = render_time.as_secs_f64() * 1e3 / frames as f64;
-        if let Some(s) = sinks {
-            summary.outputs = s.finish(&mut analytics, &summary, &detector_name, report)?;
+        // The last road segmentation uses every trajectory point of the run.
+        let mut artifacts = analytics.finish(summary, detector_name);
+        for sink in &mut sinks {
+            let out = sink.finish(&artifacts)?;
+            artifacts.contributed.files.extend(out.files);
+            artifacts.contributed.figures.extend(out.figures);
+            artifacts.contributed.summary.extend(out.summary);
         }
-        let road_mask = analytics.bev().and_then(|b| b.road()).cloned();
+        let RunArtifacts {
+            mut summary,
+            road_mask,
+            contributed,
+            ..
+        } = artifacts;
+        summary.outputs = contributed.files;
         Ok(RunOutcome { summary, road_mask })
+    }
+}
+
+/// `entered` / `left`.
+pub(crate) fn transition_name(e: &TrafficEvent) -> &'static str {
+    match e.transition {
+        Transition::Entered => "entered",
+        Transition::Left => "left",
     }
 }
 
@@ -625,11 +581,10 @@ fn detect_loop(
                 }
             }
             Ok(dets) => {
-                let _ = tx.send(Detected::DetectorFailed(format!(
-                    "returned {} results for {} frames",
-                    dets.len(),
-                    batch.len()
-                )));
+                let _ = tx.send(Detected::DetectorFailed(DetectorError::ResultCount {
+                    results: dets.len(),
+                    frames: batch.len(),
+                }));
                 return;
             }
             Err(e) => {

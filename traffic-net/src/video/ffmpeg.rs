@@ -372,11 +372,11 @@ impl FfmpegSource {
                         reason: "frame buffer of the wrong size".into(),
                     },
                 )?;
-                return Ok(Some(Frame {
+                return Ok(Some(Frame::new(
                     index,
-                    time_s: index as f64 / self.info.fps,
-                    image: Arc::new(image),
-                }));
+                    index as f64 / self.info.fps,
+                    Arc::new(image),
+                )));
             }
         }
     }

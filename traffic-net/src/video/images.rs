@@ -124,11 +124,11 @@ impl FrameSource for ImageFolderSource {
                 });
             }
             let index = self.first_index + k;
-            return Ok(Some(Frame {
+            return Ok(Some(Frame::new(
                 index,
-                time_s: index as f64 / self.info.fps,
-                image: Arc::new(image),
-            }));
+                index as f64 / self.info.fps,
+                Arc::new(image),
+            )));
         }
         Ok(None)
     }

@@ -18,6 +18,7 @@ pub use writer::VideoWriter;
 use image::RgbImage;
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::any::Any;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -114,7 +115,8 @@ pub struct VideoInfo {
 }
 
 /// One decoded frame.
-#[derive(Debug, Clone)]
+#[derive(Clone)]
+#[non_exhaustive]
 pub struct Frame {
     /// Index of the frame in the source (counting every source frame, also skipped ones).
     pub index: u64,
@@ -122,6 +124,43 @@ pub struct Frame {
     pub time_s: f64,
     /// The picture, RGB 8 bit. Shared, so stages can hold it without copying.
     pub image: Arc<RgbImage>,
+    /// What the source knows about the frame beyond its picture, e.g. a simulator's exact
+    /// ground truth: it travels with the frame to the detector and every sink.
+    pub ground_truth: Option<Arc<dyn Any + Send + Sync>>,
+}
+
+impl Frame {
+    /// Frame `index` at `time_s` seconds, without ground truth.
+    pub fn new(index: u64, time_s: f64, image: Arc<RgbImage>) -> Self {
+        Self {
+            index,
+            time_s,
+            image,
+            ground_truth: None,
+        }
+    }
+
+    /// The frame with `truth` attached (see [`Frame::ground_truth_as`]).
+    pub fn with_ground_truth(mut self, truth: Arc<dyn Any + Send + Sync>) -> Self {
+        self.ground_truth = Some(truth);
+        self
+    }
+
+    /// The ground truth attached to the frame, if it is a `T`.
+    pub fn ground_truth_as<T: Any>(&self) -> Option<&T> {
+        self.ground_truth.as_deref()?.downcast_ref()
+    }
+}
+
+impl std::fmt::Debug for Frame {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Frame")
+            .field("index", &self.index)
+            .field("time_s", &self.time_s)
+            .field("image", &self.image.dimensions())
+            .field("ground_truth", &self.ground_truth.is_some())
+            .finish()
+    }
 }
 
 /// How to read a video: where to start, how many frames, which to skip, the frame rate.

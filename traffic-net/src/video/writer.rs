@@ -26,7 +26,8 @@ fn encoder() -> &'static str {
 /// Writes RGB frames to an MP4 file.
 pub struct VideoWriter {
     path: PathBuf,
-    temp_path: PathBuf,
+    /// The file ffmpeg writes; deleted unless it is persisted under `path`.
+    temp_path: Option<tempfile::TempPath>,
     width: u32,
     height: u32,
     child: Option<Child>,
@@ -46,11 +47,12 @@ impl VideoWriter {
                 "bad video format {width}×{height} at {fps} fps"
             )));
         }
-        let file_name = path
-            .file_name()
-            .and_then(|n| n.to_str())
-            .ok_or_else(|| write_err("the path has no file name".into()))?;
-        let temp_path = path.with_file_name(format!(".{file_name}.partial"));
+        if path.file_name().is_none() {
+            return Err(write_err("the path has no file name".into()));
+        }
+        let temp_path = crate::output::temp_file_beside(path)
+            .map_err(|e| write_err(format!("cannot create a temporary file beside it: {e}")))?
+            .into_temp_path();
         let encoder = encoder();
         let mut cmd = super::ffmpeg_command("ffmpeg");
         cmd.args(["-nostdin", "-hide_banner", "-v", "error", "-y"])
@@ -67,7 +69,7 @@ impl VideoWriter {
             cmd.args(["-q:v", "4"]);
         }
         cmd.args(["-threads", "1", "-movflags", "+faststart", "-f", "mp4"])
-            .arg(&temp_path);
+            .arg(&*temp_path);
         let mut child = cmd
             .stdin(Stdio::piped())
             .stdout(Stdio::null())
@@ -80,7 +82,7 @@ impl VideoWriter {
         let stdin = child.stdin.take();
         Ok(Self {
             path: path.into(),
-            temp_path,
+            temp_path: Some(temp_path),
             width,
             height,
             child: Some(child),
@@ -147,12 +149,12 @@ impl VideoWriter {
             path: self.path.clone(),
             reason: e.to_string(),
         })?;
+        // Dropping the temporary path deletes it.
+        let temp_path = self.temp_path.take();
         if self.frames == 0 {
-            let _ = std::fs::remove_file(&self.temp_path);
             return Ok(false);
         }
         if !out.status.success() {
-            let _ = std::fs::remove_file(&self.temp_path);
             return Err(VideoError::Write {
                 path: self.path.clone(),
                 reason: format!(
@@ -161,10 +163,12 @@ impl VideoWriter {
                 ),
             });
         }
-        std::fs::rename(&self.temp_path, &self.path).map_err(|e| VideoError::Write {
-            path: self.path.clone(),
-            reason: format!("cannot rename the finished video into place: {e}"),
-        })?;
+        if let Some(temp_path) = temp_path {
+            temp_path.persist(&self.path).map_err(|e| VideoError::Write {
+                path: self.path.clone(),
+                reason: format!("cannot rename the finished video into place: {}", e.error),
+            })?;
+        }
         Ok(true)
     }
 }
@@ -176,8 +180,8 @@ impl Drop for VideoWriter {
         if let Some(mut child) = self.child.take() {
             let _ = child.kill();
             let _ = child.wait();
-            let _ = std::fs::remove_file(&self.temp_path);
         }
+        // The temporary file, if still there, is deleted with `temp_path`.
     }
 }
 

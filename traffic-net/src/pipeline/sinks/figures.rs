@@ -1,0 +1,282 @@
+//! The images and charts a run writes at its end, each also a figure of the report: the
+//! calibration overlay, the road mask, the heat maps and the time series with its plots.
+
+use super::{OutputFiles, figure_png};
+use crate::output::{self, AtomicFile, OutputError};
+use crate::pipeline::{Figure, FrameAnalysis, PipelineError, RunArtifacts, Sink, SinkOutput};
+use crate::render;
+use image::RgbImage;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use traffic_heatmap::{CameraView, Interval, Layer, render::RenderOptions};
+
+/// Frames averaged into the camera background of the calibration overlay.
+const BACKGROUND_SAMPLES: u32 = 70;
+
+/// A running mean of sampled frames: the camera background (moving road users fade out) that
+/// the calibration overlay warps onto the satellite image.
+struct BackgroundMean {
+    sum: Vec<f32>,
+    size: [u32; 2],
+    samples: u32,
+    stride: u64,
+    seen: u64,
+}
+
+impl BackgroundMean {
+    fn new(size: [u32; 2], fps: f64) -> Self {
+        Self {
+            sum: vec![0.0; size[0] as usize * size[1] as usize * 3],
+            size,
+            samples: 0,
+            // Two samples a second spread the 70 frames over 35 s of video.
+            stride: ((fps / 2.0).round() as u64).max(1),
+            seen: 0,
+        }
+    }
+
+    fn add(&mut self, image: &RgbImage) {
+        let k = self.seen;
+        self.seen += 1;
+        if self.samples >= BACKGROUND_SAMPLES
+            || !k.is_multiple_of(self.stride)
+            || image.dimensions() != (self.size[0], self.size[1])
+        {
+            return;
+        }
+        for (s, &v) in self.sum.iter_mut().zip(image.as_raw()) {
+            *s += f32::from(v);
+        }
+        self.samples += 1;
+    }
+
+    fn image(&self) -> Option<RgbImage> {
+        if self.samples == 0 {
+            return None;
+        }
+        let n = self.samples as f32;
+        let raw = self.sum.iter().map(|&s| (s / n).round() as u8).collect();
+        RgbImage::from_raw(self.size[0], self.size[1], raw)
+    }
+}
+
+/// `calibration_overlay.png`: the overlay the caller gave (with its point pairs), or the run's
+/// camera background warped onto the satellite image.
+pub(super) struct CalibrationOverlaySink {
+    dir: PathBuf,
+    given: Option<RgbImage>,
+    /// The satellite image and the running camera background, when the overlay is made here.
+    made: Option<(Arc<RgbImage>, BackgroundMean)>,
+}
+
+impl CalibrationOverlaySink {
+    pub(super) fn new(
+        dir: &Path,
+        given: Option<RgbImage>,
+        satellite: Option<Arc<RgbImage>>,
+        camera_size: [u32; 2],
+        fps: f64,
+    ) -> Self {
+        Self {
+            dir: dir.into(),
+            made: satellite.map(|s| (s, BackgroundMean::new(camera_size, fps))),
+            given,
+        }
+    }
+}
+
+impl Sink for CalibrationOverlaySink {
+    fn frame(&mut self, a: &FrameAnalysis) -> Result<(), PipelineError> {
+        if let Some((_, background)) = self.made.as_mut() {
+            background.add(&a.frame.image);
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, run: &RunArtifacts) -> Result<SinkOutput, PipelineError> {
+        let overlay = match (self.given.take(), &self.made, &run.calibration) {
+            (Some(o), _, _) => Some(o),
+            (None, Some((satellite, background)), Some(cal)) => background
+                .image()
+                .map(|bg| traffic_calib::auto::calibration_overlay(&bg, satellite, cal, &[])),
+            _ => None,
+        };
+        let Some(overlay) = overlay else {
+            return Ok(SinkOutput::default());
+        };
+        let path = self.dir.join(OutputFiles::CALIBRATION_OVERLAY);
+        output::save_png(&path, &overlay)?;
+        Ok(SinkOutput::default().file(path).figure(Figure::Png {
+            caption: "Calibration: camera view warped onto the satellite image (points: the pairs it was fitted to)".into(),
+            png: figure_png(&overlay)?,
+        }))
+    }
+}
+
+/// `road_mask.png`: the road region the parked state and reference headings used.
+pub(super) struct RoadMaskSink {
+    dir: PathBuf,
+    satellite: Option<Arc<RgbImage>>,
+}
+
+impl RoadMaskSink {
+    pub(super) fn new(dir: &Path, satellite: Option<Arc<RgbImage>>) -> Self {
+        Self {
+            dir: dir.into(),
+            satellite,
+        }
+    }
+}
+
+impl Sink for RoadMaskSink {
+    fn frame(&mut self, _a: &FrameAnalysis) -> Result<(), PipelineError> {
+        Ok(())
+    }
+
+    fn finish(&mut self, run: &RunArtifacts) -> Result<SinkOutput, PipelineError> {
+        let Some(mask) = &run.road_mask else {
+            return Ok(SinkOutput::default());
+        };
+        let path = self.dir.join(OutputFiles::ROAD_MASK);
+        output::save_png_gray(&path, &mask.to_image())?;
+        let mut out = SinkOutput::default().file(path);
+        if let Some(sat) = &self.satellite {
+            out = out.figure(Figure::Png {
+                caption: format!(
+                    "Road region: seeded region growing on the satellite image from {} trajectory points",
+                    run.road_seeds
+                ),
+                png: figure_png(&render::road_overlay(sat, mask))?,
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// `heatmap_<layer>.png` on the satellite image and `heatmap_camera_<layer>.png` in the camera
+/// view (over the run's last frame), for every layer with data.
+pub(super) struct HeatMapSink {
+    dir: PathBuf,
+    satellite: Arc<RgbImage>,
+    last_image: Option<Arc<RgbImage>>,
+}
+
+impl HeatMapSink {
+    pub(super) fn new(dir: &Path, satellite: Arc<RgbImage>) -> Self {
+        Self {
+            dir: dir.into(),
+            satellite,
+            last_image: None,
+        }
+    }
+}
+
+impl Sink for HeatMapSink {
+    fn frame(&mut self, a: &FrameAnalysis) -> Result<(), PipelineError> {
+        self.last_image = Some(Arc::clone(&a.frame.image));
+        Ok(())
+    }
+
+    fn finish(&mut self, run: &RunArtifacts) -> Result<SinkOutput, PipelineError> {
+        let mut out = SinkOutput::default();
+        let (Some(heat), Some(cal)) = (&run.heat_map, &run.calibration) else {
+            return Ok(out);
+        };
+        let opts = RenderOptions::default();
+        let camera_view = CameraView::new(
+            &cal.camera_to_satellite,
+            &cal.distortion,
+            cal.camera_size,
+            heat.geometry(),
+        )
+        .ok();
+        for layer in Layer::ALL {
+            if heat.stamps(layer) == 0 {
+                continue;
+            }
+            let mut bev =
+                traffic_heatmap::render::overlay_on_satellite(heat, layer, &self.satellite, &opts)?;
+            let max = opts.resolved_max(heat, layer);
+            let _ = traffic_heatmap::render::draw_legend(
+                &mut bev,
+                &opts,
+                max,
+                traffic_heatmap::render::Corner::TopRight,
+            );
+            let path = self.dir.join(format!("heatmap_{}.png", layer.name()));
+            output::save_png(&path, &bev)?;
+            out = out.file(path).figure(Figure::Png {
+                caption: format!("Heat map: {} (BEV)", layer.title()),
+                png: figure_png(&bev)?,
+            });
+            if let (Some(view), Some(frame)) = (camera_view.as_ref(), self.last_image.as_ref()) {
+                let cam = view.overlay(heat, layer, frame, &opts)?;
+                let path = self
+                    .dir
+                    .join(format!("heatmap_camera_{}.png", layer.name()));
+                output::save_png(&path, &cam)?;
+                out = out.file(path).figure(Figure::Png {
+                    caption: format!("Heat map: {} (camera view)", layer.title()),
+                    png: figure_png(&cam)?,
+                });
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// `timeseries.csv` (per second) and its charts `counts.svg`, `speed.svg`, `events.svg`.
+pub(super) struct TimeSeriesSink {
+    dir: PathBuf,
+}
+
+impl TimeSeriesSink {
+    pub(super) fn new(dir: &Path) -> Self {
+        Self { dir: dir.into() }
+    }
+}
+
+impl Sink for TimeSeriesSink {
+    fn frame(&mut self, _a: &FrameAnalysis) -> Result<(), PipelineError> {
+        Ok(())
+    }
+
+    fn finish(&mut self, run: &RunArtifacts) -> Result<SinkOutput, PipelineError> {
+        let ts = &run.time_series;
+        let ts_path = self.dir.join(OutputFiles::TIMESERIES);
+        let mut f = AtomicFile::create(&ts_path)?;
+        ts.write_csv(Interval::Second, f.writer())
+            .map_err(|source| OutputError::Write {
+                path: ts_path.clone(),
+                source,
+            })?;
+        let mut out = SinkOutput::default().file(f.commit()?);
+        let mut charts = vec![(
+            "counts.svg",
+            "Road users per second",
+            ts.counts_chart(Interval::Second),
+        )];
+        if run.calibration.is_some() {
+            charts.push((
+                "speed.svg",
+                "Mean speed of moving vehicles",
+                ts.speed_chart(Interval::Second),
+            ));
+            charts.push((
+                "events.svg",
+                "Traffic events",
+                ts.events_chart(Interval::Second),
+            ));
+        }
+        for (name, caption, chart) in charts {
+            let svg = chart.to_svg();
+            let path = self.dir.join(name);
+            output::write_atomic(&path, svg.as_bytes())?;
+            out = out.file(path).figure(Figure::Svg {
+                caption: caption.into(),
+                svg,
+            });
+        }
+        Ok(out)
+    }
+}

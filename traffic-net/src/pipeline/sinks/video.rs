@@ -1,0 +1,325 @@
+//! `annotated.mp4` and `bev.mp4`, drawn and encoded on a render thread of their own.
+
+use super::OutputFiles;
+use crate::pipeline::{FrameAnalysis, PipelineError, RunArtifacts, Sink, SinkOutput};
+use crate::render::{
+    self, COLOUR_CONGESTED, COLOUR_MOVING, COLOUR_PARKED, COLOUR_PLAIN, COLOUR_RISK,
+    COLOUR_SPEEDING,
+};
+use crate::video::{VideoError, VideoWriter};
+use image::{Rgb, RgbImage};
+use std::collections::{BTreeSet, HashMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{SyncSender, sync_channel};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use traffic_bev::StateFlags;
+
+/// Points kept per trajectory tail in the videos.
+const TAIL_POINTS: usize = 40;
+
+/// Largest side of the BEV video; larger satellite images are drawn at this size.
+const MAX_BEV_SIDE: u32 = 1280;
+
+/// Recent camera ground points and satellite positions of one track.
+#[derive(Default)]
+struct Tail {
+    camera: VecDeque<[f64; 2]>,
+    satellite: VecDeque<[f64; 2]>,
+}
+
+struct RenderItem {
+    label: String,
+    colour: Rgb<u8>,
+    bbox: [f64; 4],
+    cuboid: Option<[[f64; 2]; 8]>,
+    tail_camera: Vec<[f64; 2]>,
+    footprint_satellite: Option<[[f64; 2]; 4]>,
+    position_satellite: Option<[f64; 2]>,
+    tail_satellite: Vec<[f64; 2]>,
+}
+
+struct RenderJob {
+    image: Arc<RgbImage>,
+    caption: String,
+    items: Vec<RenderItem>,
+}
+
+struct Videos {
+    annotated: VideoWriter,
+    bev: Option<(VideoWriter, RgbImage)>,
+}
+
+type RenderResult = Result<Videos, VideoError>;
+
+/// The two videos: the camera view with boxes, cuboids, labels and tails, and the BEV digital
+/// twin on the satellite image (or a neutral canvas of its size).
+pub(super) struct VideoSink {
+    dir: PathBuf,
+    tails: HashMap<u64, Tail>,
+    metres_per_pixel: f64,
+    render_tx: Option<SyncSender<RenderJob>>,
+    render_thread: Option<JoinHandle<RenderResult>>,
+    render_nanos: Arc<AtomicU64>,
+}
+
+impl VideoSink {
+    pub(super) fn create(
+        dir: &Path,
+        camera_size: [u32; 2],
+        fps: f64,
+        metres_per_pixel: Option<f64>,
+        satellite: Option<Arc<RgbImage>>,
+    ) -> Result<Self, PipelineError> {
+        let annotated = VideoWriter::create(
+            &dir.join(OutputFiles::ANNOTATED),
+            camera_size[0],
+            camera_size[1],
+            fps,
+        )?;
+        let bev = match &satellite {
+            Some(sat) => {
+                let scale =
+                    (f64::from(MAX_BEV_SIDE) / f64::from(sat.width().max(sat.height()))).min(1.0);
+                let background = if scale < 1.0 {
+                    image::imageops::resize(
+                        sat.as_ref(),
+                        ((f64::from(sat.width()) * scale).round() as u32).max(1),
+                        ((f64::from(sat.height()) * scale).round() as u32).max(1),
+                        image::imageops::FilterType::Triangle,
+                    )
+                } else {
+                    (**sat).clone()
+                };
+                let writer = VideoWriter::create(
+                    &dir.join(OutputFiles::BEV),
+                    background.width(),
+                    background.height(),
+                    fps,
+                )?;
+                Some((writer, background))
+            }
+            None => None,
+        };
+        let sat_scale = satellite
+            .as_ref()
+            .zip(bev.as_ref())
+            .map(|(s, (_, b))| f64::from(b.width()) / f64::from(s.width()))
+            .unwrap_or(1.0);
+        let (tx, rx) = sync_channel::<RenderJob>(4);
+        let render_nanos = Arc::new(AtomicU64::new(0));
+        let nanos = Arc::clone(&render_nanos);
+        let mut videos = Videos { annotated, bev };
+        let thread = std::thread::Builder::new()
+            .name("render".into())
+            .spawn(move || -> RenderResult {
+                for job in rx.iter() {
+                    let t0 = Instant::now();
+                    let camera = draw_camera(&job);
+                    let bev = videos
+                        .bev
+                        .as_ref()
+                        .map(|(_, bg)| draw_bev(bg, &job, sat_scale));
+                    nanos.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+                    videos.annotated.write(&camera)?;
+                    if let (Some((w, _)), Some(frame)) = (videos.bev.as_mut(), bev) {
+                        w.write(&frame)?;
+                    }
+                }
+                Ok(videos)
+            })
+            .map_err(|e| PipelineError::Stage {
+                stage: "render thread",
+                reason: e.to_string(),
+            })?;
+        Ok(Self {
+            dir: dir.into(),
+            tails: HashMap::new(),
+            metres_per_pixel: metres_per_pixel.unwrap_or(1.0),
+            render_tx: Some(tx),
+            render_thread: Some(thread),
+            render_nanos,
+        })
+    }
+
+    /// Keeps the tails of the live tracks, with this frame's points.
+    fn update_tails(&mut self, a: &FrameAnalysis) {
+        let live: BTreeSet<u64> = a.tracks.iter().map(|t| t.id).collect();
+        self.tails.retain(|id, _| live.contains(id));
+        for t in &a.tracks {
+            push_bounded(
+                &mut self.tails.entry(t.id).or_default().camera,
+                t.ground_point(),
+            );
+        }
+        for s in &a.states {
+            if let Some(tail) = self.tails.get_mut(&s.id) {
+                push_bounded(&mut tail.satellite, s.satellite_px);
+            }
+        }
+    }
+}
+
+impl Sink for VideoSink {
+    fn frame(&mut self, a: &FrameAnalysis) -> Result<(), PipelineError> {
+        self.update_tails(a);
+        let Some(tx) = &self.render_tx else {
+            return Ok(());
+        };
+        let mpp = self.metres_per_pixel;
+        let items = a
+            .tracks
+            .iter()
+            .map(|t| {
+                let s = a.state_of(t.id);
+                let tail = self.tails.get(&t.id);
+                let mut label = format!("{} {}", t.id, t.class.name());
+                if let Some(v) = s.and_then(|s| s.speed) {
+                    label.push_str(&format!(" {:.0}km/h", v.kmh()));
+                }
+                RenderItem {
+                    label,
+                    colour: s.map(|s| state_colour(&s.states)).unwrap_or(COLOUR_PLAIN),
+                    bbox: [t.bbox.x1, t.bbox.y1, t.bbox.x2, t.bbox.y2],
+                    cuboid: s.and_then(|s| s.cuboid).map(|c| c.image_corners()),
+                    tail_camera: tail
+                        .map(|t| t.camera.iter().copied().collect())
+                        .unwrap_or_default(),
+                    footprint_satellite: s
+                        .and_then(|s| s.cuboid)
+                        .map(|c| c.floor_m.map(|[x, y]| [x / mpp, y / mpp])),
+                    position_satellite: s.map(|s| s.satellite_px),
+                    tail_satellite: tail
+                        .map(|t| t.satellite.iter().copied().collect())
+                        .unwrap_or_default(),
+                }
+            })
+            .collect();
+        let job = RenderJob {
+            image: Arc::clone(&a.frame.image),
+            caption: format!("frame {} t={:.2}s", a.frame.index, a.frame.time_s),
+            items,
+        };
+        if tx.send(job).is_err() {
+            // The render thread stopped: its error comes out in `finish`.
+            self.render_tx = None;
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, _run: &RunArtifacts) -> Result<SinkOutput, PipelineError> {
+        let mut out = SinkOutput::default();
+        self.render_tx = None;
+        let Some(thread) = self.render_thread.take() else {
+            return Ok(out);
+        };
+        let videos = thread.join().map_err(|_| PipelineError::Stage {
+            stage: "render thread",
+            reason: "panicked".into(),
+        })??;
+        if videos.annotated.finish()? {
+            out = out.file(self.dir.join(OutputFiles::ANNOTATED));
+        }
+        if let Some((w, _)) = videos.bev
+            && w.finish()?
+        {
+            out = out.file(self.dir.join(OutputFiles::BEV));
+        }
+        Ok(out)
+    }
+
+    fn background_time(&self) -> Duration {
+        Duration::from_nanos(self.render_nanos.load(Ordering::Relaxed))
+    }
+}
+
+fn push_bounded(q: &mut VecDeque<[f64; 2]>, p: [f64; 2]) {
+    if q.len() == TAIL_POINTS {
+        q.pop_front();
+    }
+    q.push_back(p);
+}
+
+fn state_colour(f: &StateFlags) -> Rgb<u8> {
+    if f.collision_risk {
+        COLOUR_RISK
+    } else if f.speeding {
+        COLOUR_SPEEDING
+    } else if f.congested {
+        COLOUR_CONGESTED
+    } else if f.parked {
+        COLOUR_PARKED
+    } else {
+        COLOUR_MOVING
+    }
+}
+
+fn draw_camera(job: &RenderJob) -> RgbImage {
+    let mut img = (*job.image).clone();
+    for it in &job.items {
+        for pair in it.tail_camera.windows(2) {
+            render::draw_line(&mut img, pair[0], pair[1], it.colour, 1);
+        }
+        match &it.cuboid {
+            Some(c) => {
+                let floor = [c[0], c[1], c[2], c[3]];
+                let roof = [c[4], c[5], c[6], c[7]];
+                render::draw_polygon(&mut img, &floor, it.colour, 2);
+                render::draw_polygon(&mut img, &roof, it.colour, 1);
+                for k in 0..4 {
+                    render::draw_line(&mut img, floor[k], roof[k], it.colour, 1);
+                }
+                render::draw_box(&mut img, it.bbox, Rgb([255, 255, 255]), 1);
+            }
+            None => render::draw_box(&mut img, it.bbox, it.colour, 2),
+        }
+        render::draw_label(
+            &mut img,
+            it.bbox[0],
+            it.bbox[1] - 10.0,
+            &it.label,
+            it.colour,
+            1,
+        );
+    }
+    render::draw_label(&mut img, 4.0, 4.0, &job.caption, Rgb([255, 255, 255]), 1);
+    img
+}
+
+fn draw_bev(background: &RgbImage, job: &RenderJob, scale: f64) -> RgbImage {
+    let mut img = background.clone();
+    let s = |p: [f64; 2]| [p[0] * scale, p[1] * scale];
+    for it in &job.items {
+        for pair in it.tail_satellite.windows(2) {
+            render::draw_line(&mut img, s(pair[0]), s(pair[1]), it.colour, 1);
+        }
+        if let Some(fp) = &it.footprint_satellite {
+            let pts = fp.map(s);
+            render::fill_polygon(&mut img, &pts, it.colour, 0.6);
+            render::draw_polygon(&mut img, &pts, it.colour, 1);
+            // Mark the front edge (front-left → front-right) so the heading reads at a glance.
+            render::draw_line(&mut img, pts[0], pts[1], Rgb([255, 255, 255]), 2);
+        } else if let Some(p) = it.position_satellite {
+            let p = s(p);
+            render::fill_polygon(
+                &mut img,
+                &[
+                    [p[0] - 3.0, p[1] - 3.0],
+                    [p[0] + 3.0, p[1] - 3.0],
+                    [p[0] + 3.0, p[1] + 3.0],
+                    [p[0] - 3.0, p[1] + 3.0],
+                ],
+                it.colour,
+                1.0,
+            );
+        }
+        if let Some(p) = it.position_satellite {
+            let p = s(p);
+            render::draw_label(&mut img, p[0] + 6.0, p[1] - 6.0, &it.label, it.colour, 1);
+        }
+    }
+    render::draw_label(&mut img, 4.0, 4.0, &job.caption, Rgb([255, 255, 255]), 1);
+    img
+}

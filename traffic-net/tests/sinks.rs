@@ -1,0 +1,186 @@
+//! The pipeline's outputs as sinks: a sink of the caller's sees every frame in order with the
+//! ground truth its frame carries, finishes once, and its lines reach the report; a failing sink
+//! stops the run and leaves no output behind.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::mpsc::{Sender, channel};
+use traffic_detect::{BBox, Detection, RoadUserClass};
+use traffic_net::pipeline::{
+    DetectorError, FnDetector, FrameAnalysis, FrameDetector, OutputFiles, Pipeline, PipelineError,
+    Progress, RunArtifacts, Sink, SinkOutput,
+};
+use traffic_net::video::{Frame, FrameSource, VideoError, VideoInfo};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+/// Blank frames, each carrying the box where a car "truly" is in it.
+struct CarClip {
+    info: VideoInfo,
+    next: u64,
+}
+
+impl CarClip {
+    fn new(frames: u64) -> Self {
+        let info = VideoInfo {
+            width: 96,
+            height: 64,
+            fps: 25.0,
+            frame_count: Some(frames),
+            duration_s: None,
+        };
+        Self { info, next: 0 }
+    }
+}
+
+fn car_box(frame: u64) -> BBox {
+    let x = 10.0 + 2.0 * frame as f64;
+    BBox::new(x, 20.0, x + 20.0, 35.0)
+}
+
+impl FrameSource for CarClip {
+    fn info(&self) -> &VideoInfo {
+        &self.info
+    }
+    fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
+        if Some(self.next) == self.info.frame_count {
+            return Ok(None);
+        }
+        let i = self.next;
+        self.next += 1;
+        let image = Arc::new(image::RgbImage::new(self.info.width, self.info.height));
+        Ok(Some(
+            Frame::new(i, i as f64 / 25.0, image).with_ground_truth(Arc::new(car_box(i))),
+        ))
+    }
+    fn name(&self) -> String {
+        "car clip".into()
+    }
+}
+
+/// The detector sees what the frame's ground truth says.
+fn truth_detector() -> Box<dyn FrameDetector> {
+    Box::new(FnDetector::new("truth", |frame: &Frame| {
+        let b = frame
+            .ground_truth_as::<BBox>()
+            .ok_or_else(|| DetectorError::other("no truth"))?;
+        Ok(vec![Detection::new(*b, 0.9, RoadUserClass::Car)])
+    }))
+}
+
+/// Records the frames it saw and the box of the detection on each track.
+struct Recorder {
+    frames: Vec<u64>,
+    linked: usize,
+    finished: Sender<(Vec<u64>, usize, u64)>,
+}
+
+impl Sink for Recorder {
+    fn frame(&mut self, a: &FrameAnalysis) -> Result<(), PipelineError> {
+        self.frames.push(a.frame.index);
+        let truth = a.frame.ground_truth_as::<BBox>().copied();
+        // Every reported track was updated by this frame's detection, and says so.
+        for t in &a.tracks {
+            assert_eq!(t.detection.map(|d| d.bbox), truth);
+            assert_eq!(t.detection_index, Some(0));
+            self.linked += 1;
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, run: &RunArtifacts) -> Result<SinkOutput, PipelineError> {
+        let _ = self.finished.send((
+            std::mem::take(&mut self.frames),
+            self.linked,
+            run.summary.frames,
+        ));
+        Ok(SinkOutput::default().summary_line("recorded by", "a test sink"))
+    }
+}
+
+#[test]
+fn a_custom_sink_sees_every_frame_with_its_truth_and_adds_to_the_report() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let (tx, rx) = channel();
+    let recorder = Recorder {
+        frames: Vec::new(),
+        linked: 0,
+        finished: tx,
+    };
+    let summary = Pipeline::builder(Box::new(CarClip::new(12)), truth_detector())
+        .progress(Progress::Quiet)
+        .output_dir(dir.path())
+        .videos(false)
+        .sink(Box::new(recorder))
+        .build()?
+        .run()?;
+    let (frames, linked, run_frames) = rx.try_recv()?;
+    assert_eq!(frames, (0..12).collect::<Vec<u64>>());
+    assert_eq!(run_frames, 12);
+    // SORT's early frames and min_hits: the car is reported in every frame.
+    assert_eq!(linked, 12);
+    assert_eq!((summary.frames, summary.detections, summary.tracks), (12, 12, 1));
+    let report = std::fs::read_to_string(dir.path().join(OutputFiles::REPORT))?;
+    assert!(report.contains("recorded by") && report.contains("a test sink"));
+    // The report is the last file; the caller's sink wrote none.
+    assert_eq!(
+        summary.outputs.last().map(|p| p.file_name()),
+        Some(Path::new(OutputFiles::REPORT).file_name())
+    );
+    Ok(())
+}
+
+/// Fails on its fifth frame.
+struct Failing(u32);
+
+impl Sink for Failing {
+    fn frame(&mut self, _a: &FrameAnalysis) -> Result<(), PipelineError> {
+        self.0 += 1;
+        if self.0 == 5 {
+            return Err(PipelineError::Sink {
+                name: "failing".into(),
+                source: "disk full".into(),
+            });
+        }
+        Ok(())
+    }
+    fn finish(&mut self, _run: &RunArtifacts) -> Result<SinkOutput, PipelineError> {
+        Ok(SinkOutput::default())
+    }
+}
+
+#[test]
+fn a_failing_sink_stops_the_run_and_leaves_no_files() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let err = Pipeline::builder(Box::new(CarClip::new(12)), truth_detector())
+        .progress(Progress::Quiet)
+        .output_dir(dir.path())
+        .videos(false)
+        .sink(Box::new(Failing(0)))
+        .build()?
+        .run()
+        .err()
+        .ok_or("the run should fail")?;
+    assert_eq!(err.to_string(), "output failing: disk full");
+    let left: Vec<_> = std::fs::read_dir(dir.path())?.collect();
+    assert!(left.is_empty(), "files left behind: {left:?}");
+    Ok(())
+}
+
+#[test]
+fn outputs_are_readable_by_others_like_any_file() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    Pipeline::builder(Box::new(CarClip::new(4)), truth_detector())
+        .progress(Progress::Quiet)
+        .output_dir(dir.path())
+        .videos(false)
+        .build()?
+        .run()?;
+    #[cfg(unix)]
+    for name in [OutputFiles::TRACKS, OutputFiles::MOT, OutputFiles::REPORT] {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(dir.path().join(name))?.permissions().mode();
+        assert_eq!(mode & 0o777, 0o644, "{name}");
+    }
+    Ok(())
+}
