@@ -3,8 +3,8 @@
 use criterion::{Criterion, criterion_group};
 use nalgebra::Matrix3;
 use std::hint::black_box;
-use traffic_bev::{BevAnalyser, BevMapper, CameraModel, CuboidBuilder, TrackObservation};
-use traffic_calib::{Homography, RadialDistortion};
+use traffic_bev::{BevAnalyser, BevCamera, BevMapper, CuboidBuilder, TrackObservation};
+use traffic_calib::{CameraModel, Homography, RadialDistortion};
 use traffic_detect::{BBox, RoadUserClass};
 
 /// A 1280×720 camera over a road (a perspective homography with mild barrel distortion).

@@ -3,10 +3,10 @@
 use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
-use traffic_calib::Point2;
+use traffic_calib::{CameraModel, Point2};
 use traffic_detect::{BBox, RoadUserClass};
 
-use crate::camera::CameraModel;
+use crate::box_fit::{BevCamera, BoxFitRequest, fit_box_cheap};
 use crate::cuboid::{Cuboid, CuboidBuilder};
 use crate::error::{check_non_negative, check_positive};
 use crate::heading::{AngleBounceFilter, heading_deg, wrap_deg};
@@ -140,8 +140,8 @@ enum CameraSetting {
 
 impl BevAnalyserBuilder {
     /// The camera behind the calibration, used to read each 2D box as a projected cuboid and so
-    /// solve for the footprint centre (see [`CameraModel::fit_box`]). By default it is recovered
-    /// from the mapper with [`CameraModel::from_mapper`] when `G` allows; `None` turns the 3D
+    /// solve for the footprint centre (see [`BevCamera::fit_box`]). By default it is recovered
+    /// from the mapper with [`BevCamera::from_mapper`] when `G` allows; `None` turns the 3D
     /// reading off (then the bottom centre of the box is the reference point, as in the paper).
     pub fn camera_model(mut self, camera: Option<CameraModel>) -> Self {
         self.camera = match camera {
@@ -1465,8 +1465,9 @@ fn fit_centre(
 ) -> Option<CentreFit> {
     let size = cuboids.size_priors().get(obs.class);
     let b = obs.bbox;
-    let fit = camera
-        .fit_box_cheap(&crate::camera::BoxFitRequest {
+    let fit = fit_box_cheap(
+        camera,
+        &BoxFitRequest {
             bbox: [b.x1, b.y1, b.x2, b.y2],
             size_m: [size.length_m, size.width_m, size.height_m],
             heading_deg,
@@ -1477,8 +1478,9 @@ fn fit_centre(
             image_region: obs.image_region,
             sigma_px,
             outlier_px,
-        })
-        .ok()?;
+        },
+    )
+    .ok()?;
     let edges = fit.edges_used.iter().filter(|&&u| u).count();
     if edges < MIN_FIT_EDGES {
         return None;
@@ -1994,7 +1996,11 @@ mod tests {
         assert_eq!(obs.ground_point_px, detection.bbox.ground_point());
         assert!(obs.observed);
         // A coasting track keeps its predicted box and counts as not observed.
-        (track.detection, track.detection_index, track.time_since_update) = (None, None, 2);
+        (
+            track.detection,
+            track.detection_index,
+            track.time_since_update,
+        ) = (None, None, 2);
         let coasting = TrackObservation::from(&track);
         assert_eq!(coasting.bbox, track.bbox);
         assert!(!coasting.observed);
@@ -2009,13 +2015,13 @@ mod tests {
     ) -> BBox {
         let size = crate::SizePriors::default().get(class);
         let size = [size.length_m, size.width_m, size.height_m];
-        let b = crate::camera::tests::cuboid_box(cam, centre, heading, size);
+        let b = crate::box_fit::tests::cuboid_box(cam, centre, heading, size);
         BBox::new(b[0], b[1], b[2], b[3])
     }
 
     #[test]
     fn with_a_camera_the_footprint_centre_is_tracked_not_the_bottom_centre() {
-        let mapper = crate::camera::tests::camera_mapper();
+        let mapper = crate::box_fit::tests::camera_mapper();
         let cam = CameraModel::from_mapper(&mapper).unwrap();
         let build = |camera: bool| {
             let b = BevAnalyser::builder(mapper.clone())

@@ -6,7 +6,10 @@ use traffic_detect::RoadUserClass;
 
 use crate::error::check_positive;
 use crate::heading::heading_direction;
-use crate::{BevError, BevMapper, CameraModel};
+use traffic_calib::CameraModel;
+
+use crate::box_fit::project_box;
+use crate::{BevError, BevMapper};
 
 /// Typical footprint and height of one class, metres.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -278,7 +281,7 @@ impl CuboidBuilder {
     ) -> Result<Cuboid, BevError> {
         let size = self.priors.get(class);
         let floor_m = floor_corners_m(centre_m, heading_deg, size.length_m, size.width_m);
-        let corners = camera.project_box(&floor_m, size.height_m)?;
+        let corners = project_box(camera, &floor_m, size.height_m)?;
         let (mut floor_image, mut roof_image) = ([[0.0; 2]; 4], [[0.0; 2]; 4]);
         floor_image.copy_from_slice(&corners[..4]);
         roof_image.copy_from_slice(&corners[4..]);

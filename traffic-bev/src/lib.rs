@@ -6,8 +6,9 @@
 //! Environment Modelling and Traffic Analysis).
 //!
 //! Beyond the paper: when `G` is the ground plane of a pinhole camera (square pixels, principal
-//! point at the image centre), [`CameraModel`] recovers that camera, and the analyser reads each
-//! 2D box as the projection of its class's cuboid ([`CameraModel::fit_box`]) so the motion filter
+//! point at the image centre), traffic-calib's [`CameraModel`](traffic_calib::CameraModel)
+//! recovers that camera, and the analyser reads each 2D box as the projection of its class's
+//! cuboid ([`BevCamera::fit_box`]) so the motion filter
 //! runs on footprint centres rather than on the box's bottom centre, which drifts over a tall or
 //! long vehicle's footprint as the perspective changes. Give it the boxes of the detections
 //! (`TrackObservation::from(&track)` takes the box of the detection that updated the track), not
@@ -74,12 +75,11 @@
 #![deny(missing_docs)]
 
 mod analyser;
-mod camera;
+mod box_fit;
 mod cuboid;
 mod error;
 mod heading;
 mod mapper;
-mod metric;
 mod motion;
 mod road;
 mod states;
@@ -87,12 +87,11 @@ mod states;
 pub use analyser::{
     BevAnalyser, BevAnalyserBuilder, HeadingSource, RoadUserState, TrackObservation,
 };
-pub use camera::{BoxFit, BoxFitRequest, CameraModel};
+pub use box_fit::{BevCamera, BoxFit, BoxFitRequest};
 pub use cuboid::{ClassSize, Cuboid, CuboidBuilder, SizePriors, floor_corners_m};
 pub use error::BevError;
 pub use heading::{AngleBounceFilter, abf_weight, heading_deg, heading_direction, wrap_deg};
 pub use mapper::BevMapper;
-pub use metric::{DistanceSegment, GroundRectification, line_through, vanishing_point};
 pub use motion::{MPS_TO_KMH, MPS_TO_MPH, MotionConfig, MotionFilter, Speed};
 pub use road::{RoadMask, RoadSegmenter, RoadSegmenterBuilder, median_filter};
 pub use states::{

@@ -3,7 +3,7 @@
 //! measurement-line crossing times of 100+ cars with LIDAR speeds.
 
 use serde_json::Value;
-use traffic_bev::{DistanceSegment, GroundRectification, line_through, vanishing_point};
+use traffic_calib::{DistanceSegment, GroundRectification, line_through, vanishing_point};
 
 const GT: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),

@@ -1,8 +1,8 @@
 //! The camera recovered from `G` alone against traffic-sim's true camera (K, pose) on every
 //! preset scene.
 
-use traffic_bev::{BevMapper, CameraModel};
-use traffic_calib::{Homography, Point2, RadialDistortion};
+use traffic_bev::{BevCamera, BevMapper};
+use traffic_calib::{CameraModel, Homography, Point2, RadialDistortion};
 use traffic_sim::{SceneConfig, Simulation};
 
 #[test]

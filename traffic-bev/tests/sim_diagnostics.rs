@@ -3,7 +3,8 @@
 
 use std::collections::HashMap;
 
-use traffic_bev::{BevMapper, BoxFitRequest, CameraModel, MotionConfig, MotionFilter};
+use traffic_bev::{BevCamera, BevMapper, BoxFitRequest, MotionConfig, MotionFilter};
+use traffic_calib::CameraModel;
 use traffic_sim::{SceneConfig, Simulation};
 
 fn stats(mut v: Vec<f64>) -> String {

@@ -94,6 +94,25 @@ pub enum CalibError {
         /// All points.
         total: usize,
     },
+    /// The ground homography is not the ground plane of a pinhole camera that can be recovered
+    /// (see `CameraModel::from_ground_homography`).
+    #[error("no pinhole camera behind the ground homography: {reason}")]
+    NotACamera {
+        /// What is wrong with `G`, and what it would take.
+        reason: String,
+    },
+    /// A point to project lies behind the camera, so it has no image.
+    #[error(
+        "point ({x}, {y}, {z}) m is behind the camera; only points in front of it have an image"
+    )]
+    BehindCamera {
+        /// x of the point, ground metres.
+        x: f64,
+        /// y of the point, ground metres.
+        y: f64,
+        /// Height of the point above the ground, metres.
+        z: f64,
+    },
     /// An iterative estimator could not produce a model.
     #[error("{0}")]
     EstimationFailed(String),

@@ -57,6 +57,7 @@
 
 pub mod auto;
 mod calibration;
+mod camera;
 mod distortion;
 mod distortion_fit;
 mod error;
@@ -64,15 +65,18 @@ mod fit;
 mod geo;
 mod homography;
 mod manual;
+mod metric;
 mod ransac;
 
 pub use calibration::{CALIBRATION_VERSION, Calibration, CalibrationMethod, CalibrationQuality};
+pub use camera::CameraModel;
 pub use distortion::RadialDistortion;
 pub use distortion_fit::{DistortionFit, DistortionFitConfig, fit_radial_distortion};
 pub use error::CalibError;
 pub use geo::{GeoReference, LatLon, LocalFrame, Scale, WorldUnits};
 pub use homography::Homography;
 pub use manual::{GpsTarget, ManualCalibration, ManualFit, leave_one_out_errors};
+pub use metric::{DistanceSegment, GroundRectification, line_through, vanishing_point};
 /// A 2D point in pixels (camera or satellite image, `f64`).
 pub use nalgebra::Point2;
 pub use ransac::{

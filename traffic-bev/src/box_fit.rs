@@ -1,200 +1,99 @@
-//! The pinhole camera behind a ground-plane calibration: focal length, orientation and position
-//! recovered from `G`, so points above the ground (a vehicle's roof, its sides) can be projected.
+//! A 2D box read as the projection of a cuboid standing on the ground: the footprint centre
+//! (and heading) that makes the cuboid's image fill the box, through the pinhole
+//! [`CameraModel`] that traffic-calib recovers from `G`.
 
-use nalgebra::{Matrix3, Matrix3x4, Vector3};
-use traffic_calib::{Point2, RadialDistortion};
+use nalgebra::{Matrix3, Vector3};
+use traffic_calib::{CalibError, CameraModel, Point2};
 
 use crate::{BevError, BevMapper};
 
-/// A pinhole camera over the BEV ground plane: BEV metres `[x, y]` (satellite axes, x right,
-/// y down) plus a height above the ground `z` (metres, up) → camera pixels.
+/// The bird's-eye-view side of a [`CameraModel`]: recovered from a [`BevMapper`]'s `G`, ι and
+/// distortion, and reading 2D boxes as projected cuboids.
 ///
-/// [`CameraModel::from_mapper`] recovers it from the ground homography alone: with square
-/// pixels, no skew and the principal point at the distortion centre, the two ground axes seen
-/// through `K⁻¹` must be orthogonal and of equal length, which fixes the focal length; the
-/// rotation and position follow (Zhang's plane-based calibration with one view and a known
-/// principal point). The ground columns are `G⁻¹` itself, so ground points map exactly as the
-/// [`BevMapper`] maps them.
-#[derive(Debug, Clone, PartialEq)]
-pub struct CameraModel {
-    /// `[x, y, z, 1]` (metres, z up) → homogeneous undistorted pixel, with a positive third
-    /// coordinate (the depth, up to a positive scale) in front of the camera.
-    projection: Matrix3x4<f64>,
-    distortion: RadialDistortion,
-    focal_px: f64,
-    position_m: [f64; 3],
-}
-
-/// Largest relative violation of the orthogonality / equal-length constraints that still counts
-/// as a pinhole camera (a homography fitted to real correspondences is not exact).
-const MAX_INCONSISTENCY: f64 = 0.05;
-
-impl CameraModel {
-    /// Recovers the camera from a mapper's `G`, ι and distortion, with the principal point at the
-    /// distortion centre.
+/// ```
+/// use traffic_bev::{BevCamera, BevMapper};
+/// use traffic_calib::{CameraModel, Homography, RadialDistortion};
+/// // A top view has no observable focal length: no camera to recover.
+/// let top = BevMapper::new(Homography::identity(), RadialDistortion::none(640, 480), 0.05)?;
+/// assert!(CameraModel::from_mapper(&top).is_err());
+/// # Ok::<(), traffic_bev::BevError>(())
+/// ```
+pub trait BevCamera: Sized {
+    /// Recovers the camera from a mapper's `G`, ι and distortion, with the principal point at
+    /// the distortion centre ([`CameraModel::from_ground_homography`]).
     ///
     /// Fails when `G` is not the ground plane of such a camera (inconsistent constraints), or
     /// when the focal length is unobservable (image plane parallel to the ground, e.g. a top view).
-    pub fn from_mapper(mapper: &BevMapper) -> Result<Self, BevError> {
+    fn from_mapper(mapper: &BevMapper) -> Result<Self, BevError>;
+
+    /// As [`BevCamera::from_mapper`] with an explicit principal point (undistorted pixels).
+    fn from_mapper_with_principal_point(
+        mapper: &BevMapper,
+        principal_point_px: [f64; 2],
+    ) -> Result<Self, BevError>;
+
+    /// Solves for the footprint centre of a cuboid (`size_m`, standing on the ground, aligned
+    /// with a heading) whose projection has the 2D box as its extent; with a heading
+    /// uncertainty the heading is fitted too, held to its prior.
+    ///
+    /// This is the 3D reading of a 2D detection: the bottom centre of a box around a tall or
+    /// long vehicle seen at an angle is neither the footprint centre nor a fixed point of it
+    /// (the roof and the sides fill the box), while the cuboid's projection accounts for both.
+    /// Weighted Gauss–Newton over the four edges, each set by one extreme corner of the cuboid;
+    /// edges cut (weight 0) or hidden behind an occluder are left out, and with three or more
+    /// edges one outlier edge may be dropped.
+    fn fit_box(&self, req: &BoxFitRequest<'_>) -> Result<BoxFit, BevError>;
+}
+
+impl BevCamera for CameraModel {
+    fn from_mapper(mapper: &BevMapper) -> Result<Self, BevError> {
         let c = mapper.distortion().centre;
         Self::from_mapper_with_principal_point(mapper, c)
     }
 
-    /// As [`CameraModel::from_mapper`] with an explicit principal point (undistorted pixels).
-    pub fn from_mapper_with_principal_point(
+    fn from_mapper_with_principal_point(
         mapper: &BevMapper,
         principal_point_px: [f64; 2],
     ) -> Result<Self, BevError> {
-        let [cx, cy] = principal_point_px;
-        if !(cx.is_finite() && cy.is_finite()) {
-            return Err(BevError::NonFinitePoint {
-                what: "principal point",
-                x: cx,
-                y: cy,
-            });
-        }
-        let iota = mapper.metres_per_pixel();
-        // Metres → undistorted pixels: G⁻¹ · diag(1/ι, 1/ι, 1).
-        let h = mapper.camera_to_satellite().inverse().matrix()
-            * Matrix3::new(1.0 / iota, 0.0, 0.0, 0.0, 1.0 / iota, 0.0, 0.0, 0.0, 1.0);
-        let t_inv = Matrix3::new(1.0, 0.0, -cx, 0.0, 1.0, -cy, 0.0, 0.0, 1.0);
-        let s = (t_inv * h).norm();
-        // Conditioning: pixel rows scaled by 1/d so all entries are O(1); f is found as f/d.
-        let d = cx.hypot(cy).max(1.0);
-        let a_px = t_inv * h / s;
-        let a = Matrix3::from_rows(&[a_px.row(0) / d, a_px.row(1) / d, a_px.row(2).into_owned()]);
-        let a = a / a.norm();
-        let (a1, a2) = (a.column(0), a.column(1));
-        // With w = 1/f²: w·(a1x a2x + a1y a2y) + a1z a2z = 0 (orthogonal axes) and
-        // w·(|a1xy|² − |a2xy|²) + (a1z² − a2z²) = 0 (equal lengths); least squares in w.
-        let p = [
-            a1[0] * a2[0] + a1[1] * a2[1],
-            a1[0] * a1[0] + a1[1] * a1[1] - a2[0] * a2[0] - a2[1] * a2[1],
-        ];
-        let q = [a1[2] * a2[2], a1[2] * a1[2] - a2[2] * a2[2]];
-        let denom = p[0] * p[0] + p[1] * p[1];
-        let w = -(p[0] * q[0] + p[1] * q[1]) / denom;
-        // Unobservable when the ground axes have no depth component (image ∥ ground).
-        if !(w.is_finite() && w > 0.0) || q[0].abs().max(q[1].abs()) < 1e-9 {
-            return Err(BevError::NotACamera(format!(
-                "the ground homography fixes no positive focal length (1/f² = {w:e}); \
-                 the image plane is parallel to the ground or G is not a perspective view"
-            )));
-        }
-        let f_d = 1.0 / w.sqrt();
-        let f = f_d * d;
-        let k_inv = Matrix3::new(1.0 / f, 0.0, 0.0, 0.0, 1.0 / f, 0.0, 0.0, 0.0, 1.0);
-        let b = k_inv * a_px; // = λ [r1 r2 t]
-        let (b1, b2) = (b.column(0).into_owned(), b.column(1).into_owned());
-        let (n1, n2) = (b1.norm(), b2.norm());
-        let inconsistency = ((n1 - n2).abs() / n1.max(n2)).max(b1.dot(&b2).abs() / (n1 * n2));
-        if !inconsistency.is_finite() || inconsistency > MAX_INCONSISTENCY {
-            return Err(BevError::NotACamera(format!(
-                "G is not the ground plane of a pinhole camera with square pixels and its principal \
-                 point at ({cx}, {cy}): the ground axes are {:.1}% off orthogonal/equal length \
-                 (at most {:.0}% allowed)",
-                100.0 * inconsistency,
-                100.0 * MAX_INCONSISTENCY
-            )));
-        }
-        // A ground point the camera sees (the principal point's, or one lower in the image if the
-        // principal ray misses the ground) must have a positive depth: that fixes the sign of λ.
-        let h_inv = h
-            .try_inverse()
-            .ok_or_else(|| BevError::NotACamera("the ground homography is singular".to_string()))?;
-        let seen = [cy, 1.5 * cy + 1.0]
-            .iter()
-            .map(|&y| h_inv * Vector3::new(cx, y, 1.0))
-            .find(|g| g[2].abs() > 1e-12 * g.norm())
-            .ok_or_else(|| {
-                BevError::NotACamera(
-                    "no image point below the principal point sees the ground".into(),
-                )
-            })?;
-        let depth_scaled = (b * (seen / seen[2]))[2];
-        let lambda = depth_scaled.signum() * (n1 * n2).sqrt();
-        let (r1, r2, t) = (b1 / lambda, b2 / lambda, b.column(2) / lambda);
-        let r3 = r1.cross(&r2).normalize();
-        // Camera centre in the (r1, r2, r3) world frame: C = −Rᵀ t. The camera is above the
-        // ground, so "up" is the r3 direction on its side.
-        let centre = -Vector3::new(r1.dot(&t), r2.dot(&t), r3.dot(&t));
-        let up = if centre[2] >= 0.0 { r3 } else { -r3 };
-        let t_k = Matrix3::new(f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0);
-        // T_c·diag(f, f, 1)·b = T_c·a = h / s: all four columns share one scale, and the third
-        // row of P·[x, y, z, 1] is λ times the depth; make it the depth's sign.
-        let mut projection = Matrix3x4::from_columns(&[
-            h.column(0) / s,
-            h.column(1) / s,
-            t_k * up * lambda,
-            h.column(2) / s,
-        ]);
-        if lambda < 0.0 {
-            projection = -projection;
-        }
-        Ok(Self {
-            projection,
-            distortion: *mapper.distortion(),
-            focal_px: f,
-            position_m: [centre[0], centre[1], centre[2].abs()],
+        CameraModel::from_ground_homography_with_principal_point(
+            mapper.camera_to_satellite(),
+            *mapper.distortion(),
+            mapper.metres_per_pixel(),
+            principal_point_px,
+        )
+        .map_err(|e| match e {
+            CalibError::NotACamera { reason } => BevError::NotACamera(reason),
+            CalibError::NonFinitePoint { what, x, y, .. } => {
+                BevError::NonFinitePoint { what, x, y }
+            }
+            other => BevError::Calibration(other),
         })
     }
 
-    /// Focal length, pixels.
-    pub fn focal_px(&self) -> f64 {
-        self.focal_px
+    fn fit_box(&self, req: &BoxFitRequest<'_>) -> Result<BoxFit, BevError> {
+        fit_box_cheap(self, req).map_err(|f| f.into_error(req))
     }
+}
 
-    /// The optical centre: BEV metres and height above the ground, metres.
-    pub fn position_m(&self) -> [f64; 3] {
-        self.position_m
+/// The observed pixels of four floor corners (BEV metres) and of the same corners `height_m`
+/// up: all eight projected first, then distorted together.
+pub(crate) fn project_box(
+    camera: &CameraModel,
+    floor_m: &[[f64; 2]; 4],
+    height_m: f64,
+) -> Result<[[f64; 2]; 8], BevError> {
+    let mut undistorted = [Point2::origin(); 8];
+    for (k, u) in undistorted.iter_mut().enumerate() {
+        let [x, y] = floor_m[k % 4];
+        let p = [x, y, if k < 4 { 0.0 } else { height_m }];
+        *u = camera
+            .project_undistorted(p)
+            .ok_or_else(|| behind_camera(p))?;
     }
-
-    /// The 3×4 projection of `[x, y, z, 1]` (BEV metres, z up) to homogeneous undistorted pixels.
-    pub fn projection(&self) -> &Matrix3x4<f64> {
-        &self.projection
-    }
-
-    /// The lens distortion.
-    pub fn distortion(&self) -> &RadialDistortion {
-        &self.distortion
-    }
-
-    /// A point (BEV metres, height z up) → undistorted pixel; `None` behind the camera.
-    #[inline]
-    pub fn project_undistorted(&self, p_m: [f64; 3]) -> Option<Point2<f64>> {
-        let q = self.projection * nalgebra::Vector4::new(p_m[0], p_m[1], p_m[2], 1.0);
-        (q[2] > 0.0).then(|| Point2::new(q[0] / q[2], q[1] / q[2]))
-    }
-
-    /// A point (BEV metres, height z up) → observed (distorted) camera pixel.
-    #[inline]
-    pub fn project(&self, p_m: [f64; 3]) -> Result<Point2<f64>, BevError> {
-        let Some(u) = self.project_undistorted(p_m) else {
-            return Err(behind_camera(p_m));
-        };
-        Ok(self.distortion.distort(u)?)
-    }
-
-    /// The observed pixels of four floor corners (BEV metres) and of the same corners
-    /// `height_m` up: all eight projected first, then distorted together.
-    pub(crate) fn project_box(
-        &self,
-        floor_m: &[[f64; 2]; 4],
-        height_m: f64,
-    ) -> Result<[[f64; 2]; 8], BevError> {
-        let mut undistorted = [Point2::origin(); 8];
-        for (k, u) in undistorted.iter_mut().enumerate() {
-            let [x, y] = floor_m[k % 4];
-            let p = [x, y, if k < 4 { 0.0 } else { height_m }];
-            *u = self
-                .project_undistorted(p)
-                .ok_or_else(|| behind_camera(p))?;
-        }
-        Ok(self
-            .distortion
-            .distort_batch(undistorted)?
-            .map(|p| [p.x, p.y]))
-    }
+    Ok(camera
+        .distortion()
+        .distort_batch(undistorted)?
+        .map(|p| [p.x, p.y]))
 }
 
 #[cold]
@@ -205,7 +104,7 @@ fn behind_camera(p_m: [f64; 3]) -> BevError {
     ))
 }
 
-/// One 2D box to read as a projected cuboid; see [`CameraModel::fit_box`].
+/// One 2D box to read as a projected cuboid; see [`BevCamera::fit_box`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BoxFitRequest<'a> {
     /// The box, observed (distorted) pixels `[x1, y1, x2, y2]`.
@@ -235,7 +134,7 @@ pub struct BoxFitRequest<'a> {
 }
 
 /// The footprint centre (and heading) that makes a cuboid's projection fill a 2D box; see
-/// [`CameraModel::fit_box`].
+/// [`BevCamera::fit_box`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BoxFit {
     /// Footprint centre, BEV metres.
@@ -259,109 +158,96 @@ fn corner_signs(k: usize) -> (f64, f64) {
     (along, across)
 }
 
-impl CameraModel {
-    /// Solves for the footprint centre of a cuboid (`size_m`, standing on the ground, aligned
-    /// with a heading) whose projection has the 2D box as its extent; with a heading
-    /// uncertainty the heading is fitted too, held to its prior.
-    ///
-    /// This is the 3D reading of a 2D detection: the bottom centre of a box around a tall or
-    /// long vehicle seen at an angle is neither the footprint centre nor a fixed point of it
-    /// (the roof and the sides fill the box), while the cuboid's projection accounts for both.
-    /// Weighted Gauss–Newton over the four edges, each set by one extreme corner of the cuboid;
-    /// edges cut (weight 0) or hidden behind an occluder are left out, and with three or more
-    /// edges one outlier edge may be dropped.
-    pub fn fit_box(&self, req: &BoxFitRequest<'_>) -> Result<BoxFit, BevError> {
-        self.fit_box_cheap(req).map_err(|f| f.into_error(req))
+/// [`BevCamera::fit_box`] with a failure that costs nothing to make (no message): fits fail
+/// often in dense traffic, and the per-frame stage drops the reason.
+pub(crate) fn fit_box_cheap(
+    camera: &CameraModel,
+    req: &BoxFitRequest<'_>,
+) -> Result<BoxFit, FitFailure> {
+    let finite = req
+        .bbox
+        .iter()
+        .chain(&req.size_m)
+        .chain(&req.initial_centre_m)
+        .chain([&req.heading_deg, &req.heading_sigma_deg, &req.sigma_px])
+        .all(|v| v.is_finite());
+    if !finite || req.sigma_px <= 0.0 {
+        return Err(FitFailure::BadInput);
     }
-
-    /// [`CameraModel::fit_box`] with a failure that costs nothing to make (no message): fits
-    /// fail often in dense traffic, and the per-frame stage drops the reason.
-    pub(crate) fn fit_box_cheap(&self, req: &BoxFitRequest<'_>) -> Result<BoxFit, FitFailure> {
-        let finite = req
-            .bbox
-            .iter()
-            .chain(&req.size_m)
-            .chain(&req.initial_centre_m)
-            .chain([&req.heading_deg, &req.heading_sigma_deg, &req.sigma_px])
-            .all(|v| v.is_finite());
-        if !finite || req.sigma_px <= 0.0 {
-            return Err(FitFailure::BadInput);
-        }
-        let problem = FitProblem::new(self, req);
-        let start = Vector3::new(
-            req.initial_centre_m[0],
-            req.initial_centre_m[1],
-            req.heading_deg.to_radians(),
-        );
-        let mut weights = req
-            .edge_weights
-            .map(|w| if w.is_finite() { w.max(0.0) } else { 0.0 });
-        // An edge is hidden when the corner that sets it is behind a nearer box, and cut when
-        // that corner is outside the image (judged at the start, e.g. the prediction).
-        let mut start_corners = None;
-        if !req.occluders.is_empty() || req.image_region.is_some() {
-            let corners = start_corners.insert(Corners::new());
-            problem.corners(&start, corners)?;
-            for (e, w) in weights.iter_mut().enumerate() {
-                let [ox, oy] = corners.observed[corners.extremes[e]];
-                let o = Point2::new(ox, oy);
-                let hidden = req.occluders.iter().any(|b| {
-                    o.x >= b[0] - 1.0 && o.x <= b[2] + 1.0 && o.y >= b[1] - 1.0 && o.y <= b[3] + 1.0
-                });
-                let cut = req
-                    .image_region
-                    .is_some_and(|r| o.x <= r[0] || o.y <= r[1] || o.x >= r[2] || o.y >= r[3]);
-                if hidden || cut {
-                    *w = 0.0;
-                }
+    let problem = FitProblem::new(camera, req);
+    let start = Vector3::new(
+        req.initial_centre_m[0],
+        req.initial_centre_m[1],
+        req.heading_deg.to_radians(),
+    );
+    let mut weights = req
+        .edge_weights
+        .map(|w| if w.is_finite() { w.max(0.0) } else { 0.0 });
+    // An edge is hidden when the corner that sets it is behind a nearer box, and cut when
+    // that corner is outside the image (judged at the start, e.g. the prediction).
+    let mut start_corners = None;
+    if !req.occluders.is_empty() || req.image_region.is_some() {
+        let corners = start_corners.insert(Corners::new());
+        problem.corners(&start, corners)?;
+        for (e, w) in weights.iter_mut().enumerate() {
+            let [ox, oy] = corners.observed[corners.extremes[e]];
+            let o = Point2::new(ox, oy);
+            let hidden = req.occluders.iter().any(|b| {
+                o.x >= b[0] - 1.0 && o.x <= b[2] + 1.0 && o.y >= b[1] - 1.0 && o.y <= b[3] + 1.0
+            });
+            let cut = req
+                .image_region
+                .is_some_and(|r| o.x <= r[0] || o.y <= r[1] || o.x >= r[2] || o.y >= r[3]);
+            if hidden || cut {
+                *w = 0.0;
             }
         }
-        let used = |w: &[f64; 4]| w.iter().filter(|&&w| w > 0.0).count();
-        if used(&weights) < 2 {
-            return Err(FitFailure::TooFewEdges(weights));
-        }
-        // The solves from the start begin with these corners (the same state).
-        let at_start = start_corners.as_ref();
-        let mut best = problem.solve(start, weights, false, at_start)?;
-        // One edge off by more than `outlier_px` (an occluder nobody tracks): least squares
-        // spreads its error over the others, so try leaving out each edge in turn and keep the
-        // fit that explains the rest best. The trials hold the heading, or three edges would
-        // always be explained exactly by centre and heading.
-        if used(&weights) >= 3 && best.worst_px(&weights) > req.outlier_px {
-            let mut candidate: Option<(f64, Solution, [f64; 4])> = None;
-            for e in (0..4).filter(|&e| weights[e] > 0.0) {
-                let mut w = weights;
-                w[e] = 0.0;
-                let Ok(sol) = problem.solve(start, w, true, at_start) else {
-                    continue;
-                };
-                let worst = sol.worst_px(&w);
-                if candidate.as_ref().is_none_or(|c| worst < c.0) {
-                    candidate = Some((worst, sol, w));
-                }
-            }
-            if let Some((worst, sol, w)) = candidate
-                && worst <= req.outlier_px
-            {
-                best = problem.solve(sol.x, w, false, None).unwrap_or(sol);
-                weights = w;
-            }
-        }
-        let Some(cov) = best.information.try_inverse() else {
-            return Err(FitFailure::Singular);
-        };
-        let s2 = req.sigma_px * req.sigma_px;
-        Ok(BoxFit {
-            centre_m: [best.x[0], best.x[1]],
-            heading_deg: crate::heading::wrap_deg(best.x[2].to_degrees()),
-            covariance_m2: [
-                [s2 * cov[(0, 0)], s2 * cov[(0, 1)]],
-                [s2 * cov[(1, 0)], s2 * cov[(1, 1)]],
-            ],
-            edges_used: weights.map(|w| w > 0.0),
-            residuals_px: best.residuals,
-        })
     }
+    let used = |w: &[f64; 4]| w.iter().filter(|&&w| w > 0.0).count();
+    if used(&weights) < 2 {
+        return Err(FitFailure::TooFewEdges(weights));
+    }
+    // The solves from the start begin with these corners (the same state).
+    let at_start = start_corners.as_ref();
+    let mut best = problem.solve(start, weights, false, at_start)?;
+    // One edge off by more than `outlier_px` (an occluder nobody tracks): least squares
+    // spreads its error over the others, so try leaving out each edge in turn and keep the
+    // fit that explains the rest best. The trials hold the heading, or three edges would
+    // always be explained exactly by centre and heading.
+    if used(&weights) >= 3 && best.worst_px(&weights) > req.outlier_px {
+        let mut candidate: Option<(f64, Solution, [f64; 4])> = None;
+        for e in (0..4).filter(|&e| weights[e] > 0.0) {
+            let mut w = weights;
+            w[e] = 0.0;
+            let Ok(sol) = problem.solve(start, w, true, at_start) else {
+                continue;
+            };
+            let worst = sol.worst_px(&w);
+            if candidate.as_ref().is_none_or(|c| worst < c.0) {
+                candidate = Some((worst, sol, w));
+            }
+        }
+        if let Some((worst, sol, w)) = candidate
+            && worst <= req.outlier_px
+        {
+            best = problem.solve(sol.x, w, false, None).unwrap_or(sol);
+            weights = w;
+        }
+    }
+    let Some(cov) = best.information.try_inverse() else {
+        return Err(FitFailure::Singular);
+    };
+    let s2 = req.sigma_px * req.sigma_px;
+    Ok(BoxFit {
+        centre_m: [best.x[0], best.x[1]],
+        heading_deg: crate::heading::wrap_deg(best.x[2].to_degrees()),
+        covariance_m2: [
+            [s2 * cov[(0, 0)], s2 * cov[(0, 1)]],
+            [s2 * cov[(1, 0)], s2 * cov[(1, 1)]],
+        ],
+        edges_used: weights.map(|w| w > 0.0),
+        residuals_px: best.residuals,
+    })
 }
 
 /// Why a box fit failed: cheap to make (fits fail often in dense traffic and the reason is
@@ -456,7 +342,7 @@ struct FitProblem<'a> {
 
 impl<'a> FitProblem<'a> {
     fn new(camera: &'a CameraModel, req: &BoxFitRequest<'_>) -> Self {
-        let pm = &camera.projection;
+        let pm = camera.projection();
         Self {
             camera,
             bbox: req.bbox,
@@ -513,7 +399,7 @@ impl<'a> FitProblem<'a> {
         }
         // The box's edges are extremes in the recorded image: near its border the lens moves
         // corners by more than their spread, so the outermost undistorted corner may not be.
-        let observed = self.camera.distortion.distort_estimate_batch(uv);
+        let observed = self.camera.distortion().distort_estimate_batch(uv);
         for (k, o) in observed.iter().enumerate() {
             out.observed[k] = [o.x, o.y];
             for (e, val, smaller) in [
@@ -575,7 +461,7 @@ impl<'a> FitProblem<'a> {
                 let horizontal = e % 2 == 0; // left/right edges constrain u
                 // The observed edge, undistorted where the cuboid touches it (zero residual at
                 // the solution, whatever the lens).
-                let d = &self.camera.distortion;
+                let d = self.camera.distortion();
                 let target = if horizontal {
                     d.undistort(Point2::new(self.bbox[e], ov)).x
                 } else {
@@ -647,9 +533,8 @@ impl<'a> FitProblem<'a> {
 pub(crate) mod tests {
     use super::*;
     use crate::floor_corners_m;
-    use nalgebra::Matrix3;
     use proptest::prelude::*;
-    use traffic_calib::Homography;
+    use traffic_calib::{Homography, RadialDistortion};
 
     /// A 1280×720 pinhole camera 8 m above the ground at BEV (20, 60) m, looking along +x
     /// (east) and down 20°, f = 1000 px, mild barrel distortion; BEV ι = 0.1 m/px.
@@ -717,25 +602,34 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn camera_of_a_known_pinhole_is_recovered() {
-        let cam = CameraModel::from_mapper(&camera_mapper()).unwrap();
-        assert!((cam.focal_px() - 1000.0).abs() < 1e-6, "{}", cam.focal_px());
-        let c = cam.position_m();
-        assert!(
-            (c[0] - 20.0).abs() < 1e-6 && (c[1] - 60.0).abs() < 1e-6 && (c[2] - 8.0).abs() < 1e-6,
-            "{c:?}"
-        );
-        // Ground points project as the mapper maps them.
+    fn the_camera_of_a_mapper_projects_the_ground_as_the_mapper_maps_it() {
         let m = camera_mapper();
+        let cam = CameraModel::from_mapper(&m).unwrap();
+        assert!((cam.focal_px() - 1000.0).abs() < 1e-6, "{}", cam.focal_px());
         for p in [[40.0, 58.0], [35.0, 63.0], [60.0, 55.0]] {
             let a = cam.project([p[0], p[1], 0.0]).unwrap();
             let b = m.metres_to_camera(Point2::new(p[0], p[1])).unwrap();
             assert!((a - b).norm() < 1e-6, "{a} vs {b}");
         }
-        // A point above the ground is higher in the image than its foot.
-        let foot = cam.project([40.0, 60.0, 0.0]).unwrap();
-        let head = cam.project([40.0, 60.0, 2.0]).unwrap();
-        assert!(head.y < foot.y - 10.0, "{head} vs {foot}");
+        // A top view is no camera, as BEV's own error.
+        let top = BevMapper::new(
+            Homography::identity(),
+            RadialDistortion::none(640, 480),
+            0.05,
+        )
+        .unwrap();
+        assert!(matches!(
+            CameraModel::from_mapper(&top),
+            Err(BevError::NotACamera(_))
+        ));
+        let floor = floor_corners_m([40.0, 60.0], 0.0, 4.5, 1.8);
+        let corners = project_box(&cam, &floor, 1.5).unwrap();
+        for k in 0..4 {
+            assert!(
+                corners[k + 4][1] < corners[k][1],
+                "the roof is above the floor"
+            );
+        }
     }
 
     #[test]

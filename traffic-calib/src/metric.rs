@@ -4,9 +4,8 @@
 
 use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
-use traffic_calib::{Homography, Point2, RadialDistortion};
 
-use crate::{BevError, BevMapper};
+use crate::{CalibError, Homography, Point2};
 
 /// Two image points on the ground plane and their surveyed distance.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -21,18 +20,22 @@ pub struct DistanceSegment {
 
 /// The common intersection (least squares) of homogeneous image lines `a x + b y + c = 0`: the
 /// vanishing point of parallel ground lines. Returned homogeneous (it may lie at infinity).
-pub fn vanishing_point(lines: &[[f64; 3]]) -> Result<[f64; 3], BevError> {
+pub fn vanishing_point(lines: &[[f64; 3]]) -> Result<[f64; 3], CalibError> {
     if lines.len() < 2 {
-        return Err(BevError::NotEnoughData(format!(
-            "a vanishing point needs at least 2 lines, got {}",
-            lines.len()
-        )));
+        return Err(CalibError::TooFewPoints {
+            what: "image lines for a vanishing point",
+            needed: 2,
+            got: lines.len(),
+        });
     }
     let mut ata = Matrix3::zeros();
     for l in lines {
         let n = l[0].hypot(l[1]);
         if !(n > 0.0 && l.iter().all(|v| v.is_finite())) {
-            return Err(BevError::NotEnoughData(format!("line {l:?} is degenerate")));
+            return Err(CalibError::InvalidInput {
+                what: "image line",
+                message: format!("{l:?} is degenerate: a or b must be non-zero, all finite"),
+            });
         }
         let v = nalgebra::Vector3::new(l[0] / n, l[1] / n, l[2] / n);
         ata += v * v.transpose();
@@ -83,20 +86,22 @@ impl GroundRectification {
         image_size: [u32; 2],
         along_vp: [f64; 3],
         across_vp: [f64; 3],
-    ) -> Result<Self, BevError> {
+    ) -> Result<Self, CalibError> {
         if segments.len() < 2 {
-            return Err(BevError::NotEnoughData(format!(
-                "a metric rectification needs at least 2 surveyed segments (along and across the road), got {}",
-                segments.len()
-            )));
+            return Err(CalibError::TooFewPoints {
+                what: "surveyed segments (along and across the road) for a metric rectification",
+                needed: 2,
+                got: segments.len(),
+            });
         }
         for s in segments {
             if !(s.distance_m.is_finite() && s.distance_m > 0.0)
                 || s.p1.iter().chain(&s.p2).any(|v| !v.is_finite())
             {
-                return Err(BevError::NotEnoughData(format!(
-                    "segment {s:?} needs finite end points and a positive distance"
-                )));
+                return Err(CalibError::InvalidInput {
+                    what: "surveyed segment",
+                    message: format!("{s:?} needs finite end points and a positive distance"),
+                });
             }
         }
         let centre = [
@@ -115,9 +120,12 @@ impl GroundRectification {
         let (v1, v2) = (norm_h(along_vp), norm_h(across_vp));
         let horizon = line_through(v1, v2);
         if !(horizon[2].abs() > 1e-12 && horizon.iter().all(|v| v.is_finite())) {
-            return Err(BevError::NotEnoughData(format!(
-                "the horizon through vanishing points {along_vp:?} and {across_vp:?} passes through the image centre or is undefined"
-            )));
+            return Err(CalibError::InvalidInput {
+                what: "vanishing points",
+                message: format!(
+                    "the horizon through {along_vp:?} and {across_vp:?} passes through the image centre or is undefined"
+                ),
+            });
         }
         let (l1, l2) = (horizon[0] / horizon[2], horizon[1] / horizon[2]);
         let rectify = |p: [f64; 2]| {
@@ -164,14 +172,14 @@ impl GroundRectification {
             atb += v * *b;
         }
         let m = ata.lu().solve(&atb).ok_or_else(|| {
-            BevError::NotEnoughData(
+            CalibError::EstimationFailed(
                 "surveyed segments do not constrain the ground metric: give segments both along and across the road"
                     .to_owned(),
             )
         })?;
         let metric = nalgebra::Matrix2::new(m[0], m[1], m[1], m[2]);
         let chol = metric.cholesky().ok_or_else(|| {
-            BevError::NotEnoughData(format!(
+            CalibError::EstimationFailed(format!(
                 "the fitted ground metric {metric:?} is not positive definite: the segments contradict the vanishing points"
             ))
         })?;
@@ -195,33 +203,29 @@ impl GroundRectification {
     }
 
     /// The homography: camera pixels → ground metres (in an arbitrary rigid frame of the plane).
+    /// As a calibration's `G` it goes with ι = 1 (its "satellite pixels" are metres).
     pub fn homography(&self) -> &Homography {
         &self.homography
     }
 
     /// A camera pixel → ground metres.
-    pub fn image_to_metres(&self, p: [f64; 2]) -> Result<[f64; 2], BevError> {
+    pub fn image_to_metres(&self, p: [f64; 2]) -> Result<[f64; 2], CalibError> {
         let q = self.homography.apply(Point2::new(p[0], p[1]))?;
         Ok([q.x, q.y])
     }
 
     /// The ground distance between two camera pixels, metres.
-    pub fn distance_m(&self, p1: [f64; 2], p2: [f64; 2]) -> Result<f64, BevError> {
+    pub fn distance_m(&self, p1: [f64; 2], p2: [f64; 2]) -> Result<f64, CalibError> {
         let (a, b) = (self.image_to_metres(p1)?, self.image_to_metres(p2)?);
         Ok((a[0] - b[0]).hypot(a[1] - b[1]))
     }
 
     /// Relative errors `(measured − surveyed)/surveyed` of segments.
-    pub fn relative_errors(&self, segments: &[DistanceSegment]) -> Result<Vec<f64>, BevError> {
+    pub fn relative_errors(&self, segments: &[DistanceSegment]) -> Result<Vec<f64>, CalibError> {
         segments
             .iter()
             .map(|s| Ok(self.distance_m(s.p1, s.p2)? / s.distance_m - 1.0))
             .collect()
-    }
-
-    /// A [`BevMapper`] whose "satellite pixels" are these ground metres (ι = 1).
-    pub fn to_mapper(&self, distortion: RadialDistortion) -> Result<BevMapper, BevError> {
-        BevMapper::new(self.homography.clone(), distortion, 1.0)
     }
 }
 
