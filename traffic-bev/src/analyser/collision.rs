@@ -1,0 +1,83 @@
+//! Collision risk: a pedestrian close to a vehicle that is not parked (set 𝒟).
+
+use super::rules::{Frame, StateRule, Verdict};
+use super::{IdMap, TrackMemory};
+use crate::states::{TrafficState, polygon_gap};
+
+/// The collision-risk rule.
+#[derive(Debug, Clone, Default)]
+pub(super) struct CollisionRisk;
+
+impl StateRule for CollisionRisk {
+    const STATE: TrafficState = TrafficState::CollisionRisk;
+
+    fn judge(
+        &mut self,
+        frame: &Frame<'_>,
+        _tracks: &mut IdMap<TrackMemory>,
+        verdicts: &mut [Verdict],
+    ) {
+        let (users, cfg) = (frame.users, frame.cfg);
+        let (prints, radius, parked_now) = (frame.prints, frame.radius, frame.parked_now);
+        let n = users.len();
+        for k in 0..n {
+            if users[k].class.is_vehicle() {
+                verdicts[k].exit = true;
+                continue;
+            }
+            let p = users[k].position_m;
+            let mut nearest = f64::INFINITY;
+            for j in 0..n {
+                if j == k || !users[j].class.is_vehicle() || parked_now[j] {
+                    continue;
+                }
+                let q = users[j].position_m;
+                let (dx, dy, reach) = (
+                    p[0] - q[0],
+                    p[1] - q[1],
+                    radius[j] + cfg.collision_exit_distance_m,
+                );
+                if dx * dx + dy * dy > reach * reach {
+                    continue;
+                }
+                // Body-to-vehicle gap: the pedestrian's footprint against the vehicle's.
+                nearest = nearest.min(polygon_gap(&prints[k], &prints[j]));
+            }
+            verdicts[k].enter = nearest < cfg.collision_distance_m;
+            verdicts[k].exit = nearest > cfg.collision_exit_distance_m;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::analyser::test_support::{analyser, car, pedestrian};
+    use crate::states::{StateConfig, TrafficState};
+
+    #[test]
+    fn collision_risk_when_a_pedestrian_comes_close_to_a_moving_car() {
+        let mut bev = analyser(StateConfig::default()).build().unwrap();
+        let mut first = None;
+        for k in 0..100u64 {
+            let t = k as f64 / 10.0;
+            // Top view: a box's bottom centre is the footprint's south edge. The car (4.5 × 1.8 m)
+            // drives east at 3 m/s with its south side on y = 20 m; the pedestrian (0.5 m square)
+            // stands with its north side on y = 20.9 m: a 0.9 m gap once the car is alongside.
+            let out = bev.update(&[car(1, 10.0 + 3.0 * t, 20.0), pedestrian(2, 30.0, 21.4)]);
+            let ped = out.iter().find(|s| s.id == 2).unwrap();
+            if ped.states.collision_risk && first.is_none() {
+                first = Some(k);
+            }
+        }
+        // The gap drops under 1 m as the car's front (x + 2.25 m) nears the pedestrian's west
+        // side (29.75 m), t ≈ 5.2–5.5 s; plus 3 confirming frames. Not while the car is far.
+        let k = first.expect("no collision risk");
+        assert!((50..=60).contains(&k), "risk from frame {k}");
+        let events = bev.drain_events();
+        assert!(
+            events
+                .iter()
+                .all(|e| e.id == 2 && e.state == TrafficState::CollisionRisk)
+        );
+    }
+}
