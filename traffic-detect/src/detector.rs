@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use image::RgbImage;
+use ndarray::{Array4, ArrayView4, ArrayViewD, Axis};
 use ort::ep::{self, ExecutionProvider};
 use ort::session::Session;
 use ort::value::{TensorElementType, TensorRef, ValueType};
@@ -222,9 +223,9 @@ impl OnnxDetectorBuilder {
         if output_shape.iter().skip(1).any(|&d| d <= 0) {
             // Dynamic output dimensions: learn them from one run on a blank input.
             let batch = model_batch.unwrap_or(1);
-            let blank = vec![0.0f32; batch * 3 * input_height as usize * input_width as usize];
-            let shape = [batch, 3, input_height as usize, input_width as usize];
-            let outputs = run_session(&mut session, &shape, &blank)?;
+            let blank =
+                Array4::<f32>::zeros((batch, 3, input_height as usize, input_width as usize));
+            let outputs = run_session(&mut session, blank.view())?;
             output_shape = outputs.1;
         }
         if let Some(first) = output_shape.first_mut() {
@@ -263,7 +264,7 @@ impl OnnxDetectorBuilder {
             decoder,
             label_map,
             letterboxer: Letterboxer::new(),
-            input: Vec::new(),
+            input: Array4::zeros((0, 3, input_height as usize, input_width as usize)),
             device,
         })
     }
@@ -329,19 +330,46 @@ fn create_session(
     Ok((session, Device::Cpu))
 }
 
+/// The error of a failed ONNX Runtime call during inference.
+fn inference_error(e: ort::Error) -> DetectError {
+    DetectError::Inference {
+        reason: e.to_string(),
+    }
+}
+
 /// Runs the model on one tensor; returns the first output's values and shape.
 fn run_session(
     session: &mut Session,
-    shape: &[usize; 4],
-    input: &[f32],
+    input: ArrayView4<'_, f32>,
 ) -> Result<(Vec<f32>, Vec<i64>), DetectError> {
-    let err = |e: ort::Error| DetectError::Inference {
-        reason: e.to_string(),
-    };
-    let tensor = TensorRef::from_array_view((*shape, input)).map_err(err)?;
-    let outputs = session.run(ort::inputs![tensor]).map_err(err)?;
-    let (out_shape, data) = outputs[0].try_extract_tensor::<f32>().map_err(err)?;
-    Ok((data.to_vec(), out_shape.to_vec()))
+    let tensor = TensorRef::from_array_view(input).map_err(inference_error)?;
+    let outputs = session.run(ort::inputs![tensor]).map_err(inference_error)?;
+    let output = outputs[0]
+        .try_extract_array::<f32>()
+        .map_err(inference_error)?;
+    let shape = output.shape().iter().map(|&d| d as i64).collect();
+    Ok((output.iter().copied().collect(), shape))
+}
+
+/// The first output of a run as one contiguous slice of `batch ×` [`Decoder::output_len`]
+/// values, or an error naming the shape it has instead.
+fn output_values<'a>(
+    output: &'a ArrayViewD<'_, f32>,
+    batch: usize,
+    decoder: &Decoder,
+) -> Result<&'a [f32], DetectError> {
+    let expected = batch * decoder.output_len();
+    match output.as_slice() {
+        Some(values) if values.len() == expected => Ok(values),
+        _ => Err(DetectError::Inference {
+            reason: format!(
+                "output {:?} has {} values (contiguous: {}), expected {expected} for a batch of {batch}",
+                output.shape(),
+                output.len(),
+                output.is_standard_layout()
+            ),
+        }),
+    }
 }
 
 /// A YOLO-family object detector running an ONNX model through ONNX Runtime.
@@ -363,7 +391,8 @@ pub struct OnnxDetector {
     decoder: Decoder,
     label_map: LabelMap,
     letterboxer: Letterboxer,
-    input: Vec<f32>,
+    /// The batch's input tensor, `[batch, 3, height, width]`, reused between calls.
+    input: Array4<f32>,
     device: Device,
 }
 
@@ -435,38 +464,45 @@ impl OnnxDetector {
         for frames in images.chunks(chunk) {
             // A model with a fixed batch larger than the frames at hand gets blank padding frames.
             let batch = self.model_batch.unwrap_or(frames.len());
-            let per_image = self.input_len();
-            self.input.resize(batch * per_image, 0.0);
+            self.reshape_input(batch);
             let mut boxes = Vec::with_capacity(frames.len());
-            for (i, image) in frames.iter().enumerate() {
-                let lb = self.letterboxer.letterbox_into(
-                    image,
-                    self.input_width,
-                    self.input_height,
-                    self.preprocess,
-                    &mut self.input[i * per_image..(i + 1) * per_image],
-                )?;
+            for (image, tensor) in frames.iter().zip(self.input.outer_iter_mut()) {
+                let lb = self
+                    .letterboxer
+                    .letterbox_into_array(image, self.preprocess, tensor)?;
                 boxes.push(lb);
             }
-            self.input[frames.len() * per_image..].fill(0.0);
-            let shape = [
+            for mut blank in self.input.outer_iter_mut().skip(frames.len()) {
+                blank.fill(0.0);
+            }
+            // Decoded straight from ONNX Runtime's output buffer: no copy of the raw output.
+            let tensor = TensorRef::from_array_view(self.input.view()).map_err(inference_error)?;
+            let outputs = self
+                .session
+                .run(ort::inputs![tensor])
+                .map_err(inference_error)?;
+            let output = outputs[0]
+                .try_extract_array::<f32>()
+                .map_err(inference_error)?;
+            let values = output_values(&output, batch, &self.decoder)?;
+            let out_len = self.decoder.output_len();
+            for (lb, image_output) in boxes.iter().zip(values.chunks_exact(out_len)) {
+                results.push(self.decoder.decode(image_output, lb, &self.label_map)?);
+            }
+        }
+        Ok(results)
+    }
+
+    /// Makes the input tensor `[batch, 3, height, width]`, allocating only when the batch changes.
+    fn reshape_input(&mut self, batch: usize) {
+        if self.input.len_of(Axis(0)) != batch {
+            self.input = Array4::zeros((
                 batch,
                 3,
                 self.input_height as usize,
                 self.input_width as usize,
-            ];
-            let output = self.run_checked(&shape)?;
-            let out_len = self.decoder.output_len();
-            for (i, lb) in boxes.iter().enumerate() {
-                let dets = self.decoder.decode(
-                    &output[i * out_len..(i + 1) * out_len],
-                    lb,
-                    &self.label_map,
-                )?;
-                results.push(dets);
-            }
+            ));
         }
-        Ok(results)
     }
 
     /// Runs the model on an already-preprocessed planar input (`n × 3 × H × W` values for `n` images,
@@ -486,22 +522,40 @@ impl OnnxDetector {
         }
         let n = input.len() / per_image;
         let chunk = self.model_batch.unwrap_or(self.max_batch);
-        let mut output = Vec::with_capacity(n * self.decoder.output_len());
-        for start in (0..n).step_by(chunk) {
-            let frames = chunk.min(n - start);
-            let batch = self.model_batch.unwrap_or(frames);
-            self.input.clear();
-            self.input
-                .extend_from_slice(&input[start * per_image..(start + frames) * per_image]);
-            self.input.resize(batch * per_image, 0.0);
-            let shape = [
-                batch,
-                3,
-                self.input_height as usize,
-                self.input_width as usize,
-            ];
-            let out = self.run_checked(&shape)?;
-            output.extend_from_slice(&out[..frames * self.decoder.output_len()]);
+        let (h, w) = (self.input_height as usize, self.input_width as usize);
+        let out_len = self.decoder.output_len();
+        let mut output = Vec::with_capacity(n * out_len);
+        for frames in input.chunks(chunk * per_image) {
+            let count = frames.len() / per_image;
+            let batch = self.model_batch.unwrap_or(count);
+            let shape = (batch, 3, h, w);
+            let view = if batch == count {
+                // The caller's values are the whole batch: run on them without a copy.
+                ArrayView4::from_shape(shape, frames).map_err(|e| DetectError::Config {
+                    reason: format!("input is not a {batch}x3x{h}x{w} tensor: {e}"),
+                })?
+            } else {
+                // A fixed batch larger than the frames left: copy them and pad with blanks.
+                self.reshape_input(batch);
+                let Some(padded) = self.input.as_slice_mut() else {
+                    return Err(DetectError::Inference {
+                        reason: "the detector's input tensor is not contiguous".into(),
+                    });
+                };
+                padded[..frames.len()].copy_from_slice(frames);
+                padded[frames.len()..].fill(0.0);
+                self.input.view()
+            };
+            let tensor = TensorRef::from_array_view(view).map_err(inference_error)?;
+            let outputs = self
+                .session
+                .run(ort::inputs![tensor])
+                .map_err(inference_error)?;
+            let values = outputs[0]
+                .try_extract_array::<f32>()
+                .map_err(inference_error)?;
+            let values = output_values(&values, batch, &self.decoder)?;
+            output.extend_from_slice(&values[..count * out_len]);
         }
         Ok(output)
     }
@@ -513,21 +567,6 @@ impl OnnxDetector {
         letterbox: &Letterbox,
     ) -> Result<Vec<ModelDetection>, DetectError> {
         self.decoder.decode(output, letterbox, &self.label_map)
-    }
-
-    fn run_checked(&mut self, shape: &[usize; 4]) -> Result<Vec<f32>, DetectError> {
-        let (output, out_shape) = run_session(&mut self.session, shape, &self.input)?;
-        let expected = shape[0] * self.decoder.output_len();
-        if output.len() != expected {
-            return Err(DetectError::Inference {
-                reason: format!(
-                    "output {out_shape:?} has {} values, expected {expected} for a batch of {}",
-                    output.len(),
-                    shape[0]
-                ),
-            });
-        }
-        Ok(output)
     }
 
     fn to_road_users(&self, all: &[ModelDetection]) -> Vec<Detection> {

@@ -4,6 +4,7 @@ use fast_image_resize::images::{TypedImage, TypedImageRef};
 use fast_image_resize::pixels::U8x3;
 use fast_image_resize::{FilterType, ResizeAlg, ResizeOptions, Resizer};
 use image::RgbImage;
+use ndarray::ArrayViewMut3;
 use serde::{Deserialize, Serialize};
 
 use crate::DetectError;
@@ -79,14 +80,6 @@ impl Letterboxer {
         preprocess: Preprocess,
         out: &mut [f32],
     ) -> Result<Letterbox, DetectError> {
-        let (w, h) = image.dimensions();
-        if w == 0 || h == 0 {
-            return Err(DetectError::EmptyImage {
-                index: 0,
-                width: w,
-                height: h,
-            });
-        }
         let plane = input_width as usize * input_height as usize;
         if out.len() != 3 * plane {
             return Err(DetectError::Config {
@@ -95,6 +88,53 @@ impl Letterboxer {
                     out.len(),
                     3 * plane
                 ),
+            });
+        }
+        self.letterbox_planes(image, input_width, input_height, preprocess, out)
+    }
+
+    /// Letterboxes `image` into `out`, one image's `[3, height, width]` tensor (standard,
+    /// row-major layout), whose shape gives the model input size; returns the geometry needed to
+    /// map boxes back.
+    pub fn letterbox_into_array(
+        &mut self,
+        image: &RgbImage,
+        preprocess: Preprocess,
+        mut out: ArrayViewMut3<'_, f32>,
+    ) -> Result<Letterbox, DetectError> {
+        let (channels, height, width) = out.dim();
+        let size = |d: usize| u32::try_from(d).ok().filter(|&d| d > 0);
+        let (Some(input_width), Some(input_height), 3) = (size(width), size(height), channels)
+        else {
+            return Err(DetectError::Config {
+                reason: format!(
+                    "input tensor is {channels}x{height}x{width}, a letterbox needs 3 x height x width with positive sizes"
+                ),
+            });
+        };
+        let Some(out) = out.as_slice_mut() else {
+            return Err(DetectError::Config {
+                reason: "input tensor view is not contiguous; pass a standard-layout array".into(),
+            });
+        };
+        self.letterbox_planes(image, input_width, input_height, preprocess, out)
+    }
+
+    /// Resizes `image` and writes it into `out`, `3 × input_height × input_width` values.
+    fn letterbox_planes(
+        &mut self,
+        image: &RgbImage,
+        input_width: u32,
+        input_height: u32,
+        preprocess: Preprocess,
+        out: &mut [f32],
+    ) -> Result<Letterbox, DetectError> {
+        let (w, h) = image.dimensions();
+        if w == 0 || h == 0 {
+            return Err(DetectError::EmptyImage {
+                index: 0,
+                width: w,
+                height: h,
             });
         }
         let lb = Letterbox::new(w, h, input_width, input_height, preprocess.centred);
@@ -125,40 +165,236 @@ impl Letterboxer {
                 })?;
             &self.resized
         };
-
         let norm = if preprocess.scale_0_1 {
             1.0 / 255.0
         } else {
             1.0
         };
-        out.fill(f32::from(PAD_VALUE) * norm);
+        let plane = input_width as usize * input_height as usize;
         let (p0, rest) = out.split_at_mut(plane);
         let (p1, p2) = rest.split_at_mut(plane);
         // Plane 0 receives red for RGB models and blue for BGR ones.
-        let (first, third) = if preprocess.bgr { (p2, p0) } else { (p0, p2) };
-        let iw = input_width as usize;
-        let (px, py) = (lb.pad_x as usize, lb.pad_y as usize);
-        for (y, row) in pixels.chunks_exact(rw as usize * 3).enumerate() {
-            let start = (y + py) * iw + px;
-            let end = start + rw as usize;
-            let (r_dst, g_dst, b_dst) = (
-                &mut first[start..end],
-                &mut p1[start..end],
-                &mut third[start..end],
-            );
-            for (i, px) in row.chunks_exact(3).enumerate() {
-                r_dst[i] = f32::from(px[0]) * norm;
-                g_dst[i] = f32::from(px[1]) * norm;
-                b_dst[i] = f32::from(px[2]) * norm;
+        let (red, blue) = if preprocess.bgr { (p2, p0) } else { (p0, p2) };
+        let placement = Placement {
+            input_width: input_width as usize,
+            resized_width: rw as usize,
+            resized_height: rh as usize,
+            pad_x: lb.pad_x as usize,
+            pad_y: lb.pad_y as usize,
+        };
+        planar::fill([red, p1, blue], pixels, &placement, norm);
+        Ok(lb)
+    }
+}
+
+/// Where the resized image lies in one plane of the input tensor.
+struct Placement {
+    input_width: usize,
+    resized_width: usize,
+    resized_height: usize,
+    pad_x: usize,
+    pad_y: usize,
+}
+
+/// The interleaved-RGB → planar-`f32` kernel, the letterbox's cost after the resize.
+///
+/// Every value is `f32::from(byte) * norm`, or `f32::from(PAD_VALUE) * norm` outside the image,
+/// the same operations as the straightforward per-pixel loop, so the tensor is bit-identical to
+/// it; each cell is written once (padding is not filled first and then overwritten).
+mod planar {
+    use super::{PAD_VALUE, Placement};
+
+    /// Fills `planes` (red, green, blue order; each `input_width × input_height`) from the
+    /// resized image `pixels` (`resized_width` RGB pixels per row).
+    pub(super) fn fill(planes: [&mut [f32]; 3], pixels: &[u8], at: &Placement, norm: f32) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: `fill_avx2` only requires AVX2, which the CPU was just found to have.
+            unsafe { fill_avx2(planes, pixels, at, norm) };
+            return;
+        }
+        fill_rows(planes, pixels, at, norm);
+    }
+
+    /// [`fill_rows`] compiled for AVX2: the baseline x86-64 target (SSE2) has no byte shuffles,
+    /// so there LLVM leaves the stride-3 de-interleave scalar; with AVX2 it vectorises it (about
+    /// 2× on the 416² YOLOX input).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn fill_avx2(planes: [&mut [f32]; 3], pixels: &[u8], at: &Placement, norm: f32) {
+        fill_rows(planes, pixels, at, norm);
+    }
+
+    #[inline(always)]
+    fn fill_rows(planes: [&mut [f32]; 3], pixels: &[u8], at: &Placement, norm: f32) {
+        let pad = f32::from(PAD_VALUE) * norm;
+        let iw = at.input_width;
+        let [red, green, blue] = planes;
+        let top = at.pad_y * iw;
+        let bottom = top + at.resized_height * iw;
+        for plane in [&mut *red, &mut *green, &mut *blue] {
+            plane[..top].fill(pad);
+            plane[bottom..].fill(pad);
+        }
+        let rows = red[top..bottom]
+            .chunks_exact_mut(iw)
+            .zip(green[top..bottom].chunks_exact_mut(iw))
+            .zip(blue[top..bottom].chunks_exact_mut(iw));
+        let (left, right) = (at.pad_x, at.pad_x + at.resized_width);
+        for (((r_row, g_row), b_row), src) in rows.zip(pixels.chunks_exact(3 * at.resized_width)) {
+            for row in [&mut *r_row, &mut *g_row, &mut *b_row] {
+                row[..left].fill(pad);
+                row[right..].fill(pad);
+            }
+            // Zipped iterators instead of indices: no bounds checks, so the loop vectorises.
+            let dst = r_row[left..right]
+                .iter_mut()
+                .zip(&mut g_row[left..right])
+                .zip(&mut b_row[left..right]);
+            for (((r, g), b), px) in dst.zip(src.chunks_exact(3)) {
+                *r = f32::from(px[0]) * norm;
+                *g = f32::from(px[1]) * norm;
+                *b = f32::from(px[2]) * norm;
             }
         }
-        Ok(lb)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// The straightforward letterbox the optimised one replaced: fill everything with padding,
+    /// then convert pixel by pixel with indices.
+    fn reference_letterbox(
+        image: &RgbImage,
+        input_width: u32,
+        input_height: u32,
+        preprocess: Preprocess,
+    ) -> Vec<f32> {
+        let (w, h) = image.dimensions();
+        let lb = Letterbox::new(w, h, input_width, input_height, preprocess.centred);
+        let (rw, rh) = (lb.resized_width, lb.resized_height);
+        let mut resized = vec![0u8; rw as usize * rh as usize * 3];
+        let pixels: &[u8] = if (rw, rh) == (w, h) {
+            image.as_raw()
+        } else {
+            let src = TypedImageRef::<U8x3>::from_buffer(w, h, image.as_raw()).unwrap();
+            let mut dst = TypedImage::<U8x3>::from_buffer(rw, rh, &mut resized).unwrap();
+            let options =
+                ResizeOptions::new().resize_alg(ResizeAlg::Interpolation(FilterType::Bilinear));
+            Resizer::new()
+                .resize_typed(&src, &mut dst, &options)
+                .unwrap();
+            &resized
+        };
+        let norm = if preprocess.scale_0_1 {
+            1.0 / 255.0
+        } else {
+            1.0
+        };
+        let plane = input_width as usize * input_height as usize;
+        let mut out = vec![f32::from(PAD_VALUE) * norm; 3 * plane];
+        let (p0, rest) = out.split_at_mut(plane);
+        let (p1, p2) = rest.split_at_mut(plane);
+        let (first, third) = if preprocess.bgr { (p2, p0) } else { (p0, p2) };
+        let iw = input_width as usize;
+        let (px, py) = (lb.pad_x as usize, lb.pad_y as usize);
+        for (y, row) in pixels.chunks_exact(rw as usize * 3).enumerate() {
+            let start = (y + py) * iw + px;
+            for (i, p) in row.chunks_exact(3).enumerate() {
+                first[start + i] = f32::from(p[0]) * norm;
+                p1[start + i] = f32::from(p[1]) * norm;
+                third[start + i] = f32::from(p[2]) * norm;
+            }
+        }
+        out
+    }
+
+    fn all_preprocess() -> impl Iterator<Item = Preprocess> {
+        (0..8u8).map(|bits| Preprocess {
+            bgr: bits & 1 != 0,
+            scale_0_1: bits & 2 != 0,
+            centred: bits & 4 != 0,
+        })
+    }
+
+    fn assert_bit_identical(image: &RgbImage, input_width: u32, input_height: u32) {
+        let mut letterboxer = Letterboxer::new();
+        for preprocess in all_preprocess() {
+            let expected = reference_letterbox(image, input_width, input_height, preprocess);
+            // Stale values from another image must not survive: start from garbage.
+            let mut out = vec![f32::NAN; expected.len()];
+            letterboxer
+                .letterbox_into(image, input_width, input_height, preprocess, &mut out)
+                .unwrap();
+            let same = out
+                .iter()
+                .zip(&expected)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(
+                same,
+                "{:?} into {input_width}x{input_height} with {preprocess:?}",
+                image.dimensions()
+            );
+        }
+    }
+
+    #[test]
+    fn real_images_are_bit_identical_to_the_straightforward_letterbox() {
+        let shared = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/images");
+        let bus = image::open(format!("{shared}/bus.jpg")).unwrap().to_rgb8();
+        assert_bit_identical(&bus, 416, 416);
+        assert_bit_identical(&bus, 640, 640);
+        let full_hd = RgbImage::from_fn(1920, 1080, |x, y| {
+            *bus.get_pixel(x % bus.width(), y % bus.height())
+        });
+        assert_bit_identical(&full_hd, 416, 416);
+        assert_bit_identical(&full_hd, 640, 384);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn any_size_is_bit_identical_to_the_straightforward_letterbox(
+            w in 1u32..70, h in 1u32..70, iw in 1u32..50, ih in 1u32..50, seed in any::<u32>()
+        ) {
+            let image = RgbImage::from_fn(w, h, |x, y| {
+                let v = seed.wrapping_add(x.wrapping_mul(2_654_435_761)).wrapping_add(y.wrapping_mul(40_503));
+                image::Rgb([v as u8, (v >> 8) as u8, (v >> 16) as u8])
+            });
+            assert_bit_identical(&image, iw, ih);
+        }
+    }
+
+    #[test]
+    fn array_view_input_equals_the_slice_input() {
+        let image = RgbImage::from_fn(50, 30, |x, y| image::Rgb([x as u8, y as u8, 7]));
+        let mut letterboxer = Letterboxer::new();
+        let mut tensor = ndarray::Array3::<f32>::zeros((3, 24, 40));
+        let from_view = letterboxer
+            .letterbox_into_array(&image, Preprocess::ULTRALYTICS, tensor.view_mut())
+            .unwrap();
+        let mut slice = vec![0.0; 3 * 24 * 40];
+        let from_slice = letterboxer
+            .letterbox_into(&image, 40, 24, Preprocess::ULTRALYTICS, &mut slice)
+            .unwrap();
+        assert_eq!(from_view, from_slice);
+        assert_eq!(tensor.as_slice().unwrap(), &slice[..]);
+        // A transposed (non-contiguous) view and a 4-channel tensor are configuration errors.
+        let mut wrong = ndarray::Array3::<f32>::zeros((40, 24, 3));
+        let transposed = wrong.view_mut().reversed_axes();
+        assert!(matches!(
+            letterboxer.letterbox_into_array(&image, Preprocess::YOLOX, transposed),
+            Err(DetectError::Config { .. })
+        ));
+        let mut four = ndarray::Array3::<f32>::zeros((4, 24, 40));
+        assert!(matches!(
+            letterboxer.letterbox_into_array(&image, Preprocess::YOLOX, four.view_mut()),
+            Err(DetectError::Config { .. })
+        ));
+    }
 
     #[test]
     fn bus_geometry_matches_python_truncation() {
