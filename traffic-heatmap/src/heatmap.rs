@@ -1,3 +1,4 @@
+use ndarray::Array2;
 use serde::{Deserialize, Serialize};
 
 use crate::{HeatMapError, Layer};
@@ -9,6 +10,9 @@ const MAX_KERNEL_SIZE: usize = 63;
 /// When the lazy decay scale falls below this, it is folded into the stored values so that the
 /// stored numbers (true value / scale) stay far from `f32` overflow.
 const FOLD_SCALE_BELOW: f64 = 1e-15;
+/// Samples whose stamp rows are prefetched together: enough misses in flight to fill the
+/// CPU's line-fill buffers, few enough lines (≈ 200 for a 3×3 stamp) to stay in L1.
+const PREFETCH_BATCH: usize = 64;
 
 /// Where a heat-map cell lies on the satellite image, and the metric scale.
 ///
@@ -412,39 +416,50 @@ impl HeatMap {
         }
         self.frames += 1;
         let inv_scale = (1.0 / self.scale) as f32;
-        // Multiplications instead of divisions, and truncation instead of `round` (a libm call
-        // without SSE4.1): this loop is the per-frame cost.
-        let inv_cell = 1.0 / self.geometry.cell_size_px;
-        let inv_mpp = 1.0 / mpp.unwrap_or(1.0);
-        let (w, h) = (
-            self.geometry.width_cells as f64,
-            self.geometry.height_cells as f64,
-        );
+        let mapping = CellMapping::new(&self.geometry);
         let mut report = StampReport::default();
-        for s in samples {
-            let (x_px, y_px) = match s.position {
-                BevPoint::SatellitePx { x, y } => (x, y),
-                // Checked above: a metre sample implies a scale.
-                BevPoint::Metres { x, y } => (x * inv_mpp, y * inv_mpp),
-            };
-            if !(x_px.is_finite() && y_px.is_finite() && s.weight.is_finite()) {
-                report.invalid += 1;
-                continue;
+        // A 2000×2000 grid of five layers is 80 MB, so nearly every stamp row is a cache (and
+        // TLB) miss: announcing a batch of stamps before adding the first lets those misses
+        // overlap instead of following one another (about 2× for 200 random objects).
+        for batch in samples.chunks(PREFETCH_BATCH) {
+            for s in batch {
+                if let Target::Cell { col, row } = mapping.target(s) {
+                    self.prefetch_stamp(s.layer, col, row);
+                }
             }
-            // Cell coordinate + 0.5 (see `GridGeometry::pixel_to_cell`); its integer part is
-            // the nearest cell (ties go up).
-            let u = (x_px + 0.5) * inv_cell;
-            let v = (y_px + 0.5) * inv_cell;
-            if !(u >= 0.0 && v >= 0.0 && u < w && v < h) {
-                report.outside += 1;
-                continue;
+            for s in batch {
+                match mapping.target(s) {
+                    Target::Cell { col, row } => {
+                        self.stamp_cell(s.layer, col, row, s.weight * inv_scale);
+                        self.stamps[s.layer.index()] += 1;
+                        report.stamped += 1;
+                    }
+                    Target::Outside => report.outside += 1,
+                    Target::Invalid => report.invalid += 1,
+                }
             }
-            self.stamp_cell(s.layer, u as usize, v as usize, s.weight * inv_scale);
-            self.stamps[s.layer.index()] += 1;
-            report.stamped += 1;
         }
         self.dropped += (report.outside + report.invalid) as u64;
         Ok(report)
+    }
+
+    /// Starts loading the cache lines `stamp_cell` will touch for a stamp on `(col, row)`.
+    fn prefetch_stamp(&self, layer: Layer, col: usize, row: usize) {
+        let r = self.kernel.size / 2;
+        let w = self.geometry.width_cells;
+        let (c0, c1) = (col.saturating_sub(r), (col + r).min(w - 1));
+        let (r0, r1) = (
+            row.saturating_sub(r),
+            (row + r).min(self.geometry.height_cells - 1),
+        );
+        let grid = self.layers[layer.index()].as_ptr();
+        for y in r0..=r1 {
+            // One address per 16 cells (a 64-byte line) and the last cell, which may start
+            // another line.
+            for c in (c0..=c1).step_by(16).chain([c1]) {
+                prefetch(grid.wrapping_add(y * w + c));
+            }
+        }
     }
 
     /// Adds `kernel × weight` centred on an on-grid cell, clipped at the grid's edges.
@@ -497,6 +512,18 @@ impl HeatMap {
             return None;
         }
         Some(self.layers[layer.index()][row * self.geometry.width_cells + col] * self.scale as f32)
+    }
+
+    /// One layer's values as a `height_cells × width_cells` array indexed `[[row, col]]`, the way
+    /// numpy indexes `heat[row, col]`, for slicing, row/column views and reductions. A copy, as
+    /// [`values`](Self::values) is: the stored numbers still carry the lazy decay scale.
+    pub fn layer(&self, layer: Layer) -> Array2<f32> {
+        let w = self.geometry.width_cells;
+        let s = self.scale as f32;
+        let grid = &self.layers[layer.index()];
+        Array2::from_shape_fn((self.geometry.height_cells, w), |(row, col)| {
+            grid[row * w + col] * s
+        })
     }
 
     /// A copy of one layer's values, row-major, `width_cells × height_cells`.
@@ -608,6 +635,72 @@ impl HeatMap {
     }
 }
 
+/// Maps a sample's position to the cell its stamp is centred on, with the per-frame constants
+/// hoisted: multiplications instead of divisions, and truncation instead of `round` (a libm
+/// call without SSE4.1), since this runs twice per sample per frame.
+struct CellMapping {
+    inv_cell: f64,
+    inv_mpp: f64,
+    width: f64,
+    height: f64,
+}
+
+/// Where a sample's stamp goes.
+enum Target {
+    /// Centred on this on-grid cell.
+    Cell { col: usize, row: usize },
+    /// The centre cell lies off the grid.
+    Outside,
+    /// A non-finite position or weight.
+    Invalid,
+}
+
+impl CellMapping {
+    fn new(geometry: &GridGeometry) -> Self {
+        Self {
+            inv_cell: 1.0 / geometry.cell_size_px,
+            inv_mpp: 1.0 / geometry.metres_per_pixel.unwrap_or(1.0),
+            width: geometry.width_cells as f64,
+            height: geometry.height_cells as f64,
+        }
+    }
+
+    fn target(&self, s: &HeatSample) -> Target {
+        let (x_px, y_px) = match s.position {
+            BevPoint::SatellitePx { x, y } => (x, y),
+            // `add_frame` checked that a metre sample implies a scale.
+            BevPoint::Metres { x, y } => (x * self.inv_mpp, y * self.inv_mpp),
+        };
+        if !(x_px.is_finite() && y_px.is_finite() && s.weight.is_finite()) {
+            return Target::Invalid;
+        }
+        // Cell coordinate + 0.5 (see `GridGeometry::pixel_to_cell`); its integer part is the
+        // nearest cell (ties go up).
+        let u = (x_px + 0.5) * self.inv_cell;
+        let v = (y_px + 0.5) * self.inv_cell;
+        if !(u >= 0.0 && v >= 0.0 && u < self.width && v < self.height) {
+            return Target::Outside;
+        }
+        Target::Cell {
+            col: u as usize,
+            row: v as usize,
+        }
+    }
+}
+
+/// Asks the CPU to start loading the cache line holding `cell` into L1.
+#[inline(always)]
+fn prefetch(cell: *const f32) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: `_mm_prefetch` needs SSE, which every x86-64 CPU has. A prefetch is only a hint:
+    // it reads nothing into the program and never faults, whatever the address.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(cell.cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = cell;
+}
+
 /// Bilinear interpolation on a row-major `w×h` grid at `(u, v)` (cell centres at integers).
 pub(crate) fn sample_bilinear(grid: &[f32], w: usize, h: usize, u: f64, v: f64) -> f32 {
     if !(u >= -0.5 && v >= -0.5 && u <= w as f64 - 0.5 && v <= h as f64 - 0.5) {
@@ -628,6 +721,85 @@ pub(crate) fn sample_bilinear(grid: &[f32], w: usize, h: usize, u: f64, v: f64) 
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
+    use proptest::prelude::*;
+
+    /// The plain stamp the prefetching one must equal: every kernel cell bounds-checked on its
+    /// own, one sample after another, on a map without decay.
+    fn plain_layers(heat: &HeatMap, frames: &[Vec<HeatSample>]) -> Vec<Vec<f32>> {
+        let g = heat.geometry();
+        let (w, h) = (g.width_cells, g.height_cells);
+        let k = heat.kernel().size() as isize;
+        let weights = heat.kernel().weights();
+        let inv_cell = 1.0 / g.cell_size_px;
+        let inv_mpp = 1.0 / g.metres_per_pixel.unwrap_or(1.0);
+        let mut layers = vec![vec![0.0f32; w * h]; Layer::COUNT];
+        for s in frames.iter().flatten() {
+            let (x, y) = match s.position {
+                BevPoint::SatellitePx { x, y } => (x, y),
+                BevPoint::Metres { x, y } => (x * inv_mpp, y * inv_mpp),
+            };
+            let (u, v) = ((x + 0.5) * inv_cell, (y + 0.5) * inv_cell);
+            if !(s.weight.is_finite() && u >= 0.0 && v >= 0.0 && u < w as f64 && v < h as f64) {
+                continue;
+            }
+            let (col, row) = (u as isize, v as isize);
+            for ky in 0..k {
+                for kx in 0..k {
+                    let (c, r) = (col + kx - k / 2, row + ky - k / 2);
+                    if c >= 0 && r >= 0 && (c as usize) < w && (r as usize) < h {
+                        layers[s.layer.index()][r as usize * w + c as usize] +=
+                            weights[(ky * k + kx) as usize] * (s.weight * 1.0);
+                    }
+                }
+            }
+        }
+        layers
+    }
+
+    fn sample_strategy() -> impl Strategy<Value = HeatSample> {
+        (
+            0..Layer::COUNT,
+            -8.0f64..80.0,
+            -8.0f64..80.0,
+            prop_oneof![Just(1.0f32), 0.1f32..5.0, Just(f32::NAN)],
+            any::<bool>(),
+        )
+            .prop_map(|(layer, x, y, weight, metres)| {
+                let sample = if metres {
+                    HeatSample::at_metres(Layer::ALL[layer], x * 0.1, y * 0.1)
+                } else {
+                    HeatSample::at_pixel(Layer::ALL[layer], x, y)
+                };
+                sample.weighted(weight)
+            })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn prefetching_stamp_equals_the_plain_stamp_exactly(
+            (w, h) in (1u32..70, 1u32..70),
+            cell in prop_oneof![Just(1.0f64), 0.7f64..3.0],
+            kernel in prop_oneof![Just(1usize), Just(3), Just(5), Just(7), Just(21)],
+            frames in prop::collection::vec(prop::collection::vec(sample_strategy(), 0..150), 1..4),
+        ) {
+            let mut heat = HeatMap::builder(w, h)
+                .metres_per_pixel(0.1)
+                .cell_size_px(cell)
+                .kernel_size(kernel)
+                .build()
+                .unwrap();
+            for f in &frames {
+                heat.add_frame(f).unwrap();
+            }
+            let expected = plain_layers(&heat, &frames);
+            for layer in Layer::ALL {
+                let got = heat.values(layer);
+                let same = got.iter().zip(&expected[layer.index()]).all(|(a, b)| a.to_bits() == b.to_bits());
+                prop_assert!(same, "{layer}");
+            }
+        }
+    }
 
     fn map(w: u32, h: u32) -> HeatMap {
         HeatMap::builder(w, h).build().unwrap()
@@ -665,6 +837,33 @@ mod tests {
         assert_relative_eq!(h.total(Layer::Pedestrians), 1.0, epsilon = 1e-6);
         assert_eq!(h.total(Layer::MovingVehicles), 0.0);
         assert_eq!(h.max_value(Layer::Pedestrians), k[4]);
+    }
+
+    #[test]
+    fn layer_array_is_indexed_row_then_column_like_values() {
+        let mut h = HeatMap::builder(30, 20)
+            .decay_half_life_frames(2.0)
+            .build()
+            .unwrap();
+        for f in 0..3 {
+            h.add_frame(&[HeatSample::at_pixel(Layer::Speeding, 7.0 + f as f64, 12.0)])
+                .unwrap();
+        }
+        let grid = h.layer(Layer::Speeding);
+        assert_eq!(grid.dim(), (20, 30));
+        assert_eq!(grid[[12, 8]], h.value(Layer::Speeding, 8, 12).unwrap());
+        assert_eq!(grid.as_slice().unwrap(), &h.values(Layer::Speeding)[..]);
+        // A 3×3 stamp on row 12 covers rows 11..=13 only.
+        assert_relative_eq!(
+            grid.slice(ndarray::s![11..14, ..]).sum(),
+            grid.sum(),
+            epsilon = 1e-6
+        );
+        assert_relative_eq!(
+            f64::from(grid.sum()),
+            h.total(Layer::Speeding),
+            epsilon = 1e-6
+        );
     }
 
     #[test]

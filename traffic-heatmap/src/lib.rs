@@ -11,6 +11,7 @@
 //! heat.add_frame(&[HeatSample::at_pixel(Layer::Pedestrians, 100.0, 50.0)])?;
 //! assert!((heat.total(Layer::Pedestrians) - 1.0).abs() < 1e-6);  // a stamp has unit mass
 //! assert_eq!(heat.value(Layer::Pedestrians, 100, 50), Some(heat.kernel().weights()[4]));
+//! assert_eq!(heat.layer(Layer::Pedestrians)[[50, 100]], heat.kernel().weights()[4]); // [[row, col]]
 //! # Ok::<(), traffic_heatmap::HeatMapError>(())
 //! ```
 //!
