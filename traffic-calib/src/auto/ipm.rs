@@ -13,8 +13,8 @@ use imageproc::distance_transform::{Norm, distance_transform};
 use rayon::prelude::*;
 
 use super::AutoCalibError;
-use super::calibrate::Rect;
 use super::features::{DESCRIPTOR_LEN, Features, Keypoint, SiftOptions, sift};
+use super::options::Rect;
 use crate::{Homography, Point2, RadialDistortion};
 
 /// Smallest local scale of `G⁻¹` (camera pixels per satellite pixel, geometric mean) at which a

@@ -33,21 +33,27 @@
 //! ```
 
 mod calibrate;
+mod coarse;
 mod error;
 pub mod features;
+mod gates;
+mod guided;
 mod ipm;
 pub mod matching;
+mod options;
 mod overlay;
 pub mod prepare;
+mod refine;
 
 pub use calibrate::{
-    AutoCalibOptions, AutoCalibOptionsBuilder, AutoCalibration, AutoReport, CameraInput,
-    HistogramMatching, ManualPair, PointMatch, QualityGates, Rect, auto_calibrate,
-    auto_calibrate_detailed,
+    AutoCalibration, AutoReport, CameraInput, PointMatch, auto_calibrate, auto_calibrate_detailed,
 };
 pub use error::{AutoCalibError, Gate};
 pub use features::{AffineView, AsiftOptions, Features, Keypoint, SiftOptions, asift, sift};
 pub use matching::{Match, MatchOptions, match_features};
+pub use options::{
+    AutoCalibOptions, AutoCalibOptionsBuilder, HistogramMatching, ManualPair, QualityGates, Rect,
+};
 pub use overlay::calibration_overlay;
 pub use prepare::{
     BackgroundMethod, BackgroundOptions, BackgroundOptionsBuilder, extract_background,

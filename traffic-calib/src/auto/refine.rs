@@ -1,0 +1,237 @@
+//! Stage 2 of SG-IPM, the refinement of the first `G`: guided matching (when the IPM stage is
+//! off), the IPM passes (the camera warped into the satellite frame, SIFT matched nadir against
+//! nadir near `G`'s predictions) and dense patch matching in the final warp. Each step refits `G`
+//! with RANSAC and keeps the refit only when it has at least as many inliers.
+
+use std::collections::HashSet;
+
+use super::AutoCalibError;
+use super::calibrate::{Fit, PointMatch, Prepared, continuous, dedup_pairs, rename};
+use super::coarse::{Coarse, MIN_MATCHES};
+use super::guided::guided_matches;
+use super::ipm::{self, Warp};
+use super::options::AutoCalibOptions;
+use crate::Point2;
+
+/// The refined fit and what the refinement found.
+pub(super) struct Refined {
+    /// The current fit.
+    pub fit: Fit,
+    /// The warp of the last IPM pass when it was made with the current `G` (the dense stage
+    /// reuses it instead of warping again).
+    warp: Option<Warp>,
+    /// Tentative matches the accepted IPM pass found in the warp (0 without one).
+    pub ipm_matches: usize,
+    /// Tentative dense patch matches of the accepted dense refit (0 without one).
+    pub dense_matches: usize,
+}
+
+/// Guided matching after stage 1, only when the IPM stage is off: the camera keypoints matched
+/// near `G`'s predictions, `G` refitted.
+pub(super) fn guided(
+    fit: Fit,
+    coarse: &Coarse,
+    prepared: &Prepared,
+    options: &AutoCalibOptions,
+) -> Result<Fit, AutoCalibError> {
+    if !options.guided_matching || options.ipm_passes > 0 {
+        return Ok(fit);
+    }
+    let guided = guided_matches(
+        fit.g(),
+        &fit.matches,
+        &coarse.camera_features,
+        &coarse.satellite_features,
+        &prepared.distortion,
+        options,
+    );
+    if guided.len() > fit.matches.len() {
+        let second = Fit::ransac(guided, &prepared.ransac)?;
+        if second.result.inlier_count >= fit.result.inlier_count {
+            return Ok(second);
+        }
+    }
+    Ok(fit)
+}
+
+/// The IPM passes: warp the camera into the satellite frame with the current `G` and match nadir
+/// against nadir near `G`'s predictions; repeat with the improved `G`. Stops early when a pass
+/// finds too little or its refit has fewer inliers.
+pub(super) fn ipm(
+    mut fit: Fit,
+    coarse: &Coarse,
+    prepared: &Prepared,
+    options: &AutoCalibOptions,
+) -> Result<Refined, AutoCalibError> {
+    let mut last_warp = None;
+    let mut ipm_matches = 0;
+    for pass in 0..options.ipm_passes {
+        let radius = if pass == 0 && coarse.seeded {
+            // The seed is only as good as the clicks: search as far as it is trusted.
+            options
+                .ipm_search_radius_px
+                .max(options.manual_seed_radius_px)
+        } else if pass == 0 {
+            options.ipm_search_radius_px
+        } else {
+            options
+                .ipm_search_radius_px
+                .min(2.0 * options.ransac_threshold_px)
+        };
+        let Some(warp) = warp(&fit, prepared, options) else {
+            break;
+        };
+        let mut candidates = warp_matches(&warp, &fit, coarse, prepared, radius, options)?;
+        let found = candidates.len();
+        // The global matches at satellite keypoints the warp did not match stay candidates.
+        let key = |p: &Point2<f64>| ((p.x * 2.0).round() as i64, (p.y * 2.0).round() as i64);
+        let taken: HashSet<(i64, i64)> = candidates.iter().map(|m| key(&m.satellite)).collect();
+        candidates.extend(
+            coarse
+                .fit
+                .matches
+                .iter()
+                .filter(|m| !taken.contains(&key(&m.satellite)))
+                .copied(),
+        );
+        dedup_pairs(&mut candidates);
+        if candidates.len() < MIN_MATCHES {
+            last_warp = Some(warp);
+            break;
+        }
+        let refined = Fit::ransac(candidates, &prepared.ransac)?;
+        if refined.result.inlier_count < fit.result.inlier_count {
+            last_warp = Some(warp);
+            break;
+        }
+        fit = refined;
+        ipm_matches = found;
+    }
+    Ok(Refined {
+        fit,
+        warp: last_warp,
+        ipm_matches,
+        dense_matches: 0,
+    })
+}
+
+/// The camera background warped into the satellite frame with the fit's `G`, on the side of
+/// `G`'s horizon where its inliers (the ground) lie; `None` without an inlier or when the
+/// camera sees too little of the satellite frame.
+fn warp(fit: &Fit, prepared: &Prepared, options: &AutoCalibOptions) -> Option<Warp> {
+    let side = fit
+        .matches
+        .iter()
+        .find(|m| m.inlier)
+        .map(|m| fit.g().depth_sign(m.camera_undistorted))?;
+    let (width, height) = prepared.satellite.dimensions();
+    ipm::warp_to_satellite(
+        &prepared.camera,
+        fit.g(),
+        &prepared.distortion,
+        side,
+        options.camera_roi,
+        options.satellite_roi,
+        width,
+        height,
+    )
+}
+
+/// SIFT keypoints of the warp matched to the satellite's within `radius_px` of each other, mapped
+/// back to camera pixels (camera ROI applied).
+fn warp_matches(
+    warp: &Warp,
+    fit: &Fit,
+    coarse: &Coarse,
+    prepared: &Prepared,
+    radius_px: f64,
+    options: &AutoCalibOptions,
+) -> Result<Vec<PointMatch>, AutoCalibError> {
+    let warped = ipm::warp_features(warp, &options.satellite_sift)
+        .map_err(|e| rename(e, "camera background warped to the satellite frame"))?;
+    let satellite = &coarse.satellite_features;
+    let local = ipm::local_matches(&warped, satellite, radius_px, options.matching.ratio);
+    Ok(local
+        .iter()
+        .filter_map(|m| {
+            let (camera, camera_undistorted) =
+                ipm::camera_point(fit.g(), &prepared.distortion, &warped.keypoints()[m.query])?;
+            if options
+                .camera_roi
+                .is_some_and(|r| !r.contains(camera.x, camera.y))
+            {
+                return None;
+            }
+            let s = satellite.keypoints()[m.train];
+            Some(PointMatch {
+                camera,
+                camera_undistorted,
+                satellite: continuous(&s),
+                descriptor_distance: m.distance,
+                error_px: f64::INFINITY,
+                inlier: false,
+            })
+        })
+        .collect())
+}
+
+/// Dense patch matching in the final warp: a correspondence per textured satellite cell, added
+/// to the current matches, `G` refitted.
+pub(super) fn dense(
+    refined: Refined,
+    prepared: &Prepared,
+    options: &AutoCalibOptions,
+) -> Result<Refined, AutoCalibError> {
+    let Refined {
+        fit,
+        warp: last_warp,
+        ipm_matches,
+        dense_matches: _,
+    } = refined;
+    let mut out = Refined {
+        fit,
+        warp: None,
+        ipm_matches,
+        dense_matches: 0,
+    };
+    if options.dense_step_px == 0 {
+        return Ok(out);
+    }
+    let Some(warp) = last_warp.or_else(|| warp(&out.fit, prepared, options)) else {
+        return Ok(out);
+    };
+    let search = options.ransac_threshold_px.ceil() as u32 + 1;
+    let dense = ipm::dense_matches(&prepared.satellite, &warp, options.dense_step_px, search);
+    let half = nalgebra::Vector2::new(0.5, 0.5);
+    let g = out.fit.g();
+    let mut candidates: Vec<PointMatch> = dense
+        .iter()
+        .filter_map(|m| {
+            let camera_undistorted = g.apply_inverse(m.warp + half).ok()?;
+            let camera = prepared.distortion.distort(camera_undistorted).ok()?;
+            if options
+                .camera_roi
+                .is_some_and(|r| !r.contains(camera.x, camera.y))
+            {
+                return None;
+            }
+            Some(PointMatch {
+                camera,
+                camera_undistorted,
+                satellite: m.satellite + half,
+                descriptor_distance: f32::NAN,
+                error_px: f64::INFINITY,
+                inlier: false,
+            })
+        })
+        .collect();
+    let found = candidates.len();
+    candidates.extend(out.fit.matches.iter().copied());
+    dedup_pairs(&mut candidates);
+    let refit = Fit::ransac(candidates, &prepared.ransac)?;
+    if refit.result.inlier_count >= out.fit.result.inlier_count {
+        out.fit = refit;
+        out.dense_matches = found;
+    }
+    Ok(out)
+}
