@@ -2,6 +2,10 @@
 //! pixels onto the ground plane as seen from above, plus the radial distortion of the lens, fitted
 //! from hand-picked points, GPS points or automatically (RANSAC over feature matches).
 //!
+//! The automatic calibration against a satellite image (module `auto`, SG-IPM) and its image
+//! stack (image, imageproc, kornia-imgproc, rayon) are behind the default feature `auto`; with
+//! `default-features = false` the crate is the geometry alone.
+//!
 //! Fit a homography from four camera ↔ satellite pixel pairs and map a point:
 //!
 //! ```
@@ -55,6 +59,7 @@
 
 #![deny(missing_docs)]
 
+#[cfg(feature = "auto")]
 pub mod auto;
 mod calibration;
 mod distortion;
