@@ -5,18 +5,15 @@
 //! coordinates) to `target/sgipm_bench/` for `benches/scripts/sgipm_opencv.py` (the OpenCV
 //! AffineFeature + USAC_MAGSAC side-by-side).
 
-#[path = "../../traffic-calib/tests/auto_scene.rs"]
-mod auto_scene;
-
 use std::time::Instant;
 
-use auto_scene::{CameraPose, Degradation, render_camera, satellite_texture};
 use criterion::{Criterion, criterion_group, criterion_main};
 use traffic_calib::Point2;
 use traffic_calib::auto::{
     AsiftOptions, AutoCalibOptions, CameraInput, MatchOptions, SiftOptions, asift,
     auto_calibrate_detailed, match_features, sift, to_grey,
 };
+use traffic_testkit::{CameraPose, CameraView, ViewRenderer, satellite_texture};
 
 const SAT: u32 = 1024;
 const CAM_W: u32 = 1280;
@@ -25,7 +22,7 @@ const METRES_PER_PX: f64 = 0.1;
 
 struct Pair {
     satellite: image::RgbImage,
-    view: auto_scene::CameraView,
+    view: CameraView,
 }
 
 fn scene() -> Pair {
@@ -38,16 +35,10 @@ fn scene() -> Pair {
         roll_deg: 1.5,
         focal_px: 1000.0,
     };
-    let view = render_camera(
-        &satellite,
-        &pose,
-        CAM_W,
-        CAM_H,
-        METRES_PER_PX,
-        0.0,
-        &Degradation::default(),
-        11,
-    );
+    let view = ViewRenderer::new(CAM_W, CAM_H, METRES_PER_PX)
+        .seed(11)
+        .render(&satellite, &pose)
+        .expect("render the benchmark view");
     Pair { satellite, view }
 }
 

@@ -4,14 +4,14 @@
 use std::collections::HashMap;
 
 use traffic_bev::{
-    BevAnalyser, BevMapper, ClassSize, CuboidBuilder, Episode, RoadMask, RoadSegmenter,
-    RoadUserState, SizePriors, StateConfig, TrackObservation, TrafficEvent, TrafficState,
+    CuboidBuilder, Episode, RoadMask, RoadSegmenter, RoadUserState, TrafficEvent, TrafficState,
     floor_corners_m, wrap_deg,
 };
 use traffic_calib::Point2;
-use traffic_detect::RoadUserClass;
-use traffic_sim::{FrameTruth, SceneConfig, SimulatedDetector, Simulation, class_dimensions_m};
-use traffic_track::Tracker;
+use traffic_sim::{FrameTruth, SceneConfig, Simulation};
+use traffic_testkit::{
+    IdentityVotes, SimChain, best_truth_match, mean, percentile, sim_size_priors,
+};
 
 struct Run {
     sim: Simulation,
@@ -25,92 +25,40 @@ struct Run {
     matches: HashMap<(u64, u64), u64>,
 }
 
-fn priors() -> SizePriors {
-    RoadUserClass::ALL
-        .iter()
-        .fold(SizePriors::default(), |p, &c| {
-            let d = class_dimensions_m(c);
-            p.with(c, ClassSize::new(d[0], d[1], d[2])).unwrap()
-        })
-}
-
 fn run(mut scene: SceneConfig, seconds: f64, seed: u64) -> Run {
     scene.duration_s = seconds;
-    let sim = Simulation::new(scene, seed).unwrap();
-    let mapper = BevMapper::new(
-        sim.camera_to_satellite(),
-        sim.distortion(),
-        sim.metres_per_pixel(),
-    )
-    .unwrap();
-    let events_cfg = sim.events().clone();
-    let states = StateConfig {
-        speed_limit_mps: events_cfg.speed_limit_mps,
-        collision_distance_m: events_cfg.close_encounter_m,
-        collision_exit_distance_m: events_cfg.close_encounter_m + 0.5,
-        // The clip is short: a vehicle at rest for 5 s next to the kerb counts as parked.
-        parked_after_s: 5.0,
-        ..StateConfig::default()
-    };
-    let [w, h] = sim.camera_size();
-    let mut bev = BevAnalyser::builder(mapper)
-        .fps(sim.fps())
-        .image_size(w, h)
-        .states(states)
-        .cuboids(CuboidBuilder::new().priors(priors()))
+    let priors = sim_size_priors().unwrap();
+    let mut chain = SimChain::scene(scene, seed)
+        .unwrap()
+        .analyser(move |b| b.cuboids(CuboidBuilder::new().priors(priors)))
         .build()
         .unwrap();
-    let mut detector = SimulatedDetector::builder()
-        .miss_rate(0.05)
-        .jitter_px(1.0)
-        .image_size(w, h)
-        .seed(seed)
-        .build();
-    let mut tracker = Tracker::builder().build().unwrap();
     let mut frames = Vec::new();
-    let mut matches = HashMap::new();
-    let mut votes: HashMap<u64, HashMap<u64, u32>> = HashMap::new();
-    for f in 0..sim.frame_count() {
-        let truth = sim.truth(f).unwrap();
-        let detections = detector.detect(&truth);
-        let tracks = tracker.update(&detections);
-        // Each track with the box of the detection it was updated with (the tracker's own
-        // box smooths the edges the cuboid fit reads).
-        let obs: Vec<TrackObservation> = tracks.iter().map(TrackObservation::from).collect();
-        let bboxes: HashMap<u64, traffic_detect::BBox> =
-            tracks.iter().map(|t| (t.id, t.bbox)).collect();
-        let out = bev.update(&obs);
-        for s in &out {
-            let Some(b) = bboxes.get(&s.id) else { continue };
-            let best = truth
-                .objects
-                .iter()
-                .map(|o| (o.id, o.bbox.iou(b)))
-                .max_by(|a, b| a.1.total_cmp(&b.1));
-            if let Some((tid, _)) = best.filter(|&(_, iou)| iou > 0.5) {
-                matches.insert((f, s.id), tid);
-                *votes.entry(s.id).or_default().entry(tid).or_default() += 1;
+    let mut events = Vec::new();
+    let mut votes = IdentityVotes::new();
+    while let Some(f) = chain.next_frame().unwrap() {
+        for s in &f.states {
+            // Scored by the track's own (filtered) box.
+            let Some(t) = f.tracks.iter().find(|t| t.id == s.id) else {
+                continue;
+            };
+            if let Some((o, _)) =
+                best_truth_match(&f.truth.objects, &t.bbox).filter(|&(_, iou)| iou > 0.5)
+            {
+                votes.record(f.frame, s.id, o.id);
             }
         }
-        frames.push((out, truth));
+        events.extend(f.events);
+        frames.push((f.states, f.truth));
     }
-    let identity = votes
-        .into_iter()
-        .filter_map(|(id, v)| v.into_iter().max_by_key(|&(_, n)| n).map(|(t, _)| (id, t)))
-        .collect();
     Run {
-        road_seeds: bev.road_seeds().to_vec(),
-        events: bev.drain_events(),
-        sim,
+        road_seeds: chain.analyser().road_seeds().to_vec(),
+        events,
+        sim: chain.into_sim(),
         frames,
-        identity,
-        matches,
+        identity: votes.identity(),
+        matches: votes.matches().clone(),
     }
-}
-
-fn percentile(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 struct Scores {
@@ -255,7 +203,7 @@ fn score_urban_straight() -> Scores {
         within(2.0),
         within(3.0)
     );
-    let mean = speed_err.iter().sum::<f64>() / n as f64;
+    let mean = mean(&speed_err);
     let p95 = percentile(&mut speed_err, 0.95);
     let heading_median = percentile(&mut heading_err, 0.5);
     let corner_median = percentile(&mut corner_err, 0.5);

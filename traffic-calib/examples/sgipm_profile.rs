@@ -1,16 +1,13 @@
 //! Stage timings and correct-inlier counts of SG-IPM on the benchmark pair (1280×720 camera vs
 //! 1024×1024 satellite, true G known): `cargo run --release -p traffic-calib --example sgipm_profile`.
-#[path = "../tests/auto_scene.rs"]
-mod auto_scene;
-
 use std::time::Instant;
 
-use auto_scene::{CameraPose, Degradation, grid_errors, render_camera, satellite_texture};
 use traffic_calib::Point2;
 use traffic_calib::auto::{
     AsiftOptions, AutoCalibOptions, CameraInput, SiftOptions, asift, auto_calibrate_detailed, sift,
     to_grey,
 };
+use traffic_testkit::{CameraPose, ViewRenderer, grid_errors, satellite_texture};
 
 fn main() {
     let satellite = satellite_texture(1024, 1024, 2024);
@@ -22,16 +19,10 @@ fn main() {
         roll_deg: 1.5,
         focal_px: 1000.0,
     };
-    let view = render_camera(
-        &satellite,
-        &pose,
-        1280,
-        720,
-        0.1,
-        0.0,
-        &Degradation::default(),
-        11,
-    );
+    let view = ViewRenderer::new(1280, 720, 0.1)
+        .seed(11)
+        .render(&satellite, &pose)
+        .expect("render the benchmark view");
     let cam = to_grey(&view.image);
     let sat = to_grey(&satellite);
     let stage = |name: &str, f: &dyn Fn() -> usize| {
@@ -97,14 +88,8 @@ fn main() {
                             .is_ok_and(|s: Point2<f64>| (s - m.satellite).norm() < 3.0)
                     })
                     .count();
-                let mut e = grid_errors(
-                    &view,
-                    &r.calibration.camera_to_satellite,
-                    1024,
-                    1024,
-                    1280,
-                    720,
-                );
+                let mut e =
+                    grid_errors(&view.calibration(), &r.calibration.camera_to_satellite, 16);
                 e.sort_by(f64::total_cmp);
                 println!(
                     "auto_calibrate ipm_passes={passes}: {secs:.3} s, correct inliers {correct}, grid median {:.3} max {:.3} px, {:?}",

@@ -1,10 +1,8 @@
 //! Bad inputs to `auto_calibrate` end in clear, typed errors, never a panic or a silent result.
 
-#[path = "auto_scene.rs"]
-mod auto_scene;
-
 use image::{Rgb, RgbImage};
 use traffic_calib::auto::{AutoCalibError, AutoCalibOptions, CameraInput, Gate, auto_calibrate};
+use traffic_testkit::satellite_texture;
 
 fn options() -> AutoCalibOptions {
     AutoCalibOptions::builder().build().unwrap()
@@ -12,7 +10,7 @@ fn options() -> AutoCalibOptions {
 
 #[test]
 fn blank_and_uniform_images_are_refused_as_textureless() {
-    let sat = auto_scene::satellite_texture(256, 256, 1);
+    let sat = satellite_texture(256, 256, 1);
     for value in [0u8, 128, 255] {
         let flat = RgbImage::from_pixel(200, 150, Rgb([value; 3]));
         let err = auto_calibrate(CameraInput::Background(&flat), &sat, &options()).unwrap_err();
@@ -35,8 +33,8 @@ fn blank_and_uniform_images_are_refused_as_textureless() {
 
 #[test]
 fn tiny_images_are_refused_with_their_size() {
-    let sat = auto_scene::satellite_texture(256, 256, 2);
-    let tiny = auto_scene::satellite_texture(40, 30, 3);
+    let sat = satellite_texture(256, 256, 2);
+    let tiny = satellite_texture(40, 30, 3);
     let err = auto_calibrate(CameraInput::Background(&tiny), &sat, &options()).unwrap_err();
     assert!(
         matches!(
@@ -54,7 +52,7 @@ fn tiny_images_are_refused_with_their_size() {
 
 #[test]
 fn empty_frame_list_is_refused() {
-    let sat = auto_scene::satellite_texture(128, 128, 4);
+    let sat = satellite_texture(128, 128, 4);
     let err = auto_calibrate(CameraInput::Frames(&[]), &sat, &options()).unwrap_err();
     assert!(matches!(err, AutoCalibError::NoFrames));
 }
@@ -62,8 +60,8 @@ fn empty_frame_list_is_refused() {
 #[test]
 fn images_of_different_places_are_refused_by_a_gate() {
     // Two unrelated textures: plenty of keypoints, no consistent geometry.
-    let sat = auto_scene::satellite_texture(320, 320, 10);
-    let other = auto_scene::satellite_texture(320, 240, 99);
+    let sat = satellite_texture(320, 320, 10);
+    let other = satellite_texture(320, 240, 99);
     let err = auto_calibrate(CameraInput::Background(&other), &sat, &options()).unwrap_err();
     match &err {
         AutoCalibError::GateFailed {

@@ -4,44 +4,8 @@
 //! texture, where plain SIFT finds few matches.
 
 use traffic_calib::auto::{AutoCalibError, AutoCalibOptions, CameraInput, auto_calibrate_detailed};
-use traffic_calib::{Calibration, Homography, Point2};
 use traffic_sim::{SceneConfig, Simulation};
-
-/// Errors (satellite px) of `estimate` against the truth on a 10-px grid of satellite points
-/// the camera sees inside its image (10 px margin) at no more than 2 satellite px per camera px
-/// (RMS stretch): the ground the camera resolves at least half as finely as the satellite.
-fn grid_errors(truth: &Calibration, estimate: &Homography) -> Vec<f64> {
-    let g = &truth.camera_to_satellite;
-    let [cw, ch] = truth.camera_size;
-    let [sw, sh] = truth.satellite_size;
-    let bottom = truth
-        .distortion
-        .undistort(Point2::new(f64::from(cw) / 2.0, f64::from(ch) - 1.0));
-    let ground_side = g.depth_sign(bottom);
-    let mut errs = Vec::new();
-    for sy in (0..sh).step_by(10) {
-        for sx in (0..sw).step_by(10) {
-            let s = Point2::new(f64::from(sx), f64::from(sy));
-            let Ok(q) = g.apply_inverse(s) else { continue };
-            if g.depth_sign(q) != ground_side {
-                continue;
-            }
-            let Ok(p) = truth.distortion.distort(q) else {
-                continue;
-            };
-            if p.x < 10.0 || p.y < 10.0 || p.x > f64::from(cw) - 10.0 || p.y > f64::from(ch) - 10.0
-            {
-                continue;
-            }
-            let Ok(j) = g.jacobian(q) else { continue };
-            if j.norm() / std::f64::consts::SQRT_2 > 2.0 {
-                continue;
-            }
-            errs.push(estimate.apply(q).map_or(f64::INFINITY, |e| (e - s).norm()));
-        }
-    }
-    errs
-}
+use traffic_testkit::grid_errors;
 
 fn check_scene(name: &str, config: SceneConfig) {
     let sim = Simulation::new(config, 7).unwrap();
@@ -57,7 +21,7 @@ fn check_scene(name: &str, config: SceneConfig) {
         &options,
     )
     .unwrap_or_else(|e| panic!("{name}: {e}"));
-    let mut errs = grid_errors(&truth, &result.calibration.camera_to_satellite);
+    let mut errs = grid_errors(&truth, &result.calibration.camera_to_satellite, 10);
     assert!(errs.len() >= 30, "{name}: only {} grid points", errs.len());
     errs.sort_by(f64::total_cmp);
     let (median, max) = (errs[errs.len() / 2], errs[errs.len() - 1]);
@@ -117,7 +81,7 @@ fn motorway_is_calibrated_right_or_refused_by_a_gate() {
         &options,
     ) {
         Ok(r) => {
-            let mut e = grid_errors(&sim.calibration(), &r.calibration.camera_to_satellite);
+            let mut e = grid_errors(&sim.calibration(), &r.calibration.camera_to_satellite, 10);
             e.sort_by(f64::total_cmp);
             let (median, max) = (e[e.len() / 2], e[e.len() - 1]);
             println!("motorway: accepted, grid median {median:.3} px max {max:.3} px");

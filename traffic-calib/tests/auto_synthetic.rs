@@ -3,12 +3,9 @@
 //! noise, occluding boxes); the recovered G must map a grid of ground points to within 1 px
 //! (median) and 3 px (max) of the truth.
 
-#[path = "auto_scene.rs"]
-mod auto_scene;
-
-use auto_scene::{CameraPose, Degradation, grid_errors, render_camera, satellite_texture};
 use traffic_calib::CalibrationMethod;
 use traffic_calib::auto::{AutoCalibOptions, CameraInput, SiftOptions, auto_calibrate_detailed};
+use traffic_testkit::{CameraPose, ViewRenderer, grid_errors, satellite_texture};
 
 const SAT: u32 = 512;
 const CAM_W: u32 = 480;
@@ -17,16 +14,11 @@ const METRES_PER_PX: f64 = 0.2;
 
 fn check_pose(name: &str, pose: CameraPose, k1: f64, seed: u64) {
     let satellite = satellite_texture(SAT, SAT, 7);
-    let view = render_camera(
-        &satellite,
-        &pose,
-        CAM_W,
-        CAM_H,
-        METRES_PER_PX,
-        k1,
-        &Degradation::default(),
-        seed,
-    );
+    let view = ViewRenderer::new(CAM_W, CAM_H, METRES_PER_PX)
+        .k1(k1)
+        .seed(seed)
+        .render(&satellite, &pose)
+        .unwrap();
     // The 0.2 m/px satellite is coarser than the camera's near field: upsampling it finds the
     // small-scale keypoints the camera resolves. The 480×320 camera is small: stage 1 runs at
     // 320 px (fewer fine-scale keypoints that have no partner on the satellite).
@@ -44,7 +36,8 @@ fn check_pose(name: &str, pose: CameraPose, k1: f64, seed: u64) {
         auto_calibrate_detailed(CameraInput::Background(&view.image), &satellite, &options)
             .unwrap_or_else(|e| panic!("{name}: {e}"));
     let g = &result.calibration.camera_to_satellite;
-    let mut errs = grid_errors(&view, g, SAT, SAT, CAM_W, CAM_H);
+    // A 16-px grid of the ground the camera resolves.
+    let mut errs = grid_errors(&view.calibration(), g, 16);
     assert!(
         errs.len() >= 30,
         "{name}: only {} grid points visible",

@@ -1,4 +1,4 @@
-//! Diagnostics of the demo's errors (ignored; run by hand): the demo's chain — simulated
+//! Diagnostics of the demo's errors (printed only): the demo's chain — simulated
 //! detector, tracker, traffic-bev — on the scene's truth without rendering (fast), with each
 //! difference to traffic-bev's own accuracy test switchable by environment variables:
 //!
@@ -12,16 +12,14 @@
 //! - `DIAG_TRACK=id,..` / `DIAG_TRUTH=id,..` print those tracks / truth objects frame by frame;
 //! - `DIAG_LIST=1` lists the largest speed errors, id switches and state episodes.
 //!
-//! `cargo test --release -p traffic-net --test demo_diagnostics -- --ignored --nocapture`
+//! `cargo run --release -p traffic-net --example demo_diagnostics`
 
 use std::collections::{BTreeMap, HashMap};
 
-use traffic_bev::{
-    BevAnalyser, BevMapper, StateConfig, TrackObservation, TrafficState, Transition,
-};
+use traffic_bev::{BevMapper, TrafficState, Transition};
 use traffic_calib::Point2;
-use traffic_detect::Detection;
 use traffic_sim::{SceneConfig, SimulatedDetector, Simulation};
+use traffic_testkit::{SimChain, best_truth_match, exact_mapper, percentile, sim_size_priors};
 use traffic_track::{MotAccumulator, Tracker};
 
 fn env<T: std::str::FromStr>(k: &str, d: T) -> T {
@@ -35,14 +33,6 @@ fn env_s(k: &str, d: &str) -> String {
     std::env::var(k).unwrap_or_else(|_| d.to_string())
 }
 
-fn pct(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
-}
-
 fn summary(name: &str, v: &[f64]) {
     let mut s = v.to_vec();
     let mean = s.iter().map(|e| e.abs()).sum::<f64>() / s.len().max(1) as f64;
@@ -54,8 +44,8 @@ fn summary(name: &str, v: &[f64]) {
         "  {name:<34} n {:>6}  MAE {:>6.2}  bias {bias:>+6.2}  p95 {:>6.2}  max {:>6.1}",
         s.len(),
         mean,
-        pct(&mut s, 0.95),
-        pct(&mut s, 1.0)
+        percentile(&mut s, 0.95),
+        percentile(&mut s, 1.0)
     );
 }
 
@@ -75,9 +65,7 @@ struct Sample {
     track_class: traffic_detect::RoadUserClass,
 }
 
-#[test]
-#[ignore = "diagnostics, run by hand"]
-fn demo_chain_diagnostics() {
+fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (w, h) = (env("DIAG_W", 480u32), env("DIAG_H", 270u32));
     let seed = env("DIAG_SEED", 7u64);
     let cal = env_s("DIAG_CAL", "hand");
@@ -87,28 +75,18 @@ fn demo_chain_diagnostics() {
     let list = std::env::var("DIAG_LIST").is_ok();
     let mut scene = SceneConfig::urban_straight();
     scene.camera.image_size = [w, h];
-    let sim = Simulation::new(scene, seed).unwrap();
+    let sim = Simulation::new(scene, seed)?;
     let frames = env("DIAG_FRAMES", 240u64).min(sim.frame_count());
     let mapper = if cal == "exact" {
-        BevMapper::new(
-            sim.camera_to_satellite(),
-            sim.distortion(),
-            sim.metres_per_pixel(),
-        )
-        .unwrap()
+        exact_mapper(&sim)?
     } else {
-        let (c, _) = traffic_net::demo::hand_calibration(&sim, 0.5, seed).unwrap();
-        BevMapper::new(c.camera_to_satellite, c.distortion, c.metres_per_pixel).unwrap()
+        let (c, _) = traffic_net::demo::hand_calibration(&sim, 0.5, seed)?;
+        BevMapper::new(c.camera_to_satellite, c.distortion, c.metres_per_pixel)?
     };
     {
         // Local scale of the calibration along the road: true ground points along each lane
         // through the exact camera into the calibration used.
-        let exact = BevMapper::new(
-            sim.camera_to_satellite(),
-            sim.distortion(),
-            sim.metres_per_pixel(),
-        )
-        .unwrap();
+        let exact = exact_mapper(&sim)?;
         let road = &sim.config().roads[0];
         eprintln!(
             "  road half widths fwd {} bwd {}",
@@ -148,57 +126,48 @@ fn demo_chain_diagnostics() {
         }
     }
     let ev = sim.events().clone();
-    let states = StateConfig {
-        speed_limit_mps: ev.speed_limit_mps,
-        collision_distance_m: ev.close_encounter_m,
-        collision_exit_distance_m: ev.close_encounter_m + 0.5,
-        parked_after_s: 5.0,
-        ..StateConfig::default()
+    let margin_px: Option<f64> = match std::env::var("DIAG_MARGIN") {
+        Ok(m) => Some(m.parse()?),
+        Err(_) => None,
     };
-    let mut b = BevAnalyser::builder(mapper)
-        .fps(sim.fps())
-        .image_size(w, h)
-        .states(states);
-    if let Ok(m) = std::env::var("DIAG_MARGIN") {
-        b = b.border_margin_px(m.parse().unwrap());
-    }
-    if std::env::var("DIAG_NO_CAMERA").is_ok() {
-        b = b.camera_model(None);
-    }
-    if priors == "sim" {
-        let p = traffic_detect::RoadUserClass::ALL.iter().fold(
-            traffic_bev::SizePriors::default(),
-            |p, &c| {
-                let d = traffic_sim::class_dimensions_m(c);
-                p.with(c, traffic_bev::ClassSize::new(d[0], d[1], d[2]))
-                    .unwrap()
-            },
-        );
-        b = b.cuboids(traffic_bev::CuboidBuilder::new().priors(p));
-    }
-    let mut bev = b.build().unwrap();
-    let mut detector = if det_mode == "bev" {
-        SimulatedDetector::builder()
-            .miss_rate(0.05)
-            .jitter_px(1.0)
-            .image_size(w, h)
-            .seed(seed)
-            .build()
+    let no_camera = std::env::var("DIAG_NO_CAMERA").is_ok();
+    let sim_priors = if priors == "sim" {
+        Some(sim_size_priors()?)
+    } else {
+        None
+    };
+    let detector = if det_mode == "bev" {
+        SimulatedDetector::builder().miss_rate(0.05).jitter_px(1.0)
     } else {
         SimulatedDetector::builder()
             .miss_rate(0.05)
             .jitter_px(1.0)
             .class_confusion(0.05)
             .false_positives_per_frame(0.05)
-            .image_size(w, h)
-            .seed(seed)
-            .build()
     };
-    let mut tracker = Tracker::builder()
-        .max_age(env("DIAG_MAX_AGE", 8u32))
-        .centre_gate(env("DIAG_GATE", 0.5f64))
-        .build()
-        .unwrap();
+    let mut chain = SimChain::builder(sim)
+        .mapper(mapper)
+        .detector(detector)
+        .tracker(
+            Tracker::builder()
+                .max_age(env("DIAG_MAX_AGE", 8u32))
+                .centre_gate(env("DIAG_GATE", 0.5f64)),
+        )
+        .truth_identities(tracks_mode == "truth")
+        .frames(frames)
+        .analyser(move |mut b| {
+            if let Some(m) = margin_px {
+                b = b.border_margin_px(m);
+            }
+            if no_camera {
+                b = b.camera_model(None);
+            }
+            if let Some(p) = sim_priors {
+                b = b.cuboids(traffic_bev::CuboidBuilder::new().priors(p));
+            }
+            b
+        })
+        .build()?;
     let mut acc = MotAccumulator::new();
     let mut samples = Vec::new();
     let mut first_seen: HashMap<u64, u64> = HashMap::new();
@@ -209,32 +178,15 @@ fn demo_chain_diagnostics() {
     // (truth id, frame) -> (visible, detected, occlusion, class)
     let mut seen: HashMap<(u64, u64), (bool, bool, f64, traffic_detect::RoadUserClass)> =
         HashMap::new();
-    for f in 0..frames {
-        let truth = sim.truth(f).unwrap();
-        let dets: Vec<Detection> = detector.detect(&truth);
-        let (obs, boxes): (Vec<TrackObservation>, Vec<(u64, traffic_detect::BBox)>) =
-            if tracks_mode == "truth" {
-                // Each detection with the identity of the truth box it came from.
-                let mut o = Vec::new();
-                for d in &dets {
-                    let best = truth
-                        .objects
-                        .iter()
-                        .map(|t| (t, t.bbox.iou(&d.bbox)))
-                        .max_by(|a, b| a.1.total_cmp(&b.1));
-                    if let Some((t, iou)) = best
-                        && iou > 0.5
-                    {
-                        o.push(TrackObservation::new(t.id, t.class, d.bbox));
-                    }
-                }
-                let bx = o.iter().map(|o| (o.id, o.bbox)).collect();
-                (o, bx)
-            } else {
-                let tracks = tracker.update(&dets);
-                let o: Vec<TrackObservation> = tracks.iter().map(TrackObservation::from).collect();
-                (o, tracks.iter().map(|t| (t.id, t.bbox)).collect())
-            };
+    while let Some(frame) = chain.next_frame()? {
+        let (f, truth, dets) = (frame.frame, &frame.truth, &frame.detections);
+        // The boxes the BEV stage saw, by identity: the tracks', or the truth-labelled
+        // detections'.
+        let boxes: Vec<(u64, traffic_detect::BBox)> = if tracks_mode == "truth" {
+            frame.observations.iter().map(|o| (o.id, o.bbox)).collect()
+        } else {
+            frame.tracks.iter().map(|t| (t.id, t.bbox)).collect()
+        };
         for o in &truth.objects {
             let det = dets.iter().any(|d| d.bbox.iou(&o.bbox) > 0.5);
             let vis = o.occlusion < 0.5
@@ -276,7 +228,7 @@ fn demo_chain_diagnostics() {
                     .collect();
                 eprintln!("      overlapping truth {others:?}");
                 let live: Vec<u64> = (1..400)
-                    .filter(|&id| tracker.trajectory(id).is_some())
+                    .filter(|&id| chain.tracker().is_some_and(|t| t.trajectory(id).is_some()))
                     .collect();
                 eprintln!(
                     "    f{f} truth {} box {:?} occ {:.2} trunc {:.2} dets {:?} tracks {:?} live {:?}",
@@ -290,8 +242,8 @@ fn demo_chain_diagnostics() {
                 );
             }
         }
-        let out = bev.update(&obs);
-        events.extend(bev.drain_events());
+        let (obs, out) = (&frame.observations, &frame.states);
+        events.extend(frame.events.iter().cloned());
         let visible = |o: &&traffic_sim::ObjectTruth| {
             o.occlusion < 0.5
                 && o.truncation < 0.5
@@ -307,18 +259,13 @@ fn demo_chain_diagnostics() {
         let hyps: Vec<(i64, traffic_detect::BBox)> =
             boxes.iter().map(|&(id, b)| (id as i64, b)).collect();
         acc.update(&objects, &hyps);
-        for s in &out {
+        for s in out {
             let Some(&(_, tb)) = boxes.iter().find(|(id, _)| *id == s.id) else {
                 continue;
             };
             let first = *first_seen.entry(s.id).or_insert(f);
-            let best = truth
-                .objects
-                .iter()
-                .filter(visible)
-                .map(|o| (o, o.bbox.iou(&tb)))
-                .filter(|(_, iou)| *iou >= 0.5)
-                .max_by(|a, b| a.1.total_cmp(&b.1));
+            let best =
+                best_truth_match(truth.objects.iter().filter(visible), &tb).filter(|m| m.1 >= 0.5);
             let Some((o, _)) = best else { continue };
             *votes.entry(s.id).or_default().entry(o.id).or_default() += 1;
             assigned.entry(o.id).or_default().push((f, s.id));
@@ -529,4 +476,5 @@ fn demo_chain_diagnostics() {
             ests.join(" ")
         );
     }
+    Ok(())
 }
