@@ -79,7 +79,6 @@ mod world;
 pub use camera::{Camera, CameraConfig};
 pub use detector::{SimulatedDetector, SimulatedDetectorBuilder};
 pub use error::SimError;
-pub use noise::value_noise;
 pub use scene::{
     CentreLine, CrossingConfig, LightingConfig, RenderConfig, RoadConfig, SceneConfig,
     SceneryConfig,

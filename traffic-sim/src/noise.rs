@@ -24,10 +24,9 @@ fn smooth(t: f64) -> f64 {
     t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
 }
 
-/// Value noise on the unit lattice with quintic interpolation, in [0, 1): a pure function of
-/// `(seed, x, y)`, public so test worlds (traffic-testkit) texture with the simulator's noise.
+/// Value noise on the unit lattice with quintic interpolation, in [0, 1).
 #[inline]
-pub fn value_noise(seed: u64, x: f64, y: f64) -> f64 {
+pub(crate) fn value_noise(seed: u64, x: f64, y: f64) -> f64 {
     let (xf, yf) = (x.floor(), y.floor());
     let (xi, yi) = (xf as i64, yf as i64);
     let (tx, ty) = (smooth(x - xf), smooth(y - yf));

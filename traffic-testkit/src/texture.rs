@@ -1,31 +1,48 @@
 //! A satellite-like texture for the calibration tests: multi-scale value noise (grass, asphalt
 //! wear) with "roofs" and "cars" (rectangles), "trees" (discs) and "road markings" (thin bars).
 //! Unlike a traffic-sim scene it is rich in distinct keypoints everywhere, which is what the
-//! SG-IPM pose tests need; the noise is traffic-sim's, so there is one value noise in the
-//! workspace.
+//! SG-IPM pose tests need.
+//!
+//! The noise is drawn from the same seeded stream as the shapes (a lattice of ChaCha8 values),
+//! not traffic-sim's hashed noise: the SG-IPM tests' poses were set on this texture, and pose A
+//! sits at the inlier gate (15 of 15 needed), so another texture refuses it.
 
 use image::{Rgb, RgbImage};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use traffic_sim::value_noise;
+
+/// Smooth value noise in [0, 1] on a lattice of `cell` pixels (cubic smoothstep).
+fn lattice_noise(w: u32, h: u32, cell: f64, rng: &mut ChaCha8Rng) -> Vec<f64> {
+    let gw = (f64::from(w) / cell).ceil() as usize + 2;
+    let gh = (f64::from(h) / cell).ceil() as usize + 2;
+    let lattice: Vec<f64> = (0..gw * gh).map(|_| rng.random::<f64>()).collect();
+    let smooth = |t: f64| t * t * (3.0 - 2.0 * t);
+    let at = |i: usize, j: usize| lattice[j * gw + i];
+    let mut out = Vec::with_capacity((w * h) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            let (fx, fy) = (f64::from(x) / cell, f64::from(y) / cell);
+            let (ix, iy) = (fx.floor() as usize, fy.floor() as usize);
+            let (sx, sy) = (smooth(fx - ix as f64), smooth(fy - iy as f64));
+            let top = at(ix, iy) + sx * (at(ix + 1, iy) - at(ix, iy));
+            let bottom = at(ix, iy + 1) + sx * (at(ix + 1, iy + 1) - at(ix, iy + 1));
+            out.push(top + sy * (bottom - top));
+        }
+    }
+    out
+}
 
 /// The texture, `width`×`height` pixels, a pure function of `seed`.
 pub fn satellite_texture(width: u32, height: u32, seed: u64) -> RgbImage {
     let (w, h) = (width, height);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     // Three octaves with lattices of 48, 12 and 4 pixels: fields, wear, grain.
-    let octaves: [(u64, f64, f64); 3] = [
-        (rng.random(), 48.0, 0.5),
-        (rng.random(), 12.0, 0.3),
-        (rng.random(), 4.0, 0.2),
-    ];
+    let n1 = lattice_noise(w, h, 48.0, &mut rng);
+    let n2 = lattice_noise(w, h, 12.0, &mut rng);
+    let n3 = lattice_noise(w, h, 4.0, &mut rng);
     let mut img = RgbImage::from_fn(w, h, |x, y| {
-        let v: f64 = octaves
-            .iter()
-            .map(|&(s, cell, weight)| {
-                weight * value_noise(s, f64::from(x) / cell, f64::from(y) / cell)
-            })
-            .sum();
+        let i = (y * w + x) as usize;
+        let v = 0.5 * n1[i] + 0.3 * n2[i] + 0.2 * n3[i];
         let g = (40.0 + 160.0 * v) as u8;
         Rgb([
             g,
