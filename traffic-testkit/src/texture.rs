@@ -4,8 +4,8 @@
 //! SG-IPM pose tests need.
 //!
 //! The noise is drawn from the same seeded stream as the shapes (a lattice of ChaCha8 values),
-//! not traffic-sim's hashed noise: the SG-IPM tests' poses were set on this texture, and pose A
-//! sits at the inlier gate (15 of 15 needed), so another texture refuses it.
+//! not traffic-sim's hashed noise: the SG-IPM tests' poses were set on this kind of texture, and
+//! on traffic-sim's noise pose A fell one inlier short of the gate.
 
 use image::{Rgb, RgbImage};
 use rand::{Rng, SeedableRng};
