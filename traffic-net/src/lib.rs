@@ -25,7 +25,6 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-
 //! The pipeline as a library: any [`video::FrameSource`] and any [`pipeline::FrameDetector`]
 //! (here three blank frames and a detector that always sees the same car), tracked and counted:
 //!

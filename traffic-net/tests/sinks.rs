@@ -119,7 +119,10 @@ fn a_custom_sink_sees_every_frame_with_its_truth_and_adds_to_the_report() -> Tes
     assert_eq!(run_frames, 12);
     // SORT's early frames and min_hits: the car is reported in every frame.
     assert_eq!(linked, 12);
-    assert_eq!((summary.frames, summary.detections, summary.tracks), (12, 12, 1));
+    assert_eq!(
+        (summary.frames, summary.detections, summary.tracks),
+        (12, 12, 1)
+    );
     let report = std::fs::read_to_string(dir.path().join(OutputFiles::REPORT))?;
     assert!(report.contains("recorded by") && report.contains("a test sink"));
     // The report is the last file; the caller's sink wrote none.
@@ -179,7 +182,9 @@ fn outputs_are_readable_by_others_like_any_file() -> TestResult {
     #[cfg(unix)]
     for name in [OutputFiles::TRACKS, OutputFiles::MOT, OutputFiles::REPORT] {
         use std::os::unix::fs::PermissionsExt;
-        let mode = std::fs::metadata(dir.path().join(name))?.permissions().mode();
+        let mode = std::fs::metadata(dir.path().join(name))?
+            .permissions()
+            .mode();
         assert_eq!(mode & 0o777, 0o644, "{name}");
     }
     Ok(())

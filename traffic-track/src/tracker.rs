@@ -725,7 +725,10 @@ mod tests {
     #[test]
     fn each_track_carries_the_detection_that_updated_it() {
         let mut tracker = Tracker::new();
-        let (car_x, ped_x) = (|f: usize| 10.0 + 3.0 * f as f64, |f: usize| 400.0 - 2.0 * f as f64);
+        let (car_x, ped_x) = (
+            |f: usize| 10.0 + 3.0 * f as f64,
+            |f: usize| 400.0 - 2.0 * f as f64,
+        );
         for f in 0..8 {
             // The order of the detections changes every frame; each track keeps its own one.
             let car = det(car_x(f), 10.0, RoadUserClass::Car);
@@ -745,7 +748,10 @@ mod tests {
         let out = tracker.update(&[ped, cut]);
         let car = out.iter().find(|t| t.id == 1).unwrap();
         assert_eq!((car.detection, car.detection_index), (Some(cut), Some(1)));
-        assert!(car.bbox.iou(&cut.bbox) < 0.9, "the filtered box is not the detection's");
+        assert!(
+            car.bbox.iou(&cut.bbox) < 0.9,
+            "the filtered box is not the detection's"
+        );
         // Without a detection a track coasts unreported, its link cleared.
         assert!(tracker.update(&[]).is_empty());
         assert!(tracker.tracks.iter().all(|t| t.detection.is_none()));

@@ -8,10 +8,7 @@ use traffic_track::mot::{MotSequence, track_sequence};
 use traffic_track::{MotMetrics, Tracker};
 
 fn data(rel: &str) -> String {
-    format!(
-        "{}/../../shared/data/mot/{rel}",
-        env!("CARGO_MANIFEST_DIR")
-    )
+    format!("{}/../../shared/data/mot/{rel}", env!("CARGO_MANIFEST_DIR"))
 }
 
 #[test]

@@ -25,7 +25,9 @@ const ROAD_MAX_HOLE_M2: f64 = 10.0;
 /// The road segmenter of the pipeline: traffic-bev's defaults, but the median pre-filter is
 /// applied here once per run to the (unchanging) satellite image instead of on every
 /// re-segmentation (it is ~90% of one segmentation's time).
-pub(super) fn road_segmenter(metres_per_pixel: f64) -> Result<RoadSegmenter, traffic_bev::BevError> {
+pub(super) fn road_segmenter(
+    metres_per_pixel: f64,
+) -> Result<RoadSegmenter, traffic_bev::BevError> {
     let hole_px = (ROAD_MAX_HOLE_M2 / (metres_per_pixel * metres_per_pixel)).round();
     RoadSegmenter::builder()
         .median_radius(0)
@@ -150,4 +152,3 @@ impl RoadGrowing {
         }
     }
 }
-

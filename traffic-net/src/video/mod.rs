@@ -16,9 +16,9 @@ pub use images::ImageFolderSource;
 pub use writer::VideoWriter;
 
 use image::RgbImage;
+use std::any::Any;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::any::Any;
 use std::sync::Arc;
 use std::time::Duration;
 

@@ -164,10 +164,12 @@ impl VideoWriter {
             });
         }
         if let Some(temp_path) = temp_path {
-            temp_path.persist(&self.path).map_err(|e| VideoError::Write {
-                path: self.path.clone(),
-                reason: format!("cannot rename the finished video into place: {}", e.error),
-            })?;
+            temp_path
+                .persist(&self.path)
+                .map_err(|e| VideoError::Write {
+                    path: self.path.clone(),
+                    reason: format!("cannot rename the finished video into place: {}", e.error),
+                })?;
         }
         Ok(true)
     }

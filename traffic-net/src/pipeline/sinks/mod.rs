@@ -93,7 +93,10 @@ impl OutputFolder<'_> {
                 self.fps,
             )));
         }
-        sinks.push(Box::new(figures::RoadMaskSink::new(dir, background.clone())));
+        sinks.push(Box::new(figures::RoadMaskSink::new(
+            dir,
+            background.clone(),
+        )));
         if let Some(background) = background {
             sinks.push(Box::new(figures::HeatMapSink::new(dir, background)));
         }
