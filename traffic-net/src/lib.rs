@@ -59,6 +59,7 @@
 
 #![deny(missing_docs)]
 
+#[cfg(feature = "demo")]
 pub mod demo;
 pub mod output;
 pub mod pipeline;

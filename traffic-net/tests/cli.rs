@@ -83,6 +83,7 @@ fn assert_clean_failure(out: &Output, must_mention: &str, out_dir: &Path) {
 }
 
 #[test]
+#[cfg(feature = "demo")]
 fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
     let dir = tempfile::tempdir()?;
     let out = dir.path().join("demo");

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod calibrate;
+#[cfg(feature = "demo")]
 mod demo;
 #[cfg(feature = "onnx")]
 mod detect;
@@ -31,6 +32,7 @@ enum Command {
     Detect(detect::DetectArgs),
     /// A synthetic scene through the whole pipeline (no model, no download), with its errors
     /// against the exact ground truth.
+    #[cfg(feature = "demo")]
     Demo(demo::DemoArgs),
     /// Video + calibration (+ model) → annotated video, BEV video, tracks, events, heat maps, report.
     Run(run::RunArgs),
@@ -56,6 +58,7 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         #[cfg(feature = "onnx")]
         Command::Detect(args) => detect::run(args),
+        #[cfg(feature = "demo")]
         Command::Demo(args) => demo::run(args),
         Command::Run(args) => run::run(args),
         Command::Calibrate(args) => calibrate::run(args),

@@ -12,9 +12,11 @@ use traffic_net::pipeline::{FrameDetector, Pipeline, PrecomputedDetector, Progre
 use traffic_net::video::{self, VideoOptions};
 
 /// Environment variable naming the default model.
+#[cfg(feature = "onnx")]
 pub const MODEL_ENV: &str = "TRAFFIC_NET_MODEL";
 
 /// Where to get a model, for the message when none is given.
+#[cfg(feature = "onnx")]
 pub const MODEL_HINT: &str = "give --model PATH or set TRAFFIC_NET_MODEL; a COCO YOLOX-Nano ONNX model is at \
 https://github.com/Megvii-BaseDetection/YOLOX/releases (yolox_nano.onnx), and any YOLOv5/YOLOv8/YOLO11 ONNX export works too";
 
