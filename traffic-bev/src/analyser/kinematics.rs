@@ -216,10 +216,7 @@ pub(super) fn report(
             })
             .map_or(ground_m, |p| [p.x, p.y]);
         let satellite = ground_sat;
-        let road_border_distance_m = road.and_then(|r| {
-            r.nearest_boundary(satellite)
-                .map(|(_, d)| d * settings.mapper.metres_per_pixel())
-        });
+        let road_border_distance_m = road_border_m(road, satellite, settings);
         out.push(RoadUserState {
             id,
             class: t.class,
@@ -264,10 +261,7 @@ pub(super) fn report(
     let satellite = settings
         .mapper
         .metres_to_satellite_px(Point2::new(position_m[0], position_m[1]));
-    let road_border_distance_m = road.and_then(|r| {
-        r.nearest_boundary(satellite)
-            .map(|(_, d)| d * settings.mapper.metres_per_pixel())
-    });
+    let road_border_distance_m = road_border_m(road, satellite, settings);
     out.push(RoadUserState {
         id,
         class: t.class,
@@ -289,6 +283,18 @@ pub(super) fn report(
 
 /// The heading prior of a track's next cuboid fit and its one-sigma uncertainty, degrees: the
 /// filtered heading, as uncertain as the direction of the filtered velocity.
+/// Distance from a satellite pixel to the nearest road border, metres (none without a road).
+fn road_border_m(
+    road: Option<&RoadMask>,
+    satellite: Point2<f64>,
+    settings: &Settings,
+) -> Option<f64> {
+    road.and_then(|r| {
+        r.nearest_boundary(satellite)
+            .map(|(_, d)| d * settings.mapper.metres_per_pixel())
+    })
+}
+
 pub(super) fn heading_prior(t: &Kinematics, min_heading_speed_mps: f64) -> (f64, f64) {
     let v = t.filter.velocity_mps();
     let heading = t
