@@ -115,6 +115,8 @@ pub use decode::OutputLayout;
 pub use detector::{Device, OnnxDetector, OnnxDetectorBuilder};
 #[cfg(feature = "onnx")]
 pub use image::RgbImage;
+#[cfg(feature = "onnx")]
+pub use runtime::onnx_environment;
 
 /// The README's examples, compiled and run as doctests.
 #[cfg(doctest)]

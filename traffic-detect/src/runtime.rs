@@ -133,6 +133,15 @@ pub(crate) fn candidates(explicit: Option<&Path>) -> (Vec<(PathBuf, String)>, bo
 }
 
 /// The process's ONNX Runtime environment, loading the library on first use.
+///
+/// Other ONNX models of the workspace (the learned features of `traffic-calib`) share it: ONNX
+/// Runtime has one environment per process. `explicit` is a library path to use instead of the
+/// search (`ORT_DYLIB_PATH`, next to the executable, `.cache/ort/`, a pip install, the system
+/// path); a library that is found nowhere or fails to load is an error, not a panic.
+pub fn onnx_environment(explicit: Option<&Path>) -> Result<Environment, DetectError> {
+    environment(explicit)
+}
+
 pub(crate) fn environment(explicit: Option<&Path>) -> Result<Environment, DetectError> {
     let mut guard = ENVIRONMENT
         .lock()

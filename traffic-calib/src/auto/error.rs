@@ -49,6 +49,14 @@ impl fmt::Display for Gate {
 #[derive(Debug, Error)]
 #[non_exhaustive]
 pub enum AutoCalibError {
+    /// The learned-feature model (XFeat) cannot be used.
+    #[error("feature model {}: {reason}", path.display())]
+    FeatureModel {
+        /// The model file.
+        path: std::path::PathBuf,
+        /// What is wrong and what to do.
+        reason: String,
+    },
     /// No frames were given to extract a background from.
     #[error("no camera frames given: background extraction needs at least one frame")]
     NoFrames,

@@ -28,28 +28,55 @@ pub struct Keypoint {
     pub view: u16,
 }
 
-/// Keypoints and their 128-D descriptors (row-major, one row per keypoint, values 0..255).
-#[derive(Debug, Clone, Default)]
+/// Keypoints and their descriptors (row-major, one row per keypoint): 128-D SIFT descriptors
+/// (values 0..255) or 64-D L2-normalised XFeat descriptors.
+#[derive(Debug, Clone)]
 pub struct Features {
     keypoints: Vec<Keypoint>,
     descriptors: Vec<f32>,
+    dim: usize,
+}
+
+impl Default for Features {
+    fn default() -> Self {
+        Self {
+            keypoints: Vec::new(),
+            descriptors: Vec::new(),
+            dim: DESCRIPTOR_LEN,
+        }
+    }
 }
 
 impl Features {
-    /// Builds a feature set; fails unless there are exactly 128 descriptor values per keypoint.
+    /// Builds a SIFT feature set; fails unless there are exactly 128 descriptor values per
+    /// keypoint.
     pub fn new(keypoints: Vec<Keypoint>, descriptors: Vec<f32>) -> Result<Self, AutoCalibError> {
-        if descriptors.len() != keypoints.len() * DESCRIPTOR_LEN {
+        Self::with_dimension(keypoints, descriptors, DESCRIPTOR_LEN)
+    }
+
+    /// Builds a feature set of `dim`-D descriptors; fails unless there are exactly `dim`
+    /// descriptor values per keypoint.
+    pub fn with_dimension(
+        keypoints: Vec<Keypoint>,
+        descriptors: Vec<f32>,
+        dim: usize,
+    ) -> Result<Self, AutoCalibError> {
+        if dim == 0 || descriptors.len() != keypoints.len() * dim {
             return Err(AutoCalibError::InvalidOption(format!(
-                "{} descriptor values for {} keypoints; need {} per keypoint",
+                "{} descriptor values for {} keypoints; need {dim} (> 0) per keypoint",
                 descriptors.len(),
                 keypoints.len(),
-                DESCRIPTOR_LEN
             )));
         }
         Ok(Self {
             keypoints,
             descriptors,
+            dim,
         })
+    }
+    /// Length of one descriptor (128 for SIFT, 64 for XFeat).
+    pub fn dimension(&self) -> usize {
+        self.dim
     }
     /// Number of keypoints.
     pub fn len(&self) -> usize {
@@ -63,13 +90,13 @@ impl Features {
     pub fn keypoints(&self) -> &[Keypoint] {
         &self.keypoints
     }
-    /// All descriptors, row-major (`len() × 128`).
+    /// All descriptors, row-major (`len() × dimension()`).
     pub fn descriptors(&self) -> &[f32] {
         &self.descriptors
     }
     /// The descriptor of keypoint `i`.
     pub fn descriptor(&self, i: usize) -> &[f32] {
-        &self.descriptors[i * DESCRIPTOR_LEN..(i + 1) * DESCRIPTOR_LEN]
+        &self.descriptors[i * self.dim..(i + 1) * self.dim]
     }
     /// Keeps the keypoints for which `keep` is true.
     pub fn retain(&mut self, mut keep: impl FnMut(&Keypoint) -> bool) {
@@ -78,9 +105,7 @@ impl Features {
         for (i, k) in self.keypoints.iter().enumerate() {
             if keep(k) {
                 out_k.push(*k);
-                out_d.extend_from_slice(
-                    &self.descriptors[i * DESCRIPTOR_LEN..(i + 1) * DESCRIPTOR_LEN],
-                );
+                out_d.extend_from_slice(&self.descriptors[i * self.dim..(i + 1) * self.dim]);
             }
         }
         self.keypoints = out_k;
@@ -96,6 +121,7 @@ impl Features {
         }
     }
     fn extend(&mut self, other: Features) {
+        debug_assert_eq!(self.dim, other.dim);
         self.keypoints.extend(other.keypoints);
         self.descriptors.extend(other.descriptors);
     }

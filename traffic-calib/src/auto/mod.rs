@@ -44,6 +44,8 @@ mod options;
 mod overlay;
 pub mod prepare;
 mod refine;
+#[cfg(feature = "xfeat")]
+mod xfeat;
 
 pub use calibrate::{
     AutoCalibration, AutoReport, CameraInput, PointMatch, auto_calibrate, auto_calibrate_detailed,
@@ -59,3 +61,5 @@ pub use prepare::{
     BackgroundMethod, BackgroundOptions, BackgroundOptionsBuilder, extract_background,
     match_histogram_grey, match_histogram_rgb, to_grey,
 };
+#[cfg(feature = "xfeat")]
+pub use xfeat::{XFEAT_DESCRIPTOR_LEN, XFeat};
