@@ -120,11 +120,7 @@ impl XFeat {
     ) -> Result<Features, AutoCalibError> {
         let (w32, h32) = (w / 32 * 32, h / 32 * 32);
         if w32 == 0 || h32 == 0 {
-            return Ok(Features::with_dimension(
-                Vec::new(),
-                Vec::new(),
-                XFEAT_DESCRIPTOR_LEN,
-            )?);
+            return Features::with_dimension(Vec::new(), Vec::new(), XFEAT_DESCRIPTOR_LEN);
         }
         let mut input = Array4::<f32>::zeros((1, 3, h32, w32));
         for (c, plane) in planes.iter().enumerate() {
