@@ -27,6 +27,9 @@ pub enum CalibrationMethod {
     Synthetic,
     /// A homography supplied directly by the user.
     Given,
+    /// Vanishing points of lane lines and lines across the road, scaled by known distances,
+    /// onto a synthesised top view (no satellite image).
+    LaneLines,
 }
 
 /// Quality figures of a fitted calibration, in satellite pixels.

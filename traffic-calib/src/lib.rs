@@ -69,6 +69,7 @@ mod error;
 mod fit;
 mod geo;
 mod homography;
+mod lines;
 mod manual;
 mod metric;
 mod ransac;
@@ -80,6 +81,7 @@ pub use distortion_fit::{DistortionFit, DistortionFitConfig, fit_radial_distorti
 pub use error::CalibError;
 pub use geo::{GeoReference, LatLon, LocalFrame, Scale, WorldUnits};
 pub use homography::Homography;
+pub use lines::{KnownDistance, RoadLines};
 pub use manual::{GpsTarget, ManualCalibration, ManualFit, leave_one_out_errors};
 pub use metric::{DistanceSegment, GroundRectification, line_through, vanishing_point};
 /// A 2D point in pixels (camera or satellite image, `f64`).

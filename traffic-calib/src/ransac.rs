@@ -356,7 +356,10 @@ pub fn ransac<E: Estimator>(
             } else {
                 lambda *= down;
             }
-            if config.sprt && lambda > sprt.threshold_a {
+            // The SPRT only starts once there is a best model: its first guess of the inlier
+            // ratio (0.1) would otherwise reject every model of data with fewer inliers
+            // than that, leaving no model at all.
+            if config.sprt && best.is_some() && lambda > sprt.threshold_a {
                 rejected_at = Some(k + 1);
                 break;
             }

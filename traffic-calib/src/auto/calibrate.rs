@@ -8,7 +8,7 @@ use super::AutoCalibError;
 use super::coarse::{self, MIN_KEYPOINTS};
 use super::features::{Features, Keypoint, sift};
 use super::gates::{self, check_image};
-use super::options::{AutoCalibOptions, HistogramMatching, Rect};
+use super::options::{AutoCalibOptions, FeatureMethod, HistogramMatching, Rect};
 use super::prepare::{extract_background, histogram_matching_lut, to_grey};
 use super::refine;
 
@@ -209,20 +209,42 @@ fn matched_to(camera: GrayImage, satellite: &GrayImage, options: &AutoCalibOptio
 /// The keypoints stage 1 matches.
 pub(super) struct StageFeatures {
     /// ASIFT of the (downscaled) camera view, in full-resolution camera pixels; no ROI applied.
-    pub camera: Features,
-    /// SIFT of the satellite image, satellite ROI applied.
+    /// `None` when stage 1 does not need them (XFeat synthesises its own views; hint pairs
+    /// skip stage 1).
+    pub camera: Option<Features>,
+    /// SIFT (or XFeat) of the satellite image, satellite ROI applied.
     pub satellite: Features,
 }
 
-/// Stage 1's features: ASIFT of the camera and SIFT of the satellite image, side by side.
+/// Stage 1's features: ASIFT of the camera and SIFT of the satellite image, side by side (or
+/// XFeat of the satellite image).
 fn detect_features(
     prepared: &Prepared,
     options: &AutoCalibOptions,
 ) -> Result<StageFeatures, AutoCalibError> {
-    let (camera, satellite) = rayon::join(
-        || coarse::camera_asift(&prepared.camera, &options.asift, options.coarse_max_side_px),
-        || sift(&prepared.satellite, &options.satellite_sift),
-    );
+    let skip_camera = options.start_from_manual_pairs;
+    let (camera, satellite) = match &options.features {
+        FeatureMethod::Sift => {
+            let (camera, satellite) = rayon::join(
+                || {
+                    (!skip_camera).then(|| {
+                        coarse::camera_asift(
+                            &prepared.camera,
+                            &options.asift,
+                            options.coarse_max_side_px,
+                        )
+                    })
+                },
+                || sift(&prepared.satellite, &options.satellite_sift),
+            );
+            (camera.transpose(), satellite)
+        }
+        #[cfg(feature = "xfeat")]
+        FeatureMethod::XFeat(xfeat) => (
+            Ok(None),
+            xfeat.detect_grey(&prepared.satellite, 2 * super::views::XFEAT_TOP_K),
+        ),
+    };
     let mut satellite = satellite.map_err(|e| rename(e, "satellite image"))?;
     if let Some(r) = options.satellite_roi {
         satellite.retain(|k| r.contains(k.x + 0.5, k.y + 0.5));

@@ -11,7 +11,7 @@ use super::calibrate::{Fit, PointMatch, Prepared, StageFeatures, continuous, ded
 use super::features::{AsiftOptions, Features, asift};
 use super::gates::check_evidence;
 use super::matching::match_features;
-use super::options::{AutoCalibOptions, ManualPair};
+use super::options::{AutoCalibOptions, FeatureMethod, ManualPair};
 use crate::{Homography, Point2, RansacResult};
 
 /// Fewest keypoints an image must keep (ROI applied) to be matched at all.
@@ -41,11 +41,32 @@ pub(super) fn fit(
     options: &AutoCalibOptions,
 ) -> Result<Coarse, AutoCalibError> {
     let StageFeatures { camera, satellite } = features;
+    if options.start_from_manual_pairs {
+        return Ok(Coarse {
+            camera_features: Features::default(),
+            satellite_features: satellite,
+            fit: seed_stage(&prepared.manual, &options.manual_pairs)?,
+            used_fallback: false,
+            seeded: true,
+        });
+    }
     let mut used_fallback = false;
-    let found = match (
-        global_stage(camera, &satellite, prepared, options),
-        &options.fallback_asift,
-    ) {
+    let first = match (&options.features, camera) {
+        #[cfg(feature = "xfeat")]
+        (FeatureMethod::XFeat(xfeat), _) => {
+            super::views::xfeat_stage(xfeat, &satellite, prepared, options)
+        }
+        (_, Some(camera)) => global_stage(camera, &satellite, prepared, options),
+        (_, None) => camera_asift(&prepared.camera, &options.asift, options.coarse_max_side_px)
+            .map_err(|e| rename(e, "camera background"))
+            .and_then(|camera| global_stage(camera, &satellite, prepared, options)),
+    };
+    let fallback = match &options.features {
+        FeatureMethod::Sift => options.fallback_asift.as_ref(),
+        #[cfg(feature = "xfeat")]
+        FeatureMethod::XFeat(_) => None,
+    };
+    let found = match (first, fallback) {
         (Err(e), Some(fallback)) if is_weak_evidence(&e) => {
             used_fallback = true;
             let camera = camera_asift(&prepared.camera, fallback, 0)

@@ -120,6 +120,21 @@ impl Features {
             k.size *= 0.5 * (fx + fy);
         }
     }
+    /// Moves every keypoint to `to(x, y)` (positions, centres at integers), dropping those
+    /// for which it returns `None`.
+    pub(crate) fn map_positions(&mut self, mut to: impl FnMut(f64, f64) -> Option<(f64, f64)>) {
+        let dim = self.dim;
+        let mut out_k = Vec::with_capacity(self.keypoints.len());
+        let mut out_d = Vec::with_capacity(self.descriptors.len());
+        for (i, k) in self.keypoints.iter().enumerate() {
+            if let Some((x, y)) = to(k.x, k.y) {
+                out_k.push(Keypoint { x, y, ..*k });
+                out_d.extend_from_slice(&self.descriptors[i * dim..(i + 1) * dim]);
+            }
+        }
+        self.keypoints = out_k;
+        self.descriptors = out_d;
+    }
     fn extend(&mut self, other: Features) {
         debug_assert_eq!(self.dim, other.dim);
         self.keypoints.extend(other.keypoints);

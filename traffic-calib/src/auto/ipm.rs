@@ -13,7 +13,7 @@ use imageproc::distance_transform::{Norm, distance_transform};
 use rayon::prelude::*;
 
 use super::AutoCalibError;
-use super::features::{DESCRIPTOR_LEN, Features, Keypoint, SiftOptions, sift};
+use super::features::{Features, Keypoint};
 use super::options::Rect;
 use crate::{Homography, Point2, RadialDistortion};
 
@@ -284,17 +284,17 @@ fn footprint(
     Some((ax, ay, bx - ax, by - ay))
 }
 
-/// SIFT keypoints of a warp in satellite pixel coordinates (centres at integers, like
-/// [`sift`]'s), without those whose neighbourhood reaches the unseen fill (its edge is not
+/// The features of a warp (`detect` on its image) in satellite pixel coordinates (centres at
+/// integers), without those whose neighbourhood reaches the unseen fill (its edge is not
 /// ground texture).
 pub(crate) fn warp_features(
     warp: &Warp,
-    sift_options: &SiftOptions,
+    detect: impl FnOnce(&GrayImage) -> Result<Features, AutoCalibError>,
 ) -> Result<Features, AutoCalibError> {
-    let f = sift(&warp.image, sift_options)?;
+    let f = detect(&warp.image)?;
+    let (w, h) = (warp.clearance.width(), warp.clearance.height());
     let mut keypoints = Vec::with_capacity(f.len());
     let mut descriptors = Vec::with_capacity(f.descriptors().len());
-    let (w, h) = (warp.clearance.width(), warp.clearance.height());
     for (i, k) in f.keypoints().iter().enumerate() {
         let (xi, yi) = (k.x.round() as i64, k.y.round() as i64);
         if xi < 0 || yi < 0 || xi >= i64::from(w) || yi >= i64::from(h) {
@@ -311,7 +311,7 @@ pub(crate) fn warp_features(
         });
         descriptors.extend_from_slice(f.descriptor(i));
     }
-    Features::new(keypoints, descriptors)
+    Features::with_dimension(keypoints, descriptors, f.dimension())
 }
 
 /// One match of a warped keypoint (`query`) with a satellite keypoint (`train`).
@@ -323,15 +323,18 @@ pub(crate) struct LocalMatch {
 }
 
 /// Matches every query keypoint with the satellite keypoints within `radius_px` of the same
-/// position: nearest descriptor, Lowe's ratio against the nearest candidate at another place
-/// (not the same point's second orientation), and one query per satellite keypoint (the
-/// closest).
+/// position: nearest descriptor (closer than `max_distance`), Lowe's ratio against the nearest
+/// candidate at another place (not the same point's second orientation; `ratio` 1 disables
+/// it), and one query per satellite keypoint (the closest).
 pub(crate) fn local_matches(
     query: &Features,
     train: &Features,
     radius_px: f64,
     ratio: f32,
+    max_distance: f32,
 ) -> Vec<LocalMatch> {
+    let max_d2 = max_distance * max_distance;
+    let dim = query.dimension().min(train.dimension());
     let cell = radius_px.max(1.0);
     let key = |x: f64, y: f64| ((x / cell).floor() as i64, (y / cell).floor() as i64);
     let mut grid: std::collections::HashMap<(i64, i64), Vec<usize>> =
@@ -359,7 +362,7 @@ pub(crate) fn local_matches(
                         }
                         let td = train.descriptor(j);
                         let mut d = 0f32;
-                        for c in 0..DESCRIPTOR_LEN {
+                        for c in 0..dim {
                             let e = qd[c] - td[c];
                             d += e * e;
                         }
@@ -368,6 +371,9 @@ pub(crate) fn local_matches(
                 }
             }
             let &(d1, j1) = cands.iter().min_by(|a, b| a.0.total_cmp(&b.0))?;
+            if d1 > max_d2 {
+                return None;
+            }
             let b = train.keypoints()[j1];
             let second = cands
                 .iter()
@@ -377,7 +383,7 @@ pub(crate) fn local_matches(
                 })
                 .map(|c| c.0)
                 .fold(f32::MAX, f32::min);
-            if second < f32::MAX && d1 >= ratio2 * second {
+            if ratio < 1.0 && second < f32::MAX && d1 >= ratio2 * second {
                 return None;
             }
             Some(LocalMatch {

@@ -1,4 +1,5 @@
-//! Descriptor matching: exact nearest neighbours over 128-D SIFT descriptors, Lowe's ratio test
+//! Descriptor matching: exact nearest neighbours over SIFT (128-D) or XFeat (64-D) descriptors,
+//! Lowe's ratio test
 //! and the mutual (cross) check [§Feature Matching].
 //!
 //! The nearest-neighbour search is exact and brute force, but written as a matrix product
@@ -9,7 +10,9 @@
 use nalgebra::DMatrix;
 use rayon::prelude::*;
 
-use super::features::{DESCRIPTOR_LEN, Features};
+#[cfg(test)]
+use super::features::DESCRIPTOR_LEN;
+use super::features::Features;
 
 /// Query descriptors per block of the product (bounds the block's memory at 4·256·n bytes).
 const TILE: usize = 256;
@@ -51,8 +54,8 @@ struct Block {
     col_best: Vec<(f32, u32)>,
 }
 
-fn norms(d: &[f32]) -> Vec<f32> {
-    d.chunks_exact(DESCRIPTOR_LEN)
+fn norms(d: &[f32], dim: usize) -> Vec<f32> {
+    d.chunks_exact(dim)
         .map(|r| r.iter().map(|v| v * v).sum())
         .collect()
 }
@@ -63,23 +66,20 @@ fn norms(d: &[f32]) -> Vec<f32> {
 /// point is found in several simulated views. Sorted by query index.
 pub fn match_features(query: &Features, train: &Features, options: &MatchOptions) -> Vec<Match> {
     let (nq, nt) = (query.len(), train.len());
-    if nq == 0 || nt == 0 {
+    let dim = query.dimension();
+    if nq == 0 || nt == 0 || train.dimension() != dim {
         return Vec::new();
     }
-    let tn = norms(train.descriptors());
-    let qn = norms(query.descriptors());
-    // Row-major n×128 is column-major 128×n: the train matrix needs no copy beyond this one.
-    let t = DMatrix::from_column_slice(DESCRIPTOR_LEN, nt, train.descriptors());
+    let tn = norms(train.descriptors(), dim);
+    let qn = norms(query.descriptors(), dim);
+    // Row-major n×dim is column-major dim×n: the train matrix needs no copy beyond this one.
+    let t = DMatrix::from_column_slice(dim, nt, train.descriptors());
     let blocks: Vec<Block> = (0..nq.div_ceil(TILE))
         .into_par_iter()
         .map(|b| {
             let i0 = b * TILE;
             let m = TILE.min(nq - i0);
-            let q = DMatrix::from_row_slice(
-                m,
-                DESCRIPTOR_LEN,
-                &query.descriptors()[i0 * DESCRIPTOR_LEN..(i0 + m) * DESCRIPTOR_LEN],
-            );
+            let q = DMatrix::from_row_slice(m, dim, &query.descriptors()[i0 * dim..(i0 + m) * dim]);
             let mut s = DMatrix::<f32>::zeros(m, nt);
             s.gemm(1.0, &q, &t, 0.0);
             let mut row_best = vec![(u32::MAX, f32::MAX, f32::MAX); m];

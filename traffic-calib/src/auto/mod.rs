@@ -45,6 +45,8 @@ mod overlay;
 pub mod prepare;
 mod refine;
 #[cfg(feature = "xfeat")]
+mod views;
+#[cfg(feature = "xfeat")]
 mod xfeat;
 
 pub use calibrate::{
@@ -54,7 +56,8 @@ pub use error::{AutoCalibError, Gate};
 pub use features::{AffineView, AsiftOptions, Features, Keypoint, SiftOptions, asift, sift};
 pub use matching::{Match, MatchOptions, match_features};
 pub use options::{
-    AutoCalibOptions, AutoCalibOptionsBuilder, HistogramMatching, ManualPair, QualityGates, Rect,
+    AutoCalibOptions, AutoCalibOptionsBuilder, FeatureMethod, HistogramMatching, ManualPair,
+    QualityGates, Rect,
 };
 pub use overlay::calibration_overlay;
 pub use prepare::{

@@ -8,6 +8,32 @@ use super::matching::MatchOptions;
 use super::prepare::BackgroundOptions;
 use crate::{Point2, RadialDistortion};
 
+/// Which local features the automatic calibration detects and matches.
+#[derive(Debug, Clone, Default)]
+#[non_exhaustive]
+pub enum FeatureMethod {
+    /// SIFT (ASIFT on the camera in stage 1): exact on rendered and same-season imagery, but its
+    /// gradients do not survive a season, wet roads or a different sensor.
+    #[default]
+    Sift,
+    /// XFeat learned features (view synthesis in stage 1, the IPM warp in stage 2): matchable
+    /// across season and weather.
+    #[cfg(feature = "xfeat")]
+    XFeat(std::sync::Arc<super::XFeat>),
+}
+
+impl PartialEq for FeatureMethod {
+    fn eq(&self, other: &Self) -> bool {
+        match (self, other) {
+            (FeatureMethod::Sift, FeatureMethod::Sift) => true,
+            #[cfg(feature = "xfeat")]
+            (FeatureMethod::XFeat(a), FeatureMethod::XFeat(b)) => std::sync::Arc::ptr_eq(a, b),
+            #[cfg(feature = "xfeat")]
+            _ => false,
+        }
+    }
+}
+
 /// How the camera background's grey levels are brought to the satellite image's [eq. histogram-eq].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum HistogramMatching {
@@ -83,6 +109,9 @@ impl Default for QualityGates {
 /// Options of [`auto_calibrate`](super::auto_calibrate); build with [`AutoCalibOptions::builder`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct AutoCalibOptions {
+    pub(super) features: FeatureMethod,
+    pub(super) xfeat_min_cosine: f32,
+    pub(super) start_from_manual_pairs: bool,
     pub(super) background: BackgroundOptions,
     pub(super) histogram: HistogramMatching,
     pub(super) asift: AsiftOptions,
@@ -109,6 +138,9 @@ pub struct AutoCalibOptions {
 impl Default for AutoCalibOptions {
     fn default() -> Self {
         Self {
+            features: FeatureMethod::Sift,
+            xfeat_min_cosine: 0.6,
+            start_from_manual_pairs: false,
             background: BackgroundOptions::default(),
             histogram: HistogramMatching::Grey,
             // A roadside camera sees the ground foreshortened along the image's vertical:
@@ -158,6 +190,27 @@ impl AutoCalibOptions {
 pub struct AutoCalibOptionsBuilder(AutoCalibOptions);
 
 impl AutoCalibOptionsBuilder {
+    /// The local features detected and matched (default SIFT).
+    pub fn features(mut self, f: FeatureMethod) -> Self {
+        self.0.features = f;
+        self
+    }
+    /// Smallest descriptor cosine of an XFeat match in the IPM warp (default 0.6: across a
+    /// season the right partner of a road-marking keypoint often scores 0.6–0.8, and the
+    /// search near `G`'s prediction keeps the wrong ones out).
+    pub fn xfeat_min_cosine(mut self, c: f32) -> Self {
+        self.0.xfeat_min_cosine = c;
+        self
+    }
+    /// Hint: rough hand-picked pairs (four or more) as the *start*: their homography is the
+    /// first `G`, stage 1 is skipped, and stage 2 refines it on image evidence alone; the
+    /// result must stay within the manual-pairs gate of them. The pairs are not treated as
+    /// truth (a click a metre off does not pull the fit).
+    pub fn hint_pairs(mut self, pairs: Vec<ManualPair>) -> Self {
+        self.0.manual_pairs = pairs;
+        self.0.start_from_manual_pairs = true;
+        self
+    }
     /// Background extraction used for [`CameraInput::Frames`](super::CameraInput::Frames) (default: the paper's running
     /// average, α = 0.01, n_t = 70).
     pub fn background(mut self, b: BackgroundOptions) -> Self {
@@ -287,6 +340,18 @@ impl AutoCalibOptionsBuilder {
         positive("metres_per_pixel", o.metres_per_pixel)?;
         positive("manual seed_radius_px", o.manual_seed_radius_px)?;
         positive("ipm_search_radius_px", o.ipm_search_radius_px)?;
+        if !(o.xfeat_min_cosine > -1.0 && o.xfeat_min_cosine < 1.0) {
+            return Err(AutoCalibError::InvalidOption(format!(
+                "xfeat_min_cosine must be in (-1, 1), got {}",
+                o.xfeat_min_cosine
+            )));
+        }
+        if o.start_from_manual_pairs && o.manual_pairs.len() < 4 {
+            return Err(AutoCalibError::InvalidOption(format!(
+                "hint pairs: {} given, at least 4 are needed for a first homography (give 4 or more rough camera ↔ satellite pairs, or none)",
+                o.manual_pairs.len()
+            )));
+        }
         if let Some(f) = &o.fallback_asift {
             f.views()?;
         }

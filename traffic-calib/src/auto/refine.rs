@@ -8,9 +8,10 @@ use std::collections::HashSet;
 use super::AutoCalibError;
 use super::calibrate::{Fit, PointMatch, Prepared, continuous, dedup_pairs, rename};
 use super::coarse::{Coarse, MIN_MATCHES};
+use super::features::sift;
 use super::guided::guided_matches;
 use super::ipm::{self, Warp};
-use super::options::AutoCalibOptions;
+use super::options::{AutoCalibOptions, FeatureMethod};
 use crate::Point2;
 
 /// The refined fit and what the refinement found.
@@ -66,8 +67,9 @@ pub(super) fn ipm(
     let mut last_warp = None;
     let mut ipm_matches = 0;
     for pass in 0..options.ipm_passes {
-        let radius = if pass == 0 && coarse.seeded {
-            // The seed is only as good as the clicks: search as far as it is trusted.
+        let radius = if pass == 0 && coarse.seeded && !options.start_from_manual_pairs {
+            // A fallback seed is only as good as the clicks: search as far as it is trusted.
+            // (Hint pairs chosen as the start are searched like any first G.)
             options
                 .ipm_search_radius_px
                 .max(options.manual_seed_radius_px)
@@ -104,8 +106,13 @@ pub(super) fn ipm(
             last_warp = Some(warp);
             break;
         }
+        let moved = movement_px(fit.g(), refined.g(), prepared);
         fit = refined;
         ipm_matches = found;
+        // G has stopped moving: another warp would show the same.
+        if moved < STILL_PX {
+            break;
+        }
     }
     Ok(Refined {
         fit,
@@ -113,6 +120,34 @@ pub(super) fn ipm(
         ipm_matches,
         dense_matches: 0,
     })
+}
+
+/// An IPM pass that moves `G` by less than this (median over the camera image, satellite
+/// pixels) ends the passes.
+const STILL_PX: f64 = 0.25;
+
+/// Median distance (satellite pixels) between where `a` and `b` put a 9×9 grid over the lower
+/// two thirds of the camera image (the ground of a traffic camera); infinite when they cannot
+/// be compared there.
+fn movement_px(a: &crate::Homography, b: &crate::Homography, prepared: &Prepared) -> f64 {
+    let (w, h) = prepared.camera.dimensions();
+    let (w, h) = (f64::from(w), f64::from(h));
+    let mut d: Vec<f64> = (0..9)
+        .flat_map(|i| (0..9).map(move |j| (i, j)))
+        .filter_map(|(i, j)| {
+            let p = prepared.distortion.undistort(Point2::new(
+                w * (f64::from(i) + 0.5) / 9.0,
+                h * (1.0 + 2.0 * (f64::from(j) + 0.5) / 9.0) / 3.0,
+            ));
+            let (pa, pb) = (a.apply(p).ok()?, b.apply(p).ok()?);
+            Some((pa - pb).norm())
+        })
+        .collect();
+    if d.is_empty() {
+        return f64::INFINITY;
+    }
+    d.sort_by(f64::total_cmp);
+    d[d.len() / 2]
 }
 
 /// The camera background warped into the satellite frame with the fit's `G`, on the side of
@@ -147,10 +182,26 @@ fn warp_matches(
     radius_px: f64,
     options: &AutoCalibOptions,
 ) -> Result<Vec<PointMatch>, AutoCalibError> {
-    let warped = ipm::warp_features(warp, &options.satellite_sift)
-        .map_err(|e| rename(e, "camera background warped to the satellite frame"))?;
+    let (warped, ratio, max_distance) = match &options.features {
+        FeatureMethod::Sift => (
+            ipm::warp_features(warp, |image| sift(image, &options.satellite_sift)),
+            options.matching.ratio,
+            f32::INFINITY,
+        ),
+        // XFeat across seasons: no ratio test (road markings repeat), a cosine floor instead.
+        #[cfg(feature = "xfeat")]
+        FeatureMethod::XFeat(xfeat) => (
+            ipm::warp_features(warp, |image| {
+                xfeat.detect_grey(image, super::views::XFEAT_TOP_K * 2)
+            }),
+            1.0,
+            (2.0 - 2.0 * options.xfeat_min_cosine).max(0.0).sqrt(),
+        ),
+    };
+    let warped =
+        warped.map_err(|e| rename(e, "camera background warped to the satellite frame"))?;
     let satellite = &coarse.satellite_features;
-    let local = ipm::local_matches(&warped, satellite, radius_px, options.matching.ratio);
+    let local = ipm::local_matches(&warped, satellite, radius_px, ratio, max_distance);
     Ok(local
         .iter()
         .filter_map(|m| {
