@@ -29,8 +29,9 @@ const MPP: f64 = 0.086206;
 /// The upstream lens (x_raw = x_ideal (1 + k r_ideal²), normalised by K) as this crate's model
 /// (ideal = c + (raw − c)(1 + k1 r² + k2 r⁴), r = |raw − c| / f): a linear least-squares fit.
 fn distortion() -> RadialDistortion {
-    let (fx, fy, cx, cy, k) = (1005.976, 1018.470, 903.086, 534.825, -0.14);
-    let f: f64 = (fx * fy as f64).sqrt();
+    let (fx, fy, cx, cy, k): (f64, f64, f64, f64, f64) =
+        (1005.976, 1018.470, 903.086, 534.825, -0.14);
+    let f: f64 = (fx * fy).sqrt();
     let (mut ata, mut atb) = (
         nalgebra::Matrix2::<f64>::zeros(),
         nalgebra::Vector2::zeros(),
@@ -110,7 +111,7 @@ fn main() {
             })
             .collect();
         e.sort_by(f64::total_cmp);
-        let med = if e.len() % 2 == 0 {
+        let med = if e.len().is_multiple_of(2) {
             0.5 * (e[e.len() / 2 - 1] + e[e.len() / 2])
         } else {
             e[e.len() / 2]

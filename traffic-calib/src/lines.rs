@@ -188,20 +188,62 @@ impl RoadLines {
                 }
             }
         }
-        let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-        for (x, y) in &pts {
-            x0 = x0.min(*x);
-            y0 = y0.min(*y);
-            x1 = x1.max(*x);
-            y1 = y1.max(*y);
-        }
-        if pts.len() < 4 || x1 <= x0 || y1 <= y0 {
+        let bbox = |pts: &[(f64, f64)]| {
+            pts.iter().fold(
+                (f64::MAX, f64::MAX, f64::MIN, f64::MIN),
+                |(x0, y0, x1, y1), &(x, y)| (x0.min(x), y0.min(y), x1.max(x), y1.max(y)),
+            )
+        };
+        let (gx0, gy0, gx1, gy1) = bbox(&pts);
+        if pts.len() < 4 || gx1 <= gx0 || gy1 <= gy0 {
             return Err(CalibError::EstimationFailed(
                 "the camera's ground region is empty under the fitted rectification; check the lines".into(),
             ));
         }
-        let margin = 2.0;
-        let (x0, y0, x1, y1) = (x0 - margin, y0 - margin, x1 + margin, y1 + margin);
+        // The road is where the lines are: the view spans them (and the known distances) with
+        // a margin, within what the camera sees, instead of the whole stretched far field.
+        let mut road = Vec::new();
+        let mut add = |p: Point2<f64>| {
+            if ground.depth_sign(p) == side
+                && let Some(g) = to_ground(p)
+                && (g - near).norm() <= TOP_VIEW_MAX_RANGE_M
+            {
+                let r = rotate * nalgebra::Vector3::new(g.x, g.y, 1.0);
+                road.push((r.x, r.y));
+            }
+        };
+        for l in self.along_road.iter().chain(&self.across_road) {
+            for k in 0..=32 {
+                let t = f64::from(k) / 32.0;
+                // Points of the line inside the image, along its longer image extent.
+                let p = if l[0].abs() > l[1].abs() {
+                    let y = t * hgt;
+                    Point2::new(-(l[1] * y + l[2]) / l[0], y)
+                } else {
+                    let x = t * w;
+                    Point2::new(x, -(l[0] * x + l[2]) / l[1])
+                };
+                if p.x >= 0.0 && p.x <= w && p.y >= 0.0 && p.y <= hgt {
+                    add(p);
+                }
+            }
+        }
+        for d in &self.distances {
+            add(Point2::new(d.p1[0], d.p1[1]));
+            add(Point2::new(d.p2[0], d.p2[1]));
+        }
+        let (rx0, ry0, rx1, ry1) = bbox(&road);
+        let margin = 15.0;
+        let (x0, y0, x1, y1) = if road.len() >= 2 {
+            (
+                (rx0 - margin).max(gx0),
+                (ry0 - margin).max(gy0),
+                (rx1 + margin).min(gx1),
+                (ry1 + margin).min(gy1),
+            )
+        } else {
+            (gx0, gy0, gx1, gy1)
+        };
         let iota = ((x1 - x0).max(y1 - y0) / TOP_VIEW_MAX_SIDE_PX).max(TOP_VIEW_FINEST_M_PER_PX);
         let to_px = Matrix3::new(
             1.0 / iota,

@@ -520,3 +520,135 @@ fn points_file_errors_are_one_clear_line() -> TestResult {
     }
     Ok(())
 }
+
+const BRNO: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../shared/data/calib/brno_session0_left"
+);
+const YOLOX: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../shared/models/yolox_nano.onnx"
+);
+
+/// A `lines.json` from the BrnoCompSpeed ground truth: its lane dividers, measurement lines and
+/// surveyed distances.
+fn brno_lines() -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+    let gt: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(format!(
+        "{BRNO}/gt_data.derived.json"
+    ))?)?;
+    let point = |v: &serde_json::Value| -> [f64; 2] {
+        let w = v[2].as_f64().unwrap_or(1.0);
+        [
+            v[0].as_f64().unwrap_or(f64::NAN) / w,
+            v[1].as_f64().unwrap_or(f64::NAN) / w,
+        ]
+    };
+    let distances: Vec<serde_json::Value> = gt["distanceMeasurement"]
+        .as_array()
+        .ok_or("segments")?
+        .iter()
+        .map(|s| serde_json::json!({"p1": point(&s["p1"]), "p2": point(&s["p2"]), "metres": s["distance"]}))
+        .collect();
+    Ok(serde_json::json!({
+        "image_size": [1920, 1080],
+        "along_road": gt["laneDivLines"],
+        "across_road": gt["measurementLines"],
+        "distances": distances,
+    }))
+}
+
+/// No satellite image: `calibrate --lines` on a real highway frame gives a calibration file and
+/// a top view, and `run` uses them unchanged (detections located in metres on the top view).
+#[test]
+fn lane_line_calibration_without_a_satellite_runs_end_to_end() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let frames = dir.path().join("frames");
+    std::fs::create_dir(&frames)?;
+    // Three copies of the one real frame: a still video the tracker confirms parked cars in.
+    for i in 0..3 {
+        std::fs::copy(
+            format!("{BRNO}/screen.png"),
+            frames.join(format!("{i:03}.png")),
+        )?;
+    }
+    let lines = dir.path().join("lines.json");
+    std::fs::write(&lines, brno_lines()?.to_string())?;
+    let calib = dir.path().join("calib.json");
+    let top = dir.path().join("top.png");
+    let r = traffic_net(&[
+        "calibrate",
+        "--image",
+        &frames.join("000.png").to_string_lossy(),
+        "--lines",
+        &lines.to_string_lossy(),
+        "--out",
+        &calib.to_string_lossy(),
+        "--top-view",
+        &top.to_string_lossy(),
+    ])?;
+    let stderr = text(&r.stderr);
+    assert!(r.status.success(), "{stderr}");
+    assert!(
+        stderr
+            .contains("lane-line calibration: 4 along-road and 5 across-road lines, 14 distances"),
+        "{stderr}"
+    );
+    let cal = Calibration::load(&calib)?;
+    let top_img = image::open(&top)?;
+    assert_eq!([top_img.width(), top_img.height()], cal.satellite_size);
+    let out = dir.path().join("out");
+    let r = Command::new(BIN)
+        .args(["run", "--video"])
+        .arg(&frames)
+        .args([
+            "--fps",
+            "25",
+            "--no-video",
+            "--model",
+            YOLOX,
+            "--calibration",
+        ])
+        .arg(&calib)
+        .arg("--satellite")
+        .arg(&top)
+        .arg("--out")
+        .arg(&out)
+        .output()?;
+    assert!(r.status.success(), "{}", text(&r.stderr));
+    let tracks = std::fs::read_to_string(out.join("tracks.csv"))?;
+    let header: Vec<&str> = tracks.lines().next().ok_or("header")?.split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or(name.to_owned())
+    };
+    let (bx, by, gx, gy) = (
+        col("bev_x_m")?,
+        col("bev_y_m")?,
+        col("ground_x_px")?,
+        col("ground_y_px")?,
+    );
+    let extent = [
+        f64::from(cal.satellite_size[0]) * cal.metres_per_pixel,
+        f64::from(cal.satellite_size[1]) * cal.metres_per_pixel,
+    ];
+    let mut located = 0;
+    for row in tracks.lines().skip(1) {
+        let v: Vec<&str> = row.split(',').collect();
+        let (x, y): (f64, f64) = (v[bx].parse()?, v[by].parse()?);
+        // The run's metres are the calibration's: its ground point through the file.
+        let g = cal.camera_to_metres(Point2::new(v[gx].parse()?, v[gy].parse()?))?;
+        assert!(
+            (g.x - x).abs() < 0.01 && (g.y - y).abs() < 0.01,
+            "{row}: calibration gives {g:?}"
+        );
+        assert!(
+            x >= 0.0 && y >= 0.0 && x <= extent[0] && y <= extent[1],
+            "{row} outside {extent:?}"
+        );
+        located += 1;
+    }
+    assert!(located >= 10, "{located} located detections:\n{tracks}");
+    Ok(())
+}

@@ -93,7 +93,7 @@ pub(super) fn ipm(
                 .fit
                 .matches
                 .iter()
-                .filter(|m| !taken.contains(&key(&m.satellite)))
+                .filter(|m| !taken.contains(&key(&m.satellite)) && !is_hint(m, prepared, options))
                 .copied(),
         );
         dedup_pairs(&mut candidates);
@@ -120,6 +120,16 @@ pub(super) fn ipm(
         ipm_matches,
         dense_matches: 0,
     })
+}
+
+/// Whether `m` is one of the hint pairs the refinement started from: those are a start, not
+/// evidence, so no refit counts them (which keeps the manual-pairs gate an independent check).
+fn is_hint(m: &PointMatch, prepared: &Prepared, options: &AutoCalibOptions) -> bool {
+    options.start_from_manual_pairs
+        && prepared
+            .manual
+            .iter()
+            .any(|(c, s)| *c == m.camera_undistorted && *s == m.satellite)
 }
 
 /// An IPM pass that moves `G` by less than this (median over the camera image, satellite
@@ -277,7 +287,13 @@ pub(super) fn dense(
         })
         .collect();
     let found = candidates.len();
-    candidates.extend(out.fit.matches.iter().copied());
+    candidates.extend(
+        out.fit
+            .matches
+            .iter()
+            .filter(|m| !is_hint(m, prepared, options))
+            .copied(),
+    );
     dedup_pairs(&mut candidates);
     let refit = Fit::ransac(candidates, &prepared.ransac)?;
     if refit.result.inlier_count >= out.fit.result.inlier_count {

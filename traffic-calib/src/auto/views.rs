@@ -84,7 +84,7 @@ impl View {
     }
 
     /// The camera pixel a view pixel shows.
-    fn to_camera(&self, x: f64, y: f64) -> (f64, f64) {
+    fn camera_point(&self, x: f64, y: f64) -> (f64, f64) {
         let a = self.affine;
         let (u, v) = (x - a[2], y - a[5]);
         let det = a[0] * a[4] - a[1] * a[3];
@@ -126,7 +126,7 @@ fn view_features(
     // One view pixel is at most 1/base camera pixels: 8 view pixels of margin, in camera pixels.
     let margin = 8.0 * (w.max(h) / VIEW_BASE_SIDE_PX).max(1.0);
     f.map_positions(|x, y| {
-        let (cx, cy) = view.to_camera(x, y);
+        let (cx, cy) = view.camera_point(x, y);
         (cx >= margin && cy >= margin && cx < w - margin && cy < h - margin).then_some((cx, cy))
     });
     Ok(f)
@@ -264,7 +264,7 @@ mod tests {
                 let (u, w) = (a[0] * x + a[1] * y + a[2], a[3] * x + a[4] * y + a[5]);
                 assert!(u >= -1e-6 && w >= -1e-6 && u <= f64::from(v.width) + 1e-6);
                 assert!(w <= f64::from(v.height) + 1e-6);
-                let (bx, by) = v.to_camera(u, w);
+                let (bx, by) = v.camera_point(u, w);
                 assert!((bx - x).abs() < 1e-6 && (by - y).abs() < 1e-6);
             }
             assert!(v.width.max(v.height) as f64 <= VIEW_MAX_SIDE_PX + 1.0);

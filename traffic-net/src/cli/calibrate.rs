@@ -1,5 +1,6 @@
 //! `traffic-net calibrate`: a camera calibration against a satellite image, automatic (SG-IPM,
-//! from video or one frame) or from hand-picked point pairs.
+//! from video or one frame, optionally started from hints) or from hand-picked point pairs, or
+//! without a satellite image from lane lines and known distances.
 
 use std::path::{Path, PathBuf};
 
@@ -7,23 +8,55 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use image::RgbImage;
 use serde::Deserialize;
+use std::sync::Arc;
+
 use traffic_calib::auto::{
-    AutoCalibOptions, BackgroundOptions, CameraInput, PointMatch, auto_calibrate_detailed,
-    calibration_overlay,
+    AutoCalibOptions, BackgroundOptions, CameraInput, FeatureMethod, ManualPair, PointMatch, Rect,
+    XFeat, auto_calibrate_detailed, calibration_overlay,
 };
 use traffic_calib::{
-    GeoReference, GpsTarget, LatLon, ManualCalibration, Point2, Scale, WorldUnits,
+    GeoReference, GpsTarget, LatLon, ManualCalibration, Point2, RoadLines, Scale, WorldUnits,
 };
 use traffic_net::video::{self, VideoOptions};
 
 #[derive(Debug, Args)]
 #[command(
-    after_help = "Examples:\n  traffic-net calibrate --satellite sat.png --video street.mp4 --metres-per-pixel 0.1 --out calib.json --overlay overlay.png\n  traffic-net calibrate --satellite sat.png --image frame.png --points pairs.json --out calib.json\n\nPoints file (JSON): {\"metres_per_pixel\": 0.1, \"pairs\": [{\"camera\": [x, y], \"satellite\": [x, y]}, ...]} with at least 4 pairs of pixel coordinates, or with (lat, lon) positions and the satellite image's georeference: {\"satellite_bounds\": {\"top_left\": [lat, lon], \"bottom_right\": [lat, lon]}, \"pairs\": [{\"camera\": [x, y], \"lat_lon\": [lat, lon]}, ...]} (or \"world_file\": \"sat.pgw\", \"world_units\": \"degrees\" | \"web_mercator\" instead of the bounds)."
+    after_help = "Examples:\n  traffic-net calibrate --satellite sat.png --video street.mp4 --metres-per-pixel 0.1 --out calib.json --overlay overlay.png\n  traffic-net calibrate --satellite sat.png --image frame.png --metres-per-pixel 0.1 --hint-points rough.json --out calib.json\n  traffic-net calibrate --satellite sat.png --image frame.png --points pairs.json --out calib.json\n  traffic-net calibrate --image frame.png --lines lines.json --out calib.json --top-view top.png\n\nLines file (JSON): {\"image_size\": [w, h], \"along_road\": [[a, b, c], ...], \"across_road\": [[a, b, c], ...], \"distances\": [{\"p1\": [x, y], \"p2\": [x, y], \"metres\": d}, ...]} (image lines a x + b y + c = 0 in pixels, at least 2 of each kind; 2 or more known ground distances along and across the road). The calibration maps onto a synthesised top view of the road, written with --top-view: pass it to `run --satellite`.\n\nPoints file (JSON): {\"metres_per_pixel\": 0.1, \"pairs\": [{\"camera\": [x, y], \"satellite\": [x, y]}, ...]} with at least 4 pairs of pixel coordinates, or with (lat, lon) positions and the satellite image's georeference: {\"satellite_bounds\": {\"top_left\": [lat, lon], \"bottom_right\": [lat, lon]}, \"pairs\": [{\"camera\": [x, y], \"lat_lon\": [lat, lon]}, ...]} (or \"world_file\": \"sat.pgw\", \"world_units\": \"degrees\" | \"web_mercator\" instead of the bounds)."
 )]
 pub struct CalibrateArgs {
-    /// Satellite (top-down) image of the same place.
-    #[arg(long, value_name = "IMAGE")]
-    satellite: PathBuf,
+    /// Satellite (top-down) image of the same place (not with --lines).
+    #[arg(
+        long,
+        value_name = "IMAGE",
+        required_unless_present = "lines",
+        conflicts_with = "lines"
+    )]
+    satellite: Option<PathBuf>,
+    /// Lane lines, lines across the road and known distances (JSON): calibrate without a
+    /// satellite image, onto a synthesised top view (see below).
+    #[arg(long, value_name = "LINES_JSON", conflicts_with_all = ["points", "hint_points", "video"])]
+    lines: Option<PathBuf>,
+    /// With --lines: where to write the synthesised top view (the calibration's "satellite
+    /// image"; default: next to --out, as NAME.top.png).
+    #[arg(long, value_name = "PNG", requires = "lines")]
+    top_view: Option<PathBuf>,
+    /// Rough hand-picked pairs (same format as --points, 4 or more) as the start of the
+    /// automatic calibration: refined on image evidence, not taken as truth.
+    #[arg(long, value_name = "POINTS_JSON", conflicts_with = "points")]
+    hint_points: Option<PathBuf>,
+    /// Hint: only this camera rectangle X0,Y0,X1,Y1 (pixels) is matched (e.g. the road, no sky).
+    #[arg(long, value_name = "X0,Y0,X1,Y1")]
+    camera_roi: Option<String>,
+    /// Hint: only this satellite rectangle X0,Y0,X1,Y1 (pixels) is matched (what the camera sees).
+    #[arg(long, value_name = "X0,Y0,X1,Y1")]
+    satellite_roi: Option<String>,
+    /// Local features of the automatic calibration: `xfeat` (learned, survives season and
+    /// weather; needs the XFeat model) or `sift`.
+    #[arg(long, value_enum, default_value_t = FeaturesArg::Sift)]
+    features: FeaturesArg,
+    /// The XFeat ONNX model; default: $TRAFFIC_NET_XFEAT_MODEL, else ../shared/models/xfeat.onnx.
+    #[arg(long, value_name = "ONNX")]
+    feature_model: Option<PathBuf>,
     /// Video of the camera (a background is extracted from its first frames).
     #[arg(long, value_name = "VIDEO", conflicts_with = "image")]
     video: Option<String>,
@@ -76,6 +109,56 @@ struct PointPair {
 struct Bounds {
     top_left: [f64; 2],
     bottom_right: [f64; 2],
+}
+
+/// `--features`: the local features of the automatic calibration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum FeaturesArg {
+    Xfeat,
+    Sift,
+}
+
+/// Where the XFeat model is looked for without --feature-model.
+const XFEAT_ENV: &str = "TRAFFIC_NET_XFEAT_MODEL";
+const XFEAT_DEFAULT: &str = "../shared/models/xfeat.onnx";
+
+/// `X0,Y0,X1,Y1` as a rectangle.
+fn parse_rect(flag: &str, text: &str) -> Result<Rect> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("{flag} {text:?}: expected four numbers X0,Y0,X1,Y1"))?;
+    let [x0, y0, x1, y1] = v[..] else {
+        bail!(
+            "{flag} {text:?}: expected four numbers X0,Y0,X1,Y1, got {}",
+            v.len()
+        );
+    };
+    if !(x1 > x0 && y1 > y0) || v.iter().any(|c| !c.is_finite()) {
+        bail!("{flag} {text:?}: the rectangle is empty (need X1 > X0 and Y1 > Y0)");
+    }
+    Ok(Rect::new(x0, y0, x1, y1))
+}
+
+/// The features the automatic calibration uses, with the model loaded.
+fn feature_method(args: &CalibrateArgs) -> Result<FeatureMethod> {
+    match args.features {
+        FeaturesArg::Sift => Ok(FeatureMethod::Sift),
+        FeaturesArg::Xfeat => {
+            let path = args
+                .feature_model
+                .clone()
+                .or_else(|| std::env::var_os(XFEAT_ENV).map(PathBuf::from))
+                .unwrap_or_else(|| PathBuf::from(XFEAT_DEFAULT));
+            let xfeat = XFeat::load(&path, None).with_context(|| {
+                format!(
+                    "loading the XFeat model (give --feature-model PATH, set {XFEAT_ENV}, or use --features sift)"
+                )
+            })?;
+            Ok(FeatureMethod::XFeat(Arc::new(xfeat)))
+        }
+    }
 }
 
 /// `--background`: how the camera background is extracted from a video.
@@ -185,9 +268,132 @@ fn camera_frames(args: &CalibrateArgs) -> Result<Vec<RgbImage>> {
     bail!("give the camera view with --video VIDEO or --image IMAGE")
 }
 
+/// `--hint-points`: a points file of satellite-pixel pairs as [`ManualPair`]s.
+fn hint_pairs(path: &Path) -> Result<Vec<ManualPair>> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("hint points file {}", path.display()))?;
+    let file: PointsFile = serde_json::from_str(&text)
+        .with_context(|| format!("hint points file {}: {POINTS_FORMAT}", path.display()))?;
+    let Targets::SatellitePx(sat) = file.targets(path)? else {
+        bail!(
+            "hint points file {}: give satellite pixels (\"satellite\": [x, y]) for the hints; (lat, lon) hints are not supported",
+            path.display()
+        );
+    };
+    if sat.len() < 4 {
+        bail!(
+            "hint points file {}: {} pair(s); give at least 4 rough camera ↔ satellite pairs",
+            path.display(),
+            sat.len()
+        );
+    }
+    Ok(file
+        .pairs
+        .iter()
+        .zip(sat)
+        .map(|(p, satellite)| ManualPair {
+            camera: Point2::new(p.camera[0], p.camera[1]),
+            satellite,
+        })
+        .collect())
+}
+
+/// `--lines`: the calibration from lane lines and distances, and its synthesised top view.
+fn run_lines(args: &CalibrateArgs, lines_path: &Path) -> Result<()> {
+    let lines = RoadLines::load(lines_path)?;
+    let Some(image_path) = &args.image else {
+        bail!("--lines needs the camera frame the lines were drawn on: give --image FRAME");
+    };
+    let frame = image::open(image_path)
+        .with_context(|| format!("camera image {}", image_path.display()))?
+        .to_rgb8();
+    if [frame.width(), frame.height()] != lines.image_size {
+        bail!(
+            "{} is {}×{} but {} says image_size {:?}: draw the lines on this frame, or fix image_size",
+            image_path.display(),
+            frame.width(),
+            frame.height(),
+            lines_path.display(),
+            lines.image_size
+        );
+    }
+    let calibration = lines
+        .calibration()
+        .with_context(|| format!("calibrating from {}", lines_path.display()))?;
+    let top = top_view(&frame, &calibration)?;
+    let top_path = args
+        .top_view
+        .clone()
+        .unwrap_or_else(|| args.out.with_extension("top.png"));
+    traffic_net::output::save_png(&top_path, &top)?;
+    if let Err(e) = calibration.save(&args.out) {
+        let _ = std::fs::remove_file(&top_path);
+        return Err(e).with_context(|| format!("writing {}", args.out.display()));
+    }
+    let rect = lines.rectification()?;
+    let segments: Vec<traffic_calib::DistanceSegment> = lines
+        .distances
+        .iter()
+        .map(|d| traffic_calib::DistanceSegment {
+            p1: d.p1,
+            p2: d.p2,
+            distance_m: d.metres,
+        })
+        .collect();
+    let worst = rect
+        .relative_errors(&segments)?
+        .iter()
+        .fold(0f64, |m, e| m.max(e.abs()));
+    eprintln!(
+        "lane-line calibration: {} along-road and {} across-road lines, {} distances (largest misfit {:.1}%); top view {}×{} at {:.3} m/px",
+        lines.along_road.len(),
+        lines.across_road.len(),
+        lines.distances.len(),
+        100.0 * worst,
+        calibration.satellite_size[0],
+        calibration.satellite_size[1],
+        calibration.metres_per_pixel
+    );
+    eprintln!("wrote {}", top_path.display());
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// The camera frame warped onto the calibration's top view (unseen pixels black).
+fn top_view(frame: &RgbImage, calibration: &traffic_calib::Calibration) -> Result<RgbImage> {
+    use imageproc::geometric_transformations::{Border, Interpolation, Projection, warp_into};
+    let m = calibration.camera_to_satellite.matrix();
+    let values: Vec<f32> = (0..3)
+        .flat_map(|r| (0..3).map(move |c| (r, c)))
+        .map(|(r, c)| (m[(r, c)] / m[(2, 2)]) as f32)
+        .collect();
+    let Some(projection) = <[f32; 9]>::try_from(values)
+        .ok()
+        .and_then(Projection::from_matrix)
+    else {
+        bail!("the lane-line homography is not invertible in single precision");
+    };
+    let [w, h] = calibration.satellite_size;
+    let mut out = RgbImage::new(w, h);
+    warp_into(
+        frame,
+        projection,
+        Interpolation::Bilinear,
+        Border::Constant(image::Rgb([0, 0, 0])),
+        &mut out,
+    );
+    Ok(out)
+}
+
 pub fn run(args: CalibrateArgs) -> Result<()> {
-    let satellite = image::open(&args.satellite)
-        .with_context(|| format!("satellite image {}", args.satellite.display()))?
+    if let Some(lines) = &args.lines {
+        return run_lines(&args, lines);
+    }
+    let Some(satellite_path) = &args.satellite else {
+        bail!("give the satellite image with --satellite IMAGE (or calibrate from --lines)");
+    };
+    let satellite = image::open(satellite_path)
+        .with_context(|| format!("satellite image {}", satellite_path.display()))?
         .to_rgb8();
     let frames = camera_frames(&args)?;
     let Some(first) = frames.first() else {
@@ -272,7 +478,18 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
             let mut b = AutoCalibOptions::builder()
                 .seed(args.seed)
                 .distortion(distortion)
+                .features(feature_method(&args)?)
+                .ipm_passes(4)
                 .background(background.build()?);
+            if let Some(path) = &args.hint_points {
+                b = b.hint_pairs(hint_pairs(path)?);
+            }
+            if let Some(r) = &args.camera_roi {
+                b = b.camera_roi(parse_rect("--camera-roi", r)?);
+            }
+            if let Some(r) = &args.satellite_roi {
+                b = b.satellite_roi(parse_rect("--satellite-roi", r)?);
+            }
             if let Some(m) = args.metres_per_pixel {
                 b = b.metres_per_pixel(m);
             } else {
@@ -284,13 +501,24 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
             let auto = auto_calibrate_detailed(CameraInput::Frames(&frames), &satellite, &options)
                 .context("automatic calibration (SG-IPM)")?;
             let r = &auto.report;
+            let iota = auto.calibration.metres_per_pixel;
             eprintln!(
-                "SG-IPM: {} tentative matches, {} inliers ({:.0}%), spread {:.2}, median error {:.2} px",
+                "SG-IPM: {} tentative matches, {} inliers ({:.0}%), spread {:.2}, median inlier error {:.2} px = {:.2} m on the ground",
                 r.tentative_matches,
                 r.final_inliers,
                 r.inlier_ratio * 100.0,
                 r.spread,
-                r.median_error_px
+                r.median_error_px,
+                r.median_error_px * iota
+            );
+            if r.manual_max_error_px.is_finite() {
+                eprintln!(
+                    "the hint pairs are at most {:.2} m from where the calibration puts them (an independent check: the fit does not use them)",
+                    r.manual_max_error_px * iota
+                );
+            }
+            eprintln!(
+                "check the overlay (--overlay PNG) before trusting the metres: the inlier error says how well the matches agree, not that they are right"
             );
             (auto.calibration, auto.background, auto.matches)
         }
