@@ -180,5 +180,59 @@ fn benches(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(sgipm, benches);
+/// XFeat through ONNX Runtime at two camera sizes, and the whole automatic calibration of the
+/// real 1920×1080 montreal_c103 camera (SIFT, XFeat and the default), side by side.
+fn learned(c: &mut Criterion) {
+    let model = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../shared/models/xfeat.onnx"
+    );
+    let xfeat = std::sync::Arc::new(
+        traffic_calib::auto::XFeat::load(model.as_ref(), None).expect("the shared XFeat model"),
+    );
+    let p = scene();
+    let cam = to_grey(&p.view.image);
+    let cam_small = image::imageops::resize(&cam, 640, 360, image::imageops::FilterType::Triangle);
+    let mut g = c.benchmark_group("xfeat");
+    g.sample_size(10);
+    g.bench_function("xfeat_640x360", |b| {
+        b.iter(|| xfeat.detect_grey(&cam_small, 4096).expect("xfeat"))
+    });
+    g.bench_function("xfeat_1280x720", |b| {
+        b.iter(|| xfeat.detect_grey(&cam, 4096).expect("xfeat"))
+    });
+    let dir = traffic_testkit::montreal_dir();
+    let camera = image::open(dir.join("original.jpg"))
+        .expect("montreal frame")
+        .to_rgb8();
+    let satellite = image::open(dir.join("C103.JPG"))
+        .expect("montreal satellite")
+        .to_rgb8();
+    for (name, method) in [
+        ("sift", traffic_calib::auto::FeatureMethod::Sift),
+        (
+            "xfeat",
+            traffic_calib::auto::FeatureMethod::XFeat(xfeat.clone()),
+        ),
+        (
+            "auto",
+            traffic_calib::auto::FeatureMethod::Auto(xfeat.clone()),
+        ),
+    ] {
+        let options = AutoCalibOptions::builder()
+            .features(method)
+            .distortion(traffic_testkit::montreal_distortion())
+            .metres_per_pixel(traffic_testkit::MONTREAL_METRES_PER_PX)
+            .build()
+            .expect("options");
+        g.bench_function(format!("auto_calibrate_montreal_1920x1080_{name}"), |b| {
+            b.iter(|| {
+                auto_calibrate_detailed(CameraInput::Background(&camera), &satellite, &options)
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(sgipm, benches, learned);
 criterion_main!(sgipm);

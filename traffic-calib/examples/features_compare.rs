@@ -22,6 +22,7 @@ const MODEL: &str = concat!(
 );
 
 fn main() {
+    let only: Option<String> = std::env::var("SCENE").ok();
     let seeds: Vec<u64> = std::env::args()
         .skip(1)
         .filter_map(|a| a.parse().ok())
@@ -34,7 +35,8 @@ fn main() {
     let xfeat = Arc::new(XFeat::load(MODEL.as_ref(), None).expect("XFeat model"));
     let methods = [
         ("sift", FeatureMethod::Sift),
-        ("xfeat", FeatureMethod::XFeat(xfeat)),
+        ("xfeat", FeatureMethod::XFeat(xfeat.clone())),
+        ("auto", FeatureMethod::Auto(xfeat)),
     ];
     let scenes = [
         ("urban_straight", SceneConfig::urban_straight()),
@@ -42,11 +44,15 @@ fn main() {
         ("curved", SceneConfig::curved()),
         ("motorway", SceneConfig::motorway()),
     ];
-    for (scene, config) in &scenes {
+    for (scene, config) in scenes
+        .iter()
+        .filter(|s| only.as_deref().is_none_or(|o| o == s.0))
+    {
         for &seed in &seeds {
             let sim = Simulation::new(config.clone(), seed).expect("scene");
             for (name, method) in &methods {
-                for passes in [1usize, 4] {
+                {
+                    let passes = 4;
                     let options = AutoCalibOptions::builder()
                         .features(method.clone())
                         .distortion(sim.distortion())

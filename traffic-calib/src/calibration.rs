@@ -32,6 +32,22 @@ pub enum CalibrationMethod {
     LaneLines,
 }
 
+/// Where a calibration's lens distortion came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum DistortionSource {
+    /// Not known: the stored distortion is whatever the fit assumed (none, unless given).
+    #[default]
+    Unknown,
+    /// Given by the user (e.g. `--k1`, or the lens's data sheet) and taken as true.
+    Given,
+    /// Estimated from the video (the trajectory-based fit of [`fit_radial_distortion`](crate::fit_radial_distortion)).
+    Estimated,
+    /// Assumed to be none (a pinhole camera); nothing measured it.
+    AssumedNone,
+}
+
 /// Quality figures of a fitted calibration, in satellite pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CalibrationQuality {
@@ -115,6 +131,9 @@ pub struct Calibration {
     /// Fit quality, when the calibration was fitted to correspondences.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub quality: Option<CalibrationQuality>,
+    /// Where `distortion` came from (files without it: unknown).
+    #[serde(default)]
+    pub distortion_source: DistortionSource,
 }
 
 /// The serialised shape, validated into a [`Calibration`].
@@ -130,6 +149,8 @@ struct CalibrationRecord {
     method: CalibrationMethod,
     #[serde(default)]
     quality: Option<CalibrationQuality>,
+    #[serde(default)]
+    distortion_source: DistortionSource,
 }
 
 impl TryFrom<CalibrationRecord> for Calibration {
@@ -144,6 +165,7 @@ impl TryFrom<CalibrationRecord> for Calibration {
             satellite_size: r.satellite_size,
             method: r.method,
             quality: r.quality,
+            distortion_source: r.distortion_source,
         };
         c.validate()?;
         Ok(c)
@@ -176,9 +198,22 @@ impl Calibration {
             satellite_size,
             method,
             quality: None,
+            // A distortion handed in was given by someone; an estimate says so with
+            // `with_distortion_source`.
+            distortion_source: if distortion.is_identity() {
+                DistortionSource::AssumedNone
+            } else {
+                DistortionSource::Given
+            },
         };
         c.validate()?;
         Ok(c)
+    }
+
+    /// The same calibration, saying where its distortion came from.
+    pub fn with_distortion_source(mut self, source: DistortionSource) -> Self {
+        self.distortion_source = source;
+        self
     }
 
     /// The same calibration with quality figures attached.

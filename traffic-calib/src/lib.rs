@@ -74,7 +74,9 @@ mod manual;
 mod metric;
 mod ransac;
 
-pub use calibration::{CALIBRATION_VERSION, Calibration, CalibrationMethod, CalibrationQuality};
+pub use calibration::{
+    CALIBRATION_VERSION, Calibration, CalibrationMethod, CalibrationQuality, DistortionSource,
+};
 pub use camera::CameraModel;
 pub use distortion::RadialDistortion;
 pub use distortion_fit::{DistortionFit, DistortionFitConfig, fit_radial_distortion};

@@ -3,7 +3,9 @@
 //! (ground at 22°–30° below the horizon, 8–10 m high cameras) and have repetitive road
 //! texture, where plain SIFT finds few matches.
 
-use traffic_calib::auto::{AutoCalibError, AutoCalibOptions, CameraInput, auto_calibrate_detailed};
+use traffic_calib::auto::{
+    AutoCalibError, AutoCalibOptions, CameraInput, FeatureMethod, XFeat, auto_calibrate_detailed,
+};
 use traffic_sim::{SceneConfig, Simulation};
 use traffic_testkit::grid_errors;
 
@@ -64,34 +66,45 @@ fn curved_with_barrel_distortion() {
 }
 
 /// The motorway is the hardest view: hazy, a 14 m camera looking along six lanes of repetitive
-/// dashes over grass. Stage 1 finds too few consistent matches there (4 of 9 at the time of
-/// writing, even with all 28 views at full resolution), so the right outcome is a clear refusal
-/// — or, if matching improves, a G within the bars; never a wrong G accepted.
+/// dashes over grass. SIFT's views find too few consistent matches there (4 of 9), so SIFT alone
+/// refuses it; the automatic choice falls back to XFeat's view synthesis, which calibrates it
+/// (grid median 0.08–0.13 px over seeds 7 and 23 when measured).
 #[test]
-fn motorway_is_calibrated_right_or_refused_by_a_gate() {
+fn motorway_is_refused_by_sift_and_calibrated_by_the_xfeat_fallback() {
     let sim = Simulation::new(SceneConfig::motorway(), 7).unwrap();
-    let options = AutoCalibOptions::builder()
-        .distortion(sim.distortion())
-        .metres_per_pixel(sim.metres_per_pixel())
-        .build()
-        .unwrap();
-    match auto_calibrate_detailed(
-        CameraInput::Background(sim.background_image()),
-        sim.satellite_image(),
-        &options,
-    ) {
+    let model = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../shared/models/xfeat.onnx"
+    );
+    let xfeat =
+        std::sync::Arc::new(XFeat::load(model.as_ref(), None).expect("the shared XFeat model"));
+    let options = |features: FeatureMethod| {
+        AutoCalibOptions::builder()
+            .features(features)
+            .distortion(sim.distortion())
+            .metres_per_pixel(sim.metres_per_pixel())
+            .build()
+            .unwrap()
+    };
+    let run = |o: &AutoCalibOptions| {
+        auto_calibrate_detailed(
+            CameraInput::Background(sim.background_image()),
+            sim.satellite_image(),
+            o,
+        )
+    };
+    match run(&options(FeatureMethod::Sift)) {
         Ok(r) => {
+            // If SIFT ever calibrates it, it must be right.
             let mut e = grid_errors(&sim.calibration(), &r.calibration.camera_to_satellite, 10);
             e.sort_by(f64::total_cmp);
-            let (median, max) = (e[e.len() / 2], e[e.len() - 1]);
-            println!("motorway: accepted, grid median {median:.3} px max {max:.3} px");
             assert!(
-                median <= 1.0 && max <= 3.0,
-                "accepted a wrong G: median {median:.2} max {max:.2}"
+                e[e.len() / 2] <= 1.0 && e[e.len() - 1] <= 3.0,
+                "SIFT accepted a wrong G"
             );
         }
         Err(e) => {
-            println!("motorway: refused: {e}");
+            println!("motorway, SIFT: refused: {e}");
             assert!(
                 matches!(
                     e,
@@ -101,4 +114,21 @@ fn motorway_is_calibrated_right_or_refused_by_a_gate() {
             );
         }
     }
+    let r =
+        run(&options(FeatureMethod::Auto(xfeat))).unwrap_or_else(|e| panic!("motorway, auto: {e}"));
+    let mut e = grid_errors(&sim.calibration(), &r.calibration.camera_to_satellite, 10);
+    e.sort_by(f64::total_cmp);
+    let (median, max) = (e[e.len() / 2], e[e.len() - 1]);
+    println!(
+        "motorway, auto: grid median {median:.3} px max {max:.3} px, fallback {} ({} inliers)",
+        r.report.used_fallback, r.report.final_inliers
+    );
+    assert!(
+        r.report.used_fallback,
+        "the SIFT views were expected to find too little"
+    );
+    assert!(
+        median <= 1.0 && max <= 3.0,
+        "median {median:.2} max {max:.2}"
+    );
 }

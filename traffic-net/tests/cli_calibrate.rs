@@ -19,8 +19,17 @@ type TestResult = Result<(), Box<dyn std::error::Error>>;
 /// A camera pixel and its satellite pixel.
 type Pair = ([f64; 2], [f64; 2]);
 
+/// The shared XFeat model, which `calibrate`'s default features (`auto`) use.
+const XFEAT: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../shared/models/xfeat.onnx"
+);
+
 fn traffic_net(args: &[&str]) -> std::io::Result<Output> {
-    Command::new(BIN).args(args).output()
+    Command::new(BIN)
+        .env("TRAFFIC_NET_XFEAT_MODEL", XFEAT)
+        .args(args)
+        .output()
 }
 
 /// `calibrate --satellite S --image I --points P --out C`, plus `extra` arguments.
@@ -32,6 +41,7 @@ fn calibrate_points(
     extra: &[&str],
 ) -> std::io::Result<Output> {
     Command::new(BIN)
+        .env("TRAFFIC_NET_XFEAT_MODEL", XFEAT)
         .arg("calibrate")
         .arg("--satellite")
         .arg(satellite)
@@ -650,5 +660,106 @@ fn lane_line_calibration_without_a_satellite_runs_end_to_end() -> TestResult {
         located += 1;
     }
     assert!(located >= 10, "{located} located detections:\n{tracks}");
+    Ok(())
+}
+
+/// Rough hint pairs (each click a few pixels off) start the automatic calibration of a
+/// simulated view; the result is near the truth, and stdout reports how far the hints are from
+/// it as an independent check.
+#[test]
+fn hint_points_start_the_automatic_calibration() -> TestResult {
+    let sim = scene()?;
+    let dir = tempfile::tempdir()?;
+    let (camera, satellite) = scene_images(&sim, dir.path())?;
+    let rough: Vec<Pair> = exact_pairs(&sim)?
+        .iter()
+        .enumerate()
+        .map(|(i, (c, s))| {
+            let off = if i % 2 == 0 { 3.0 } else { -3.0 };
+            ([c[0] + off, c[1] - off], *s)
+        })
+        .collect();
+    let hints = dir.path().join("hints.json");
+    std::fs::write(&hints, points_json(&rough, sim.metres_per_pixel()))?;
+    let calib = dir.path().join("calib.json");
+    let r = traffic_net(&[
+        "calibrate",
+        "--satellite",
+        &satellite.to_string_lossy(),
+        "--image",
+        &camera.to_string_lossy(),
+        "--metres-per-pixel",
+        &sim.metres_per_pixel().to_string(),
+        "--hint-points",
+        &hints.to_string_lossy(),
+        "--out",
+        &calib.to_string_lossy(),
+    ])?;
+    let stderr = text(&r.stderr);
+    assert!(r.status.success(), "{stderr}");
+    assert!(stderr.contains("the hint pairs are at most"), "{stderr}");
+    let cal = Calibration::load(&calib)?;
+    let g = sim.camera_to_satellite();
+    let iota = sim.metres_per_pixel();
+    let mut errors = Vec::new();
+    for i in 1..10 {
+        for j in 0..4 {
+            let p = Point2::new(48.0 * f64::from(i), 180.0 + 25.0 * f64::from(j));
+            let truth = g.apply(p)?;
+            let ours = cal.camera_to_metres(p)?;
+            errors.push((truth.x * iota - ours.x).hypot(truth.y * iota - ours.y));
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    eprintln!(
+        "hinted: median ground error {:.3} m; {stderr}",
+        errors[errors.len() / 2]
+    );
+    assert!(
+        errors[errors.len() / 2] < 0.1,
+        "median ground error {} m",
+        errors[errors.len() / 2]
+    );
+    // Three hint pairs cannot start anything: one clear error line.
+    std::fs::write(&hints, points_json(&rough[..3], sim.metres_per_pixel()))?;
+    let r = traffic_net(&[
+        "calibrate",
+        "--satellite",
+        &satellite.to_string_lossy(),
+        "--image",
+        &camera.to_string_lossy(),
+        "--metres-per-pixel",
+        "0.1",
+        "--hint-points",
+        &hints.to_string_lossy(),
+        "--out",
+        &calib.to_string_lossy(),
+    ])?;
+    assert!(!r.status.success());
+    assert!(
+        one_error_line(&text(&r.stderr)).contains("at least 4"),
+        "{}",
+        text(&r.stderr)
+    );
+    // A malformed ROI is named with its flag.
+    let r = traffic_net(&[
+        "calibrate",
+        "--satellite",
+        &satellite.to_string_lossy(),
+        "--image",
+        &camera.to_string_lossy(),
+        "--metres-per-pixel",
+        "0.1",
+        "--camera-roi",
+        "10,20,5",
+        "--out",
+        &calib.to_string_lossy(),
+    ])?;
+    assert!(!r.status.success());
+    assert!(
+        one_error_line(&text(&r.stderr)).contains("--camera-roi"),
+        "{}",
+        text(&r.stderr)
+    );
     Ok(())
 }

@@ -152,6 +152,7 @@ impl Simulation {
             satellite_size: [self.satellite.width(), self.satellite.height()],
             method: CalibrationMethod::Synthetic,
             quality: None,
+            distortion_source: traffic_calib::DistortionSource::Given,
         }
     }
 

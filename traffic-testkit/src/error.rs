@@ -14,6 +14,9 @@ pub enum TestkitError {
     /// The tracker refused its settings.
     #[error("traffic-track: {0} (check the tracker settings the test passes)")]
     Track(#[from] traffic_track::TrackError),
+    /// Shared test data is missing or malformed.
+    #[error("shared test data: {0}")]
+    Data(String),
     /// A rendering request that cannot be met.
     #[error("{0}")]
     InvalidRequest(String),

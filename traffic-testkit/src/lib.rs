@@ -45,6 +45,7 @@
 mod chain;
 mod error;
 mod grid;
+mod montreal;
 mod pyramid;
 mod scoring;
 mod texture;
@@ -55,6 +56,10 @@ pub use chain::{
 };
 pub use error::TestkitError;
 pub use grid::grid_errors;
+pub use montreal::{
+    MONTREAL_METRES_PER_PX, MontrealPair, montreal_dir, montreal_distortion, montreal_errors_m,
+    montreal_pairs,
+};
 pub use scoring::{IdentityVotes, best_truth_match, mean, percentile};
 pub use texture::satellite_texture;
 pub use view::{CameraPose, CameraView, Degradation, ViewRenderer};

@@ -122,6 +122,7 @@ impl CameraView {
             satellite_size: self.satellite_size,
             method: CalibrationMethod::Synthetic,
             quality: None,
+            distortion_source: traffic_calib::DistortionSource::Given,
         }
     }
 }

@@ -8,7 +8,7 @@ use super::AutoCalibError;
 use super::coarse::{self, MIN_KEYPOINTS};
 use super::features::{Features, Keypoint, sift};
 use super::gates::{self, check_image};
-use super::options::{AutoCalibOptions, FeatureMethod, HistogramMatching, Rect};
+use super::options::{AutoCalibOptions, HistogramMatching, LearnedModel, Rect};
 use super::prepare::{extract_background, histogram_matching_lut, to_grey};
 use super::refine;
 
@@ -214,6 +214,8 @@ pub(super) struct StageFeatures {
     pub camera: Option<Features>,
     /// SIFT (or XFeat) of the satellite image, satellite ROI applied.
     pub satellite: Features,
+    /// The learned model the satellite features are of (`None`: SIFT).
+    pub learned: Option<LearnedModel>,
 }
 
 /// Stage 1's features: ASIFT of the camera and SIFT of the satellite image, side by side (or
@@ -222,9 +224,12 @@ fn detect_features(
     prepared: &Prepared,
     options: &AutoCalibOptions,
 ) -> Result<StageFeatures, AutoCalibError> {
-    let skip_camera = options.start_from_manual_pairs;
-    let (camera, satellite) = match &options.features {
-        FeatureMethod::Sift => {
+    let learned = options
+        .features
+        .learned_start(options.start_from_manual_pairs);
+    let (camera, satellite) = match &learned {
+        None => {
+            let skip_camera = options.start_from_manual_pairs;
             let (camera, satellite) = rayon::join(
                 || {
                     (!skip_camera).then(|| {
@@ -235,17 +240,42 @@ fn detect_features(
                         )
                     })
                 },
-                || sift(&prepared.satellite, &options.satellite_sift),
+                || satellite_sift(prepared, options),
             );
             (camera.transpose(), satellite)
         }
         #[cfg(feature = "xfeat")]
-        FeatureMethod::XFeat(xfeat) => (
+        Some(xfeat) => (
             Ok(None),
-            xfeat.detect_grey(&prepared.satellite, 2 * super::views::XFEAT_TOP_K),
+            super::views::satellite_features(xfeat, prepared, options),
         ),
+        #[cfg(not(feature = "xfeat"))]
+        Some(never) => match *never {},
     };
-    let mut satellite = satellite.map_err(|e| rename(e, "satellite image"))?;
+    let camera = camera.map_err(|e| rename(e, "camera background"))?;
+    Ok(StageFeatures {
+        camera,
+        satellite: satellite?,
+        learned,
+    })
+}
+
+/// SIFT of the satellite image, ROI applied, refused when it has too few keypoints.
+pub(super) fn satellite_sift(
+    prepared: &Prepared,
+    options: &AutoCalibOptions,
+) -> Result<Features, AutoCalibError> {
+    let satellite = sift(&prepared.satellite, &options.satellite_sift)
+        .map_err(|e| rename(e, "satellite image"))?;
+    satellite_roi(satellite, options)
+}
+
+/// The satellite features inside the satellite ROI; an error when fewer than
+/// [`MIN_KEYPOINTS`] remain.
+pub(super) fn satellite_roi(
+    mut satellite: Features,
+    options: &AutoCalibOptions,
+) -> Result<Features, AutoCalibError> {
     if let Some(r) = options.satellite_roi {
         satellite.retain(|k| r.contains(k.x + 0.5, k.y + 0.5));
     }
@@ -256,8 +286,7 @@ fn detect_features(
             min: MIN_KEYPOINTS,
         });
     }
-    let camera = camera.map_err(|e| rename(e, "camera background"))?;
-    Ok(StageFeatures { camera, satellite })
+    Ok(satellite)
 }
 
 /// The last stage: the accepted `G` with the distortion, scale and quality figures, as a

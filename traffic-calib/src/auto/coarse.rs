@@ -11,7 +11,7 @@ use super::calibrate::{Fit, PointMatch, Prepared, StageFeatures, continuous, ded
 use super::features::{AsiftOptions, Features, asift};
 use super::gates::check_evidence;
 use super::matching::match_features;
-use super::options::{AutoCalibOptions, FeatureMethod, ManualPair};
+use super::options::{AutoCalibOptions, LearnedModel, ManualPair};
 use crate::{Homography, Point2, RansacResult};
 
 /// Fewest keypoints an image must keep (ROI applied) to be matched at all.
@@ -25,6 +25,8 @@ pub(super) struct Coarse {
     pub camera_features: Features,
     /// The satellite keypoints (satellite ROI applied).
     pub satellite_features: Features,
+    /// The learned model the features are of (`None`: SIFT); stage 2 matches with the same.
+    pub learned: Option<LearnedModel>,
     /// The tentative matches and their RANSAC (the manual pairs when seeded).
     pub fit: Fit,
     /// Whether the cheap view set found too little and the fallback view set ran.
@@ -33,47 +35,67 @@ pub(super) struct Coarse {
     pub seeded: bool,
 }
 
-/// Stage 1: the first `G`, from the cheap ASIFT views, else the fallback views at full
-/// resolution, else (with four or more manual pairs and the IPM stage on) the manual pairs.
+/// Stage 1: the first `G`, from the cheap ASIFT views, else the fallback (XFeat's view
+/// synthesis with [`FeatureMethod::Auto`](super::FeatureMethod::Auto), the full ASIFT view set
+/// at full resolution otherwise), else (with four or more manual pairs and the IPM stage on)
+/// the manual pairs. With XFeat alone, its views are stage 1; with hint pairs, they are.
 pub(super) fn fit(
     prepared: &Prepared,
     features: StageFeatures,
     options: &AutoCalibOptions,
 ) -> Result<Coarse, AutoCalibError> {
-    let StageFeatures { camera, satellite } = features;
+    #[cfg_attr(not(feature = "xfeat"), allow(unused_mut))]
+    let StageFeatures {
+        camera,
+        mut satellite,
+        mut learned,
+    } = features;
     if options.start_from_manual_pairs {
         return Ok(Coarse {
             camera_features: Features::default(),
             satellite_features: satellite,
+            learned,
             fit: seed_stage(&prepared.manual, &options.manual_pairs)?,
             used_fallback: false,
             seeded: true,
         });
     }
-    let mut used_fallback = false;
-    let first = match (&options.features, camera) {
+    let first = match (&learned, camera) {
         #[cfg(feature = "xfeat")]
-        (FeatureMethod::XFeat(xfeat), _) => {
-            super::views::xfeat_stage(xfeat, &satellite, prepared, options)
-        }
-        (_, Some(camera)) => global_stage(camera, &satellite, prepared, options),
-        (_, None) => camera_asift(&prepared.camera, &options.asift, options.coarse_max_side_px)
+        (Some(xfeat), _) => super::views::xfeat_stage(xfeat, &satellite, prepared, options),
+        #[cfg(not(feature = "xfeat"))]
+        (Some(never), _) => match *never {},
+        (None, Some(camera)) => global_stage(camera, &satellite, prepared, options),
+        (None, None) => camera_asift(&prepared.camera, &options.asift, options.coarse_max_side_px)
             .map_err(|e| rename(e, "camera background"))
             .and_then(|camera| global_stage(camera, &satellite, prepared, options)),
     };
-    let fallback = match &options.features {
-        FeatureMethod::Sift => options.fallback_asift.as_ref(),
-        #[cfg(feature = "xfeat")]
-        FeatureMethod::XFeat(_) => None,
-    };
-    let found = match (first, fallback) {
-        (Err(e), Some(fallback)) if is_weak_evidence(&e) => {
-            used_fallback = true;
-            let camera = camera_asift(&prepared.camera, fallback, 0)
-                .map_err(|e| rename(e, "camera background"))?;
-            global_stage(camera, &satellite, prepared, options)
+    let mut used_fallback = false;
+    let found = match first {
+        Err(e) if is_weak_evidence(&e) && learned.is_none() => {
+            match options.features.learned_fallback() {
+                #[cfg(feature = "xfeat")]
+                Some(xfeat) => {
+                    used_fallback = true;
+                    satellite = super::views::satellite_features(&xfeat, prepared, options)?;
+                    let found = super::views::xfeat_stage(&xfeat, &satellite, prepared, options);
+                    learned = Some(xfeat);
+                    found
+                }
+                #[cfg(not(feature = "xfeat"))]
+                Some(never) => match never {},
+                None => match &options.fallback_asift {
+                    Some(fallback) => {
+                        used_fallback = true;
+                        let camera = camera_asift(&prepared.camera, fallback, 0)
+                            .map_err(|e| rename(e, "camera background"))?;
+                        global_stage(camera, &satellite, prepared, options)
+                    }
+                    None => Err(e),
+                },
+            }
         }
-        (other, _) => other,
+        other => other,
     };
     // Too little for a G of its own, but a person gave four or more pairs: their homography is
     // the first G, and the IPM stage refines it (judged by the min_inliers gate afterwards).
@@ -92,6 +114,7 @@ pub(super) fn fit(
     Ok(Coarse {
         camera_features,
         satellite_features: satellite,
+        learned,
         fit,
         used_fallback,
         seeded,

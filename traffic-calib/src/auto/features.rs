@@ -122,6 +122,7 @@ impl Features {
     }
     /// Moves every keypoint to `to(x, y)` (positions, centres at integers), dropping those
     /// for which it returns `None`.
+    #[cfg(feature = "xfeat")]
     pub(crate) fn map_positions(&mut self, mut to: impl FnMut(f64, f64) -> Option<(f64, f64)>) {
         let dim = self.dim;
         let mut out_k = Vec::with_capacity(self.keypoints.len());

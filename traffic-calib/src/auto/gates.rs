@@ -37,6 +37,10 @@ pub(super) fn check_image(what: &'static str, img: &GrayImage) -> Result<(), Aut
     Ok(())
 }
 
+/// What a person can give when stage 1 finds no first `G` on its own.
+const HINT_ADVICE: &str = "give 4 or more rough camera ↔ satellite pairs as a start (hint pairs, \
+     `calibrate --hint-points`), or a camera/satellite ROI around the road both images show";
+
 fn gate_error(gate: Gate, measured: f64, required: f64, detail: String) -> AutoCalibError {
     AutoCalibError::GateFailed {
         gate,
@@ -61,7 +65,7 @@ pub(super) fn check_evidence(
             gates.min_inliers as f64,
             format!(
                 "{inliers} distinct inliers of {tentative} tentative matches, {} fewer than the {} required; \
-                 the images may not show the same place, or try a camera/satellite ROI hint",
+                 the images may not show the same place: {HINT_ADVICE}",
                 gates.min_inliers - inliers,
                 gates.min_inliers
             ),
@@ -73,7 +77,7 @@ pub(super) fn check_evidence(
             ratio,
             gates.min_inlier_ratio,
             format!(
-                "only {:.1}% of {tentative} tentative matches are inliers, {:.1} points below the {:.1}% required",
+                "only {:.1}% of {tentative} tentative matches are inliers, {:.1} points below the {:.1}% required; {HINT_ADVICE}",
                 100.0 * ratio,
                 100.0 * (gates.min_inlier_ratio - ratio),
                 100.0 * gates.min_inlier_ratio

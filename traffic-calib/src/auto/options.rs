@@ -20,6 +20,44 @@ pub enum FeatureMethod {
     /// across season and weather.
     #[cfg(feature = "xfeat")]
     XFeat(std::sync::Arc<super::XFeat>),
+    /// SIFT first (the cheap ASIFT views of stage 1); when they find too little, XFeat's view
+    /// synthesis instead of SIFT's full view set, and stage 2 with the features that found the
+    /// first `G`. Keeps SIFT's precision and speed where it works and XFeat's reach where it
+    /// does not.
+    #[cfg(feature = "xfeat")]
+    Auto(std::sync::Arc<super::XFeat>),
+}
+
+/// The learned-feature model a stage runs with (uninhabited without the `xfeat` feature).
+#[cfg(feature = "xfeat")]
+pub(super) type LearnedModel = std::sync::Arc<super::XFeat>;
+/// The learned-feature model a stage runs with (uninhabited without the `xfeat` feature).
+#[cfg(not(feature = "xfeat"))]
+pub(super) type LearnedModel = std::convert::Infallible;
+
+impl FeatureMethod {
+    /// The model stage 1 starts with: XFeat, or the automatic choice when hint pairs skip the
+    /// SIFT views; `None` when stage 1 starts with SIFT.
+    #[cfg_attr(not(feature = "xfeat"), allow(unused_variables))]
+    pub(super) fn learned_start(&self, hints: bool) -> Option<LearnedModel> {
+        match self {
+            FeatureMethod::Sift => None,
+            #[cfg(feature = "xfeat")]
+            FeatureMethod::XFeat(x) => Some(x.clone()),
+            #[cfg(feature = "xfeat")]
+            FeatureMethod::Auto(x) => hints.then(|| x.clone()),
+        }
+    }
+    /// The model stage 1 falls back to when the SIFT views find too little.
+    pub(super) fn learned_fallback(&self) -> Option<LearnedModel> {
+        match self {
+            FeatureMethod::Sift => None,
+            #[cfg(feature = "xfeat")]
+            FeatureMethod::XFeat(_) => None,
+            #[cfg(feature = "xfeat")]
+            FeatureMethod::Auto(x) => Some(x.clone()),
+        }
+    }
 }
 
 impl PartialEq for FeatureMethod {
@@ -27,7 +65,8 @@ impl PartialEq for FeatureMethod {
         match (self, other) {
             (FeatureMethod::Sift, FeatureMethod::Sift) => true,
             #[cfg(feature = "xfeat")]
-            (FeatureMethod::XFeat(a), FeatureMethod::XFeat(b)) => std::sync::Arc::ptr_eq(a, b),
+            (FeatureMethod::XFeat(a), FeatureMethod::XFeat(b))
+            | (FeatureMethod::Auto(a), FeatureMethod::Auto(b)) => std::sync::Arc::ptr_eq(a, b),
             #[cfg(feature = "xfeat")]
             _ => false,
         }

@@ -11,7 +11,7 @@ use super::coarse::{Coarse, MIN_MATCHES};
 use super::features::sift;
 use super::guided::guided_matches;
 use super::ipm::{self, Warp};
-use super::options::{AutoCalibOptions, FeatureMethod};
+use super::options::AutoCalibOptions;
 use crate::Point2;
 
 /// The refined fit and what the refinement found.
@@ -192,21 +192,23 @@ fn warp_matches(
     radius_px: f64,
     options: &AutoCalibOptions,
 ) -> Result<Vec<PointMatch>, AutoCalibError> {
-    let (warped, ratio, max_distance) = match &options.features {
-        FeatureMethod::Sift => (
+    let (warped, ratio, max_distance) = match &coarse.learned {
+        None => (
             ipm::warp_features(warp, |image| sift(image, &options.satellite_sift)),
             options.matching.ratio,
             f32::INFINITY,
         ),
         // XFeat across seasons: no ratio test (road markings repeat), a cosine floor instead.
         #[cfg(feature = "xfeat")]
-        FeatureMethod::XFeat(xfeat) => (
+        Some(xfeat) => (
             ipm::warp_features(warp, |image| {
                 xfeat.detect_grey(image, super::views::XFEAT_TOP_K * 2)
             }),
             1.0,
             (2.0 - 2.0 * options.xfeat_min_cosine).max(0.0).sqrt(),
         ),
+        #[cfg(not(feature = "xfeat"))]
+        Some(never) => match *never {},
     };
     let warped =
         warped.map_err(|e| rename(e, "camera background warped to the satellite frame"))?;

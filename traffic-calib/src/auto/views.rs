@@ -10,7 +10,7 @@ use image::{GrayImage, Luma};
 use imageproc::geometric_transformations::{Border, Interpolation, Projection, warp_into};
 
 use super::AutoCalibError;
-use super::calibrate::{Fit, PointMatch, Prepared, continuous};
+use super::calibrate::{Fit, PointMatch, Prepared, continuous, satellite_roi};
 use super::coarse::MIN_MATCHES;
 use super::features::Features;
 use super::gates::check_evidence;
@@ -19,11 +19,11 @@ use super::options::AutoCalibOptions;
 use super::xfeat::XFeat;
 use crate::{Homography, Point2};
 
-/// The camera is matched at this longer side at most (the near field of a 1080p camera is far
-/// finer than any satellite image; halving it loses nothing stage 1 needs).
-const VIEW_BASE_SIDE_PX: f64 = 960.0;
+/// The camera is matched at this longer side at most (the near field of a traffic camera is far
+/// finer than any satellite image; stage 1 only needs a first G).
+const VIEW_BASE_SIDE_PX: f64 = 640.0;
 /// A synthesised view is capped at this longer side, pixels.
-const VIEW_MAX_SIDE_PX: f64 = 1600.0;
+const VIEW_MAX_SIDE_PX: f64 = 1280.0;
 /// Vertical stretches simulated: ground 40°, 24° and 14° below the horizon.
 const STRETCHES: [f64; 3] = [1.5, 2.5, 4.0];
 /// In-plane rotation step, degrees (XFeat matches across about ±15° of rotation).
@@ -171,6 +171,17 @@ fn plausible(g: &Homography, fit: &Fit, camera_w: f64, camera_h: f64, satellite_
             .sum::<f64>()
             .abs();
     area.is_finite() && area <= 16.0 * satellite_area
+}
+
+/// XFeat of the satellite image, ROI applied (twice the keypoints of a view: it is matched
+/// against every view and, in stage 2, against the warp).
+pub(super) fn satellite_features(
+    xfeat: &XFeat,
+    prepared: &Prepared,
+    options: &AutoCalibOptions,
+) -> Result<Features, AutoCalibError> {
+    let f = xfeat.detect_grey(&prepared.satellite, 2 * XFEAT_TOP_K)?;
+    satellite_roi(f, options)
 }
 
 /// Stage 1 with XFeat: every view matched against the satellite's features; the plausible view

@@ -50,9 +50,11 @@ pub struct CalibrateArgs {
     /// Hint: only this satellite rectangle X0,Y0,X1,Y1 (pixels) is matched (what the camera sees).
     #[arg(long, value_name = "X0,Y0,X1,Y1")]
     satellite_roi: Option<String>,
-    /// Local features of the automatic calibration: `xfeat` (learned, survives season and
-    /// weather; needs the XFeat model) or `sift`.
-    #[arg(long, value_enum, default_value_t = FeaturesArg::Sift)]
+    /// Local features of the automatic calibration: `auto` (SIFT first, XFeat's view
+    /// synthesis when SIFT finds too little, stage 2 with the features that worked), `xfeat`
+    /// (learned features throughout; survive season and weather) or `sift`. XFeat needs the
+    /// model (--feature-model); `auto` without it is SIFT only, with a warning.
+    #[arg(long, value_enum, default_value_t = FeaturesArg::Auto)]
     features: FeaturesArg,
     /// The XFeat ONNX model; default: $TRAFFIC_NET_XFEAT_MODEL, else ../shared/models/xfeat.onnx.
     #[arg(long, value_name = "ONNX")]
@@ -114,6 +116,7 @@ struct Bounds {
 /// `--features`: the local features of the automatic calibration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 enum FeaturesArg {
+    Auto,
     Xfeat,
     Sift,
 }
@@ -143,22 +146,35 @@ fn parse_rect(flag: &str, text: &str) -> Result<Rect> {
 
 /// The features the automatic calibration uses, with the model loaded.
 fn feature_method(args: &CalibrateArgs) -> Result<FeatureMethod> {
-    match args.features {
-        FeaturesArg::Sift => Ok(FeatureMethod::Sift),
-        FeaturesArg::Xfeat => {
-            let path = args
-                .feature_model
-                .clone()
-                .or_else(|| std::env::var_os(XFEAT_ENV).map(PathBuf::from))
-                .unwrap_or_else(|| PathBuf::from(XFEAT_DEFAULT));
-            let xfeat = XFeat::load(&path, None).with_context(|| {
-                format!(
-                    "loading the XFeat model (give --feature-model PATH, set {XFEAT_ENV}, or use --features sift)"
-                )
-            })?;
-            Ok(FeatureMethod::XFeat(Arc::new(xfeat)))
-        }
+    if args.features == FeaturesArg::Sift {
+        return Ok(FeatureMethod::Sift);
     }
+    let explicit = args
+        .feature_model
+        .clone()
+        .or_else(|| std::env::var_os(XFEAT_ENV).map(PathBuf::from));
+    let path = explicit
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(XFEAT_DEFAULT));
+    let xfeat = match XFeat::load(&path, None) {
+        Ok(x) => Arc::new(x),
+        // The default choice without a model anywhere it was looked for: SIFT alone, said once.
+        Err(e) if args.features == FeaturesArg::Auto && explicit.is_none() => {
+            eprintln!(
+                "warning: {e}; calibrating with SIFT only (give --feature-model PATH or set {XFEAT_ENV} for XFeat)"
+            );
+            return Ok(FeatureMethod::Sift);
+        }
+        Err(e) => {
+            return Err(e).context(format!(
+                "loading the XFeat model (give --feature-model PATH, set {XFEAT_ENV}, or use --features sift)"
+            ));
+        }
+    };
+    Ok(match args.features {
+        FeaturesArg::Xfeat => FeatureMethod::XFeat(xfeat),
+        _ => FeatureMethod::Auto(xfeat),
+    })
 }
 
 /// `--background`: how the camera background is extracted from a video.
