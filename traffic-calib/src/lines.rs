@@ -119,7 +119,7 @@ impl RoadLines {
     }
 
     /// A calibration of the camera onto a synthesised top view of its ground: north-up means
-    /// "along the road is up", ι chosen so the view fits [`TOP_VIEW_MAX_SIDE_PX`] (never finer than
+    /// "along the road is up", ι chosen so the view fits 2000 pixels (never finer than
     /// 5 cm per pixel). Method [`CalibrationMethod::LaneLines`]; no lens distortion (draw the
     /// lines on an undistorted frame).
     pub fn calibration(&self) -> Result<Calibration, CalibError> {
