@@ -439,6 +439,34 @@ mod tests {
     }
 
     #[test]
+    fn the_file_says_where_the_distortion_came_from() {
+        let c = example();
+        let expected = if c.distortion.is_identity() {
+            DistortionSource::AssumedNone
+        } else {
+            DistortionSource::Given
+        };
+        assert_eq!(c.distortion_source, expected);
+        let estimated = c
+            .clone()
+            .with_distortion_source(DistortionSource::Estimated);
+        let json = estimated.to_json_string().unwrap();
+        assert!(
+            json.contains("\"distortion_source\": \"estimated\""),
+            "{json}"
+        );
+        assert_eq!(
+            Calibration::from_json_str(&json).unwrap().distortion_source,
+            DistortionSource::Estimated
+        );
+        // Files written before the field existed read as "unknown".
+        let mut old: serde_json::Value = serde_json::from_str(&json).unwrap();
+        old.as_object_mut().unwrap().remove("distortion_source");
+        let back = Calibration::from_json_str(&old.to_string()).unwrap();
+        assert_eq!(back.distortion_source, DistortionSource::Unknown);
+    }
+
+    #[test]
     fn metres_round_trip_through_distortion() {
         let c = example();
         for p in [
