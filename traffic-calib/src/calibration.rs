@@ -378,12 +378,12 @@ impl Calibration {
             _ => Path::new("."),
         };
         // The workspace's one way of writing a file atomically: a `tempfile` beside the target
-        // (mode 0644 like any output, deleted if anything fails), then `persist`.
+        // (the mode of any new file, 0666 less the umask; deleted if anything fails), then `persist`.
         let mut builder = tempfile::Builder::new();
         #[cfg(unix)]
         {
             use std::os::unix::fs::PermissionsExt;
-            builder.permissions(std::fs::Permissions::from_mode(0o644));
+            builder.permissions(std::fs::Permissions::from_mode(0o666));
         }
         let mut tmp = builder.tempfile_in(dir).map_err(io)?;
         std::io::Write::write_all(&mut tmp, json.as_bytes()).map_err(io)?;

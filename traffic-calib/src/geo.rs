@@ -28,19 +28,36 @@ impl LatLon {
     }
 
     fn validate(&self, index: usize) -> Result<(), CalibError> {
-        if !(self.lat_deg.is_finite()
-            && self.lon_deg.is_finite()
-            && self.lat_deg.abs() < 89.0
-            && self.lon_deg.abs() <= 360.0)
-        {
+        if !(self.lat_deg.is_finite() && self.lon_deg.is_finite()) {
             return Err(CalibError::NonFinitePoint {
-                what: "(lat, lon) position (need finite degrees, |lat| < 89)",
+                what: "(lat, lon) position",
                 index,
                 x: self.lat_deg,
                 y: self.lon_deg,
             });
         }
-        Ok(())
+        let problem = if self.lat_deg.abs() > 90.0 {
+            format!(
+                "latitude {} is outside −90…90 degrees (is it [lat, lon] in that order?)",
+                self.lat_deg
+            )
+        } else if self.lat_deg.abs() >= 89.0 {
+            format!(
+                "latitude {} is within a degree of a pole, where a north-up map has no usable scale",
+                self.lat_deg
+            )
+        } else if self.lon_deg.abs() > 180.0 {
+            format!(
+                "longitude {} is outside −180…180 degrees (is it [lat, lon] in that order?)",
+                self.lon_deg
+            )
+        } else {
+            return Ok(());
+        };
+        Err(CalibError::InvalidInput {
+            what: "(lat, lon) position",
+            message: format!("#{index} [{}, {}]: {problem}", self.lat_deg, self.lon_deg),
+        })
     }
 }
 
@@ -189,6 +206,16 @@ impl GeoReference {
     ) -> Result<Self, CalibError> {
         top_left.validate(0)?;
         bottom_right.validate(1)?;
+        // Swapped corners are a valid affine map too, of a mirrored image: refuse them.
+        if !(top_left.lat_deg > bottom_right.lat_deg && top_left.lon_deg < bottom_right.lon_deg) {
+            return Err(CalibError::InvalidInput {
+                what: "satellite bounds",
+                message: format!(
+                    "top_left [{}, {}] must lie north-west of bottom_right [{}, {}] (a greater latitude, a smaller longitude) for a north-up image; are the corners or lat/lon swapped?",
+                    top_left.lat_deg, top_left.lon_deg, bottom_right.lat_deg, bottom_right.lon_deg
+                ),
+            });
+        }
         let (w, h) = (f64::from(size[0]), f64::from(size[1]));
         let a = (bottom_right.lon_deg - top_left.lon_deg) / w;
         let e = (bottom_right.lat_deg - top_left.lat_deg) / h;
@@ -393,6 +420,43 @@ mod tests {
         let back = f.to_lat_lon(f.to_east_north(p));
         assert_relative_eq!(back.lat_deg, p.lat_deg, epsilon = 1e-12);
         assert_relative_eq!(back.lon_deg, p.lon_deg, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn swapped_corners_and_out_of_range_degrees_say_what_is_wrong() {
+        let nw = LatLon::new(47.605, -122.335);
+        let se = LatLon::new(47.600, -122.327);
+        assert!(GeoReference::from_corners([800, 600], nw, se).is_ok());
+        // Swapped corners made a mirrored homography with exit 0.
+        let swapped = GeoReference::from_corners([800, 600], se, nw).unwrap_err();
+        assert!(
+            swapped.to_string().contains("north-west of bottom_right"),
+            "{swapped}"
+        );
+        let east_west = LatLon::new(47.605, -122.327);
+        let west_east = LatLon::new(47.600, -122.335);
+        assert!(GeoReference::from_corners([800, 600], east_west, west_east).is_err());
+        // Longitude 201.5 was accepted (and failed later as "singular"); latitude 95 was
+        // reported as "not finite".
+        let lon = LocalFrame::new(LatLon::new(45.0, 201.5))
+            .unwrap_err()
+            .to_string();
+        assert!(lon.contains("longitude 201.5 is outside"), "{lon}");
+        let lat = LocalFrame::new(LatLon::new(95.0, 7.0))
+            .unwrap_err()
+            .to_string();
+        assert!(lat.contains("latitude 95 is outside"), "{lat}");
+        let pole = LocalFrame::new(LatLon::new(89.5, 7.0))
+            .unwrap_err()
+            .to_string();
+        assert!(pole.contains("pole"), "{pole}");
+        let nan = LocalFrame::new(LatLon::new(f64::NAN, 7.0))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            nan.contains("not finite") || nan.contains("finite"),
+            "{nan}"
+        );
     }
 
     #[test]

@@ -117,13 +117,19 @@ pub(crate) fn atomic_write(
         _ => Path::new("."),
     };
     // The workspace's one way of writing a file atomically: a `tempfile` beside the target
-    // (temporary files are private, 0600; outputs are ordinary files a user shares), then
-    // `persist`.
+    // (hidden, `.name.XXXXXX.partial`; temporary files are private, 0600, but outputs are
+    // ordinary files a user shares: 0666 less the umask), then `persist`.
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let prefix = format!(".{name}.");
     let mut builder = tempfile::Builder::new();
+    builder.prefix(&prefix).suffix(".partial");
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
-        builder.permissions(std::fs::Permissions::from_mode(0o644));
+        builder.permissions(std::fs::Permissions::from_mode(0o666));
     }
     let tmp = builder
         .tempfile_in(dir)

@@ -179,13 +179,19 @@ fn outputs_are_readable_by_others_like_any_file() -> TestResult {
         .videos(false)
         .build()?
         .run()?;
+    // The mode any program's new file gets under this process's umask (0644 under 022).
     #[cfg(unix)]
-    for name in [OutputFiles::TRACKS, OutputFiles::MOT, OutputFiles::REPORT] {
+    {
         use std::os::unix::fs::PermissionsExt;
-        let mode = std::fs::metadata(dir.path().join(name))?
-            .permissions()
-            .mode();
-        assert_eq!(mode & 0o777, 0o644, "{name}");
+        let plain = dir.path().join("plain");
+        std::fs::write(&plain, b"")?;
+        let expected = std::fs::metadata(&plain)?.permissions().mode() & 0o777;
+        for name in [OutputFiles::TRACKS, OutputFiles::MOT, OutputFiles::REPORT] {
+            let mode = std::fs::metadata(dir.path().join(name))?
+                .permissions()
+                .mode();
+            assert_eq!(mode & 0o777, expected, "{name}");
+        }
     }
     Ok(())
 }

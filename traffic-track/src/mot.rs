@@ -41,6 +41,10 @@ enum Kind {
     WithIds,
 }
 
+/// The largest box coordinate or size accepted, in pixels: far beyond any image, small enough
+/// that `left + width` and the tracker's area products stay finite (1e308 would not).
+const MAX_COORDINATE: f64 = 1.0e7;
+
 const FIELDS: [&str; 10] = [
     "frame", "id", "left", "top", "width", "height", "conf", "x", "y", "z",
 ];
@@ -118,7 +122,8 @@ impl MotSequence {
     }
 
     /// Every frame `1..=last_frame()` with its rows, including frames without any, the way
-    /// the reference SORT walks a `det.txt`.
+    /// the reference SORT walks a `det.txt`. Its length is the last frame number: to walk a
+    /// file whose numbers may jump, use [`MotSequence::frame_numbers`].
     pub fn frames(&self) -> impl Iterator<Item = (u32, &[MotRow])> + '_ {
         (1..=self.last_frame()).map(move |f| (f, self.frame(f)))
     }
@@ -128,6 +133,26 @@ impl MotSequence {
         let mut v: Vec<u32> = self.rows.iter().map(|r| r.frame).collect();
         v.dedup();
         v
+    }
+
+    /// The `(frame, id)` pairs that occur more than once, with their count: a ground truth or
+    /// result must name each object once per frame (a repeated id is scored as two objects,
+    /// which moves IDF1 and MOTA silently). Detections (id −1) are not counted.
+    pub fn repeated_ids(&self) -> Vec<(u32, i64, usize)> {
+        let mut keys: Vec<(u32, i64)> = self
+            .rows
+            .iter()
+            .filter(|r| r.id >= 0)
+            .map(|r| (r.frame, r.id))
+            .collect();
+        keys.sort_unstable();
+        let mut out = Vec::new();
+        for group in keys.chunk_by(|a, b| a == b) {
+            if group.len() > 1 {
+                out.push((group[0].0, group[0].1, group.len()));
+            }
+        }
+        out
     }
 
     /// Writes the rows as MOTChallenge text (boxes with 2 decimals, as the devkit and SORT do),
@@ -185,9 +210,18 @@ pub fn track_sequence(
 ) -> MotSequence {
     let mut rows = Vec::new();
     let mut dets = Vec::new();
-    for (frame, frame_rows) in detections.frames() {
+    let mut next_frame = 1u64;
+    for frame in detections.frame_numbers() {
+        // The frames without detections in between, in time independent of their number.
+        tracker.skip_empty_frames(u64::from(frame).saturating_sub(next_frame));
+        next_frame = u64::from(frame) + 1;
         dets.clear();
-        dets.extend(frame_rows.iter().map(|r| r.to_detection(class)));
+        dets.extend(
+            detections
+                .frame(frame)
+                .iter()
+                .map(|r| r.to_detection(class)),
+        );
         for t in tracker.update(&dets) {
             rows.push(MotRow::from_track(frame, &t));
         }
@@ -302,7 +336,7 @@ fn temp_file_beside(path: &Path) -> std::io::Result<tempfile::NamedTempFile> {
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
-        builder.permissions(std::fs::Permissions::from_mode(0o644));
+        builder.permissions(std::fs::Permissions::from_mode(0o666));
     }
     builder.tempfile_in(dir)
 }
@@ -369,6 +403,15 @@ fn parse(text: &str, path: &Path, kind: Kind) -> Result<MotSequence> {
                 "must be a non-negative integer track/object id".to_string(),
             ));
         }
+        for i in 2..6 {
+            if values[i].abs() > MAX_COORDINATE {
+                return Err(err(
+                    FIELDS[i],
+                    fields[i],
+                    format!("is beyond ±{MAX_COORDINATE:e} pixels, not a box in an image"),
+                ));
+            }
+        }
         if values[4] < 0.0 {
             return Err(err("width", fields[4], "is negative".to_string()));
         }
@@ -389,6 +432,82 @@ fn parse(text: &str, path: &Path, kind: Kind) -> Result<MotSequence> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_jump_to_the_last_frame_number_costs_nothing() {
+        // Frames 1 and u32::MAX: walking every frame in between took minutes.
+        let det = MotSequence::parse_detections(
+            "1,-1,10,10,20,20,0.9\n4294967295,-1,10,10,20,20,0.9\n",
+            "jump.txt",
+        )
+        .unwrap();
+        let start = std::time::Instant::now();
+        let mut tracker = Tracker::sort_compatible();
+        let out = track_sequence(&mut tracker, &det, RoadUserClass::Pedestrian);
+        // A hang guard, not a timing: walking 4e9 frames takes many minutes.
+        assert!(start.elapsed().as_secs() < 30, "{:?}", start.elapsed());
+        assert_eq!(tracker.frame_count(), u64::from(u32::MAX));
+        // SORT's early-frames rule reports the first box; the second starts a new track that
+        // is not confirmed yet.
+        assert_eq!(out.rows().len(), 1);
+        assert_eq!(out.rows()[0].frame, 1);
+    }
+
+    #[test]
+    fn skipping_empty_frames_equals_stepping_them() {
+        let text = "1,-1,10,10,20,20,0.9\n2,-1,12,10,20,20,0.9\n3,-1,14,10,20,20,0.9\n\
+                    4,-1,16,10,20,20,0.9\n9,-1,26,10,20,20,0.9\n10,-1,28,10,20,20,0.9\n\
+                    40,-1,30,10,20,20,0.9\n41,-1,32,10,20,20,0.9\n42,-1,34,10,20,20,0.9\n";
+        let det = MotSequence::parse_detections(text, "gaps.txt").unwrap();
+        for builder in [Tracker::builder().max_age(1), Tracker::builder().max_age(6)] {
+            let mut stepped = builder.clone().build().unwrap();
+            let mut rows = Vec::new();
+            for (frame, frame_rows) in det.frames() {
+                let dets: Vec<Detection> = frame_rows
+                    .iter()
+                    .map(|r| r.to_detection(RoadUserClass::Car))
+                    .collect();
+                for t in stepped.update(&dets) {
+                    rows.push(MotRow::from_track(frame, &t));
+                }
+            }
+            let mut skipping = builder.build().unwrap();
+            let out = track_sequence(&mut skipping, &det, RoadUserClass::Car);
+            assert_eq!(out.rows(), rows.as_slice());
+            assert_eq!(skipping.frame_count(), stepped.frame_count());
+        }
+    }
+
+    #[test]
+    fn absurd_box_coordinates_are_refused_with_the_line() {
+        // 1e308 is finite, but left + width is not: the tracker produced NaN boxes.
+        let err = MotSequence::parse_detections(
+            "1,-1,10,10,20,20,0.9\n2,-1,1e308,10,1e308,20,0.9\n",
+            "huge.txt",
+        )
+        .unwrap_err();
+        match &err {
+            TrackError::Parse { line, field, .. } => {
+                assert_eq!((*line, *field), (2, "left"));
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(err.to_string().contains("huge.txt"), "{err}");
+        assert!(MotSequence::parse_detections("1,-1,-5,3,9999999,20,0.9\n", "ok.txt").is_ok());
+    }
+
+    #[test]
+    fn repeated_ids_in_a_frame_are_found() {
+        let s = MotSequence::parse_with_ids(
+            "1,3,0,0,5,5,1\n1,3,9,9,5,5,1\n1,4,0,0,5,5,1\n2,3,0,0,5,5,1\n2,3,1,1,5,5,1\n2,3,2,2,5,5,1\n",
+            "gt.txt",
+        )
+        .unwrap();
+        assert_eq!(s.repeated_ids(), vec![(1, 3, 2), (2, 3, 3)]);
+        let det =
+            MotSequence::parse_detections("1,-1,0,0,5,5,1\n1,-1,9,9,5,5,1\n", "d.txt").unwrap();
+        assert!(det.repeated_ids().is_empty());
+    }
 
     #[test]
     fn parses_commas_and_whitespace_and_short_rows() {

@@ -320,6 +320,20 @@ impl Tracker {
         self.tracks.len()
     }
 
+    /// Advances over `frames` frames without any detection, with the same result as that many
+    /// `update(&[])` calls: live tracks are stepped (a track is only reported in a frame that
+    /// updated it, so nothing is lost) until none is left, the rest is counted in one go. A
+    /// sequence whose frame numbers jump (a det.txt with frames 1 and 4294967295) so costs
+    /// nothing for the empty stretch.
+    pub fn skip_empty_frames(&mut self, frames: u64) {
+        let mut left = frames;
+        while left > 0 && !self.tracks.is_empty() {
+            self.update(&[]);
+            left -= 1;
+        }
+        self.frame_count += left;
+    }
+
     /// Processes one frame's detections and returns the tracks reported for it: those updated
     /// by a detection in this frame and confirmed (see [`TrackerBuilder::min_hits`]).
     ///

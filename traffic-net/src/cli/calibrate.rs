@@ -230,6 +230,51 @@ impl PointsFile {
         )
     }
 
+    /// Refuses camera points outside the camera image and satellite-pixel points outside the
+    /// satellite image (a point at x = 5278 in a 640-wide view is a typo or another image's
+    /// coordinates, and would be fitted without a word). One pixel of slack for clicks on the
+    /// border.
+    fn check_inside(
+        &self,
+        path: &Path,
+        camera_size: [u32; 2],
+        satellite_size: [u32; 2],
+    ) -> Result<()> {
+        let inside = |p: [f64; 2], size: [u32; 2]| {
+            p[0] >= -1.0
+                && p[1] >= -1.0
+                && p[0] <= f64::from(size[0]) + 1.0
+                && p[1] <= f64::from(size[1]) + 1.0
+        };
+        for (i, pair) in self.pairs.iter().enumerate() {
+            if !inside(pair.camera, camera_size) {
+                bail!(
+                    "points file {}: pair {} (from 1): camera point [{}, {}] lies outside the {}×{} camera image; camera points are pixels of the camera view (x right, y down from its top-left corner)",
+                    path.display(),
+                    i + 1,
+                    pair.camera[0],
+                    pair.camera[1],
+                    camera_size[0],
+                    camera_size[1]
+                );
+            }
+            if let Some(sat) = pair.satellite
+                && !inside(sat, satellite_size)
+            {
+                bail!(
+                    "points file {}: pair {} (from 1): satellite point [{}, {}] lies outside the {}×{} satellite image",
+                    path.display(),
+                    i + 1,
+                    sat[0],
+                    sat[1],
+                    satellite_size[0],
+                    satellite_size[1]
+                );
+            }
+        }
+        Ok(())
+    }
+
     /// The satellite image's georeference, needed for `lat_lon` pairs.
     fn georeference(&self, path: &Path, size: [u32; 2]) -> Result<GeoReference> {
         match (&self.satellite_bounds, &self.world_file) {
@@ -276,20 +321,30 @@ fn camera_frames(args: &CalibrateArgs) -> Result<Vec<RgbImage>> {
         return Ok(frames);
     }
     if let Some(p) = &args.image {
-        let img = image::open(p)
-            .with_context(|| format!("camera image {}", p.display()))?
-            .to_rgb8();
+        let (img, damage) =
+            video::read_image(p).with_context(|| format!("camera image {}", p.display()))?;
+        if let Some(damage) = damage {
+            eprintln!(
+                "traffic-net: warning: camera image {}: {damage}",
+                p.display()
+            );
+        }
         return Ok(vec![img]);
     }
     bail!("give the camera view with --video VIDEO or --image IMAGE")
 }
 
 /// `--hint-points`: a points file of satellite-pixel pairs as [`ManualPair`]s.
-fn hint_pairs(path: &Path) -> Result<Vec<ManualPair>> {
+fn hint_pairs(
+    path: &Path,
+    camera_size: [u32; 2],
+    satellite_size: [u32; 2],
+) -> Result<Vec<ManualPair>> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("hint points file {}", path.display()))?;
     let file: PointsFile = serde_json::from_str(&text)
         .with_context(|| format!("hint points file {}: {POINTS_FORMAT}", path.display()))?;
+    file.check_inside(path, camera_size, satellite_size)?;
     let Targets::SatellitePx(sat) = file.targets(path)? else {
         bail!(
             "hint points file {}: give satellite pixels (\"satellite\": [x, y]) for the hints; (lat, lon) hints are not supported",
@@ -428,6 +483,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
                 .with_context(|| format!("points file {}", points.display()))?;
             let file: PointsFile = serde_json::from_str(&text)
                 .with_context(|| format!("points file {}: {POINTS_FORMAT}", points.display()))?;
+            file.check_inside(points, camera_size, sat_size)?;
             let cam: Vec<Point2<f64>> = file
                 .pairs
                 .iter()
@@ -498,7 +554,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
                 .ipm_passes(4)
                 .background(background.build()?);
             if let Some(path) = &args.hint_points {
-                b = b.hint_pairs(hint_pairs(path)?);
+                b = b.hint_pairs(hint_pairs(path, camera_size, sat_size)?);
             }
             if let Some(r) = &args.camera_roi {
                 b = b.camera_roi(parse_rect("--camera-roi", r)?);

@@ -75,7 +75,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         },
         ..Default::default()
     };
-    let report = run_demo(&options, super::run::stop_on_ctrl_c())?;
+    let report = run_demo(&options, super::run::stop_on_ctrl_c(Some(args.out.clone())))?;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
         return Ok(());

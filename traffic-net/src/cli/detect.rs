@@ -162,11 +162,9 @@ pub fn run(args: DetectArgs) -> Result<()> {
 }
 
 fn load_image(path: &Path) -> Result<image::RgbImage> {
-    let image = image::open(path).with_context(|| {
-        format!(
-            "cannot read image {} (PNG or JPEG expected)",
-            path.display()
-        )
-    })?;
-    Ok(image.to_rgb8())
+    let (image, damage) = traffic_net::video::read_image(path)?;
+    if let Some(damage) = damage {
+        eprintln!("traffic-net: warning: {}: {damage}", path.display());
+    }
+    Ok(image)
 }

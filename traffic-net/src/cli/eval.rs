@@ -1,6 +1,6 @@
 //! `traffic-net eval`: MOT metrics of a tracker's result against ground truth.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use clap::Args;
@@ -25,6 +25,8 @@ pub struct EvalArgs {
 pub fn run(args: EvalArgs) -> Result<()> {
     let gt = MotSequence::read_ground_truth(&args.gt)?;
     let hyp = MotSequence::read_results(&args.hyp)?;
+    warn_repeated_ids(&gt, &args.gt, "object");
+    warn_repeated_ids(&hyp, &args.hyp, "track");
     let m = traffic_track::metrics::evaluate(&gt, &hyp);
     if args.json {
         println!("{}", serde_json::to_string(&m)?);
@@ -52,4 +54,23 @@ pub fn run(args: EvalArgs) -> Result<()> {
         println!("{k:<22}{v:>12}");
     }
     Ok(())
+}
+
+/// A repeated id in one frame is scored as two objects (IDF1 and MOTA move without a word):
+/// say so, with the first cases.
+fn warn_repeated_ids(sequence: &MotSequence, path: &Path, what: &str) {
+    let repeated = sequence.repeated_ids();
+    let Some(&(frame, id, count)) = repeated.first() else {
+        return;
+    };
+    let more = match repeated.len() {
+        1 => String::new(),
+        n => format!(" (and {} more frame/id pairs)", n - 1),
+    };
+    eprintln!(
+        "traffic-net: warning: {}: {what} id {id} appears {count} times in frame {frame}{more}; \
+         each copy is scored as a separate {what}, which changes IDF1 and MOTA: give each {what} \
+         one row per frame",
+        path.display()
+    );
 }

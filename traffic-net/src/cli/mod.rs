@@ -67,9 +67,70 @@ pub fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.is::<Interrupted>() => {
+            eprintln!("traffic-net: {e}");
+            ExitCode::from(130)
+        }
         Err(e) => {
-            eprintln!("traffic-net: error: {e:#}");
+            eprintln!("traffic-net: error: {}", error_chain(&e));
             ExitCode::FAILURE
         }
+    }
+}
+
+/// A run stopped by Ctrl-C / SIGTERM after finalising its outputs: exit 130, the shell's
+/// convention for "ended by an interrupt", so a script does not take it for a complete run.
+#[derive(Debug, thiserror::Error)]
+#[error("interrupted: the outputs cover the {frames} frames processed until then")]
+pub struct Interrupted {
+    /// Frames processed.
+    pub frames: u64,
+}
+
+/// The error and its causes joined by `: `, each cause left out when the message before already
+/// ends with it (a library error that shows its source, wrapped by context, would otherwise
+/// print `Is a directory (os error 21): Is a directory (os error 21)`).
+fn error_chain(error: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in error.chain() {
+        let part = cause.to_string();
+        if text.ends_with(&part) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&part);
+    }
+    text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_chain;
+
+    #[test]
+    fn a_cause_shown_by_its_error_is_not_repeated() {
+        let io = std::io::Error::new(
+            std::io::ErrorKind::IsADirectory,
+            "Is a directory (os error 21)",
+        );
+        #[derive(Debug, thiserror::Error)]
+        #[error("renaming into place {path}: {source}")]
+        struct Shows {
+            path: String,
+            source: std::io::Error,
+        }
+        let e = anyhow::Error::new(Shows {
+            path: "folder".into(),
+            source: io,
+        })
+        .context("writing folder");
+        assert_eq!(
+            error_chain(&e),
+            "writing folder: renaming into place folder: Is a directory (os error 21)"
+        );
+        let plain = anyhow::anyhow!("inner").context("outer");
+        assert_eq!(error_chain(&plain), "outer: inner");
     }
 }

@@ -91,14 +91,22 @@ pub struct RunArgs {
     json: bool,
 }
 
-/// Installs a Ctrl-C handler that sets the returned flag (once per process).
-pub fn stop_on_ctrl_c() -> Arc<AtomicBool> {
+/// Installs the handler of Ctrl-C and of SIGTERM / SIGHUP (what systemd, Docker and
+/// Kubernetes send): the first sets the returned flag, so the run stops reading frames and
+/// finalises its outputs; the second leaves at once, exit 130, after deleting the unfinished
+/// files (`.name.XXXXXX.partial`) in `out_dir`. Once per process.
+pub fn stop_on_ctrl_c(out_dir: Option<PathBuf>) -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     if let Err(e) = ctrlc::set_handler(move || {
         if flag.swap(true, Ordering::SeqCst) {
-            // Second Ctrl-C: the user wants out now.
-            std::process::exit(130);
+            // Second signal: the user wants out now. The run's folder is locked, so every
+            // partial file in it is this run's.
+            if let Some(dir) = &out_dir {
+                traffic_net::output::remove_partial_files(dir);
+            }
+            eprintln!("traffic-net: aborted; unfinished outputs deleted");
+            abort_now();
         }
         eprintln!(
             "traffic-net: interrupted; finishing the outputs of the frames so far (Ctrl-C again to abort)"
@@ -107,6 +115,20 @@ pub fn stop_on_ctrl_c() -> Arc<AtomicBool> {
         log::warn!("no Ctrl-C handler: {e}");
     }
     stop
+}
+
+/// Ends the process with 130 without unwinding or exit handlers: the other threads may be
+/// inside the detector, whose library must not be torn down under them (that printed a
+/// spurious detector error and left partial files).
+fn abort_now() -> ! {
+    #[cfg(unix)]
+    // SAFETY: `_exit` takes a plain status and never returns; skipping destructors and
+    // `atexit` handlers is the point.
+    unsafe {
+        libc::_exit(130)
+    }
+    #[cfg(not(unix))]
+    std::process::exit(130)
 }
 
 /// Prints what a run did, as text or JSON.
@@ -226,7 +248,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         .progress(progress)
         .frame_step(args.step)
         .states(states)
-        .stop_flag(stop_on_ctrl_c())
+        .stop_flag(stop_on_ctrl_c(Some(args.out.clone())))
         .title(&format!("Traffic-Net report: {video_name}"))
         .report_line("video", &video_name);
     if let Some(c) = calibration {
@@ -246,12 +268,24 @@ pub fn run(args: RunArgs) -> Result<()> {
     }
     let summary = builder.build()?.run()?;
     print_summary(&summary, args.json)?;
+    if let Some(e) = &summary.input_ended_early {
+        eprintln!(
+            "traffic-net: warning: {video_name}: the input ended early: {e}; the outputs cover the {} frames decoded",
+            summary.frames
+        );
+    }
     // The outputs are written, but the run did not reach the end of its input: say so, exit ≠ 0.
     if let Some(e) = &summary.stream_lost {
         bail!(
             "{e}; the outputs of the {} frames before were written",
             summary.frames
         );
+    }
+    if summary.interrupted {
+        return Err(super::Interrupted {
+            frames: summary.frames,
+        }
+        .into());
     }
     Ok(())
 }

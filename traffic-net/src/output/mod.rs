@@ -19,6 +19,14 @@ pub enum OutputError {
         /// The operating-system error.
         source: std::io::Error,
     },
+    /// Another run is writing into the folder.
+    #[error(
+        "output folder {path} is in use by another traffic-net run; wait for it to end or choose another --out folder"
+    )]
+    InUse {
+        /// The folder.
+        path: PathBuf,
+    },
     /// Writing a file failed.
     #[error("output file {path}: {source}")]
     Write {
@@ -43,6 +51,110 @@ pub enum OutputError {
         /// The encoder's error.
         source: serde_json::Error,
     },
+}
+
+/// The name of the lock file [`FolderLock`] holds in an output folder.
+pub const LOCK_FILE: &str = ".traffic-net.lock";
+
+/// The name of the list of files the last run wrote into an output folder.
+pub const MANIFEST_FILE: &str = ".traffic-net-outputs.json";
+
+/// An exclusive lock on an output folder for the life of a run, so a second run into the same
+/// folder is refused instead of both writing the same files. It is an OS file lock
+/// (`flock`): a run that is killed releases it with its process, nothing stale is left.
+#[derive(Debug)]
+pub struct FolderLock {
+    _file: std::fs::File,
+}
+
+impl FolderLock {
+    /// Creates `folder` if needed (see [`prepare_folder`]) and locks it.
+    ///
+    /// # Errors
+    /// [`OutputError::Folder`] if it cannot be created or written, [`OutputError::InUse`] if
+    /// another run holds it.
+    pub fn acquire(folder: &Path) -> Result<Self, OutputError> {
+        prepare_folder(folder)?;
+        let path = folder.join(LOCK_FILE);
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|source| OutputError::Folder {
+                path: folder.into(),
+                source,
+            })?;
+        match file.try_lock() {
+            Ok(()) => Ok(Self { _file: file }),
+            Err(std::fs::TryLockError::WouldBlock) => Err(OutputError::InUse {
+                path: folder.into(),
+            }),
+            Err(std::fs::TryLockError::Error(source)) => Err(OutputError::Folder {
+                path: folder.into(),
+                source,
+            }),
+        }
+    }
+}
+
+/// Removes what an earlier run into `folder` wrote (by its [`MANIFEST_FILE`]) and this run did
+/// not (`written`), so the folder never mixes two runs; then records `written` for the next run.
+/// Returns the names removed. Files the manifest does not name (the user's) are never touched.
+///
+/// # Errors
+/// [`OutputError::Write`] if the new manifest cannot be written; a stale file that cannot be
+/// removed is left and reported by name instead.
+pub fn replace_earlier_outputs(
+    folder: &Path,
+    written: &[PathBuf],
+) -> Result<Vec<String>, OutputError> {
+    let manifest = folder.join(MANIFEST_FILE);
+    let names_now: Vec<String> = written
+        .iter()
+        .filter(|p| p.parent() == Some(folder))
+        .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().to_string()))
+        .collect();
+    let earlier: Vec<String> = std::fs::read(&manifest)
+        .ok()
+        .and_then(|bytes| serde_json::from_slice(&bytes).ok())
+        .unwrap_or_default();
+    let mut removed = Vec::new();
+    for name in earlier {
+        // Only plain names of files in this folder: a manifest edited to say `../x` is ignored.
+        let plain = Path::new(&name)
+            .file_name()
+            .map(|n| n.to_string_lossy() == name.as_str());
+        if plain != Some(true) || names_now.contains(&name) {
+            continue;
+        }
+        let path = folder.join(&name);
+        if path.is_file() && std::fs::remove_file(&path).is_ok() {
+            removed.push(name);
+        }
+    }
+    let bytes = serde_json::to_vec_pretty(&names_now).map_err(|source| OutputError::Json {
+        path: manifest.clone(),
+        source,
+    })?;
+    write_atomic(&manifest, &bytes)?;
+    Ok(removed)
+}
+
+/// Deletes the temporary files of unfinished outputs (`.name.XXXXXX.partial`) in `folder`:
+/// what an abort (a second Ctrl-C) leaves behind when there is no time to unwind. Only call it
+/// while holding the folder's [`FolderLock`], so no other run's files are taken.
+pub fn remove_partial_files(folder: &Path) {
+    let Ok(entries) = std::fs::read_dir(folder) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with('.') && name.ends_with(".partial") {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
 }
 
 /// Creates `folder` if needed and proves it writable by creating and deleting a probe file, so a
@@ -117,8 +229,9 @@ impl AtomicFile {
 
 /// The one way every output of this crate is written atomically (also the videos, which ffmpeg
 /// writes to the file's path): a temporary file in the destination's folder (so the final
-/// rename stays on one file system), hidden (`.name.XXXX.partial`), readable by others like an
-/// ordinary output (the temporary file's default mode is 0600), deleted when dropped
+/// rename stays on one file system), hidden (`.name.XXXX.partial`), with the mode of an ordinary
+/// new file (0666 less the umask, 0644 under the usual 022, where a temporary file's default
+/// is 0600), deleted when dropped
 /// uncommitted, and moved into place with `persist`.
 pub fn temp_file_beside(path: &Path) -> std::io::Result<tempfile::NamedTempFile> {
     let dir = match path.parent() {
@@ -135,7 +248,8 @@ pub fn temp_file_beside(path: &Path) -> std::io::Result<tempfile::NamedTempFile>
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
-        builder.permissions(std::fs::Permissions::from_mode(0o644));
+        // Applied at open(2), so the umask still applies.
+        builder.permissions(std::fs::Permissions::from_mode(0o666));
     }
     builder.tempfile_in(dir)
 }

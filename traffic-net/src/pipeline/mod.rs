@@ -76,6 +76,9 @@ pub struct RunSummary {
     /// Why the run ended early when its live stream was lost for good (reconnect attempts
     /// used up): the outputs cover the frames read until then.
     pub stream_lost: Option<String>,
+    /// Why the input ended before its stated length (a truncated or damaged file): the
+    /// outputs cover the frames that could be decoded.
+    pub input_ended_early: Option<String>,
     /// Files written.
     pub outputs: Vec<PathBuf>,
     /// What was not computed and why.
@@ -258,6 +261,11 @@ impl PipelineBuilder {
                 road,
             },
         )?;
+        // Locked before any file is created in it: a second run into the folder is refused.
+        let lock = match &self.out_dir {
+            Some(dir) => Some((crate::output::FolderLock::acquire(dir)?, dir.clone())),
+            None => None,
+        };
         // The output folder's files, then the caller's sinks, then the report (which shows
         // what the others added).
         let mut sinks = match &self.out_dir {
@@ -289,6 +297,7 @@ impl PipelineBuilder {
             progress: self.progress,
             stop: self.stop,
             fps,
+            out_dir: lock,
         })
     }
 }
@@ -312,6 +321,8 @@ pub struct Pipeline {
     progress: Progress,
     stop: Arc<AtomicBool>,
     fps: f64,
+    /// The output folder, locked for the run.
+    out_dir: Option<(crate::output::FolderLock, PathBuf)>,
 }
 
 enum Decoded {
@@ -374,6 +385,7 @@ impl Pipeline {
             progress,
             stop,
             fps,
+            out_dir,
         } = self;
         let started = Instant::now();
         let info = source.info().clone();
@@ -449,10 +461,11 @@ impl Pipeline {
         let decode_result = decoder.join();
         let _ = detect_thread.join();
         bar.finish(frames, started.elapsed());
-        if let Ok(Err(e)) = decode_result
-            && result.is_ok()
-        {
-            result = Err(PipelineError::Video(e));
+        let mut input_ended_early = None;
+        match decode_result {
+            Ok(Err(e)) if result.is_ok() => result = Err(PipelineError::Video(e)),
+            Ok(Ok(early)) => input_ended_early = early,
+            _ => {}
         }
         result?;
         if frames == 0 {
@@ -486,6 +499,7 @@ impl Pipeline {
             road_segmentation_ms: 0.0,
             interrupted,
             stream_lost,
+            input_ended_early,
             outputs: Vec::new(),
             notes: Vec::new(),
         };
@@ -504,6 +518,16 @@ impl Pipeline {
             ..
         } = artifacts;
         summary.outputs = contributed.files;
+        if let Some((_lock, dir)) = &out_dir {
+            let removed = crate::output::replace_earlier_outputs(dir, &summary.outputs)?;
+            if !removed.is_empty() {
+                summary.notes.push(format!(
+                    "removed what an earlier run wrote into {} and this one did not: {}",
+                    dir.display(),
+                    removed.join(", ")
+                ));
+            }
+        }
         Ok(RunOutcome { summary, road_mask })
     }
 }
@@ -524,7 +548,7 @@ fn decode_loop(
     source: &mut dyn FrameSource,
     tx: &SyncSender<Decoded>,
     stop: &AtomicBool,
-) -> Result<(), VideoError> {
+) -> Result<Option<String>, VideoError> {
     while !stop.load(Ordering::SeqCst) {
         match source.next_frame() {
             Ok(Some(frame)) => {
@@ -532,14 +556,14 @@ fn decode_loop(
                     break;
                 }
             }
-            Ok(None) => break,
+            Ok(None) => return Ok(source.ended_early()),
             Err(e) => {
                 let _ = tx.send(Decoded::Failed(e));
                 break;
             }
         }
     }
-    Ok(())
+    Ok(None)
 }
 
 fn detect_loop(

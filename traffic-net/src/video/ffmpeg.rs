@@ -168,6 +168,8 @@ pub struct FfmpegSource {
     first_index: u64,
     pending: Option<Frame>,
     reconnects: u32,
+    /// Set at the end of a file that ended before its stated length or with a decoder error.
+    ended_early: Option<String>,
 }
 
 impl FfmpegSource {
@@ -204,6 +206,7 @@ impl FfmpegSource {
             first_index,
             pending: None,
             reconnects: 0,
+            ended_early: None,
         };
         source.decoder = Some(source.spawn()?);
         // Read one frame now so an empty video (or --start past the end) fails at open time,
@@ -348,14 +351,7 @@ impl FfmpegSource {
                     .map(|(ok, text)| if ok { String::new() } else { text })
                     .unwrap_or_default();
                 if !self.is_stream {
-                    if !reason.trim().is_empty() {
-                        log::warn!(
-                            "{}: ffmpeg ended with an error after {} frames: {}",
-                            self.input,
-                            self.read,
-                            first_line_or(&reason, "")
-                        );
-                    }
+                    self.ended_early = self.early_end(&reason);
                     return Ok(None);
                 }
                 self.reconnect(first_line_or(&reason, "end of stream"))?;
@@ -379,6 +375,34 @@ impl FfmpegSource {
                 )));
             }
         }
+    }
+
+    /// At the end of a file: a decoder error, or fewer frames than the container states
+    /// (`nb_frames`, else duration × rate, each with its own slack) is an early end.
+    fn early_end(&self, decoder_error: &str) -> Option<String> {
+        let read = self.first_index + self.read;
+        if !decoder_error.trim().is_empty() {
+            return Some(format!(
+                "ffmpeg reported an error after {read} frames: {}",
+                first_line_or(decoder_error, "")
+            ));
+        }
+        // nb_frames counts index entries (an AVI may hold a few empty "drop" frames: the
+        // motorway clip states 750 and decodes 748); a duration rounds, and may cover a last
+        // frame shown longer than the rest.
+        let (stated, slack) = match (self.info.frame_count, self.info.duration_s) {
+            (Some(n), _) if n > 0 => (n, (n / 100).max(2)),
+            (_, Some(d)) if d.is_finite() && d > 0.0 => {
+                let n = (d * self.info.fps).round() as u64;
+                (n, (n / 50).max(2))
+            }
+            _ => return None,
+        };
+        (read + slack < stated).then(|| {
+            format!(
+                "only {read} of the {stated} frames the file states could be decoded (a truncated or damaged file?)"
+            )
+        })
     }
 
     fn reconnect(&mut self, reason: String) -> Result<(), VideoError> {
@@ -436,6 +460,10 @@ impl FrameSource for FfmpegSource {
 
     fn name(&self) -> String {
         self.input.clone()
+    }
+
+    fn ended_early(&self) -> Option<String> {
+        self.ended_early.clone()
     }
 }
 

@@ -17,6 +17,56 @@ pub struct ImageFolderSource {
     first_index: u64,
 }
 
+/// The most memory an image may take decoded (the image crate's default limit).
+const MAX_DECODED_BYTES: u64 = 512 * 1024 * 1024;
+
+/// Reads a PNG or JPEG file whole, as RGB. Returns the image and, for a file that decoded but
+/// is damaged (a JPEG cut short decodes with its missing part grey, without an error), what is
+/// wrong with it, for the caller to warn about.
+///
+/// # Errors
+/// [`VideoError::BadImage`] naming the file: unreadable, not an image, too large to decode
+/// (its size and the limit), or broken beyond decoding.
+pub fn read_image(path: &Path) -> Result<(image::RgbImage, Option<String>), VideoError> {
+    let bad = |reason: String| VideoError::BadImage {
+        path: path.into(),
+        reason,
+    };
+    let bytes = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
+    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
+        .with_guessed_format()
+        .map_err(|e| bad(e.to_string()))?;
+    let format = reader.format();
+    let (w, h) = reader
+        .into_dimensions()
+        .map_err(|e| bad(format!("not a readable PNG or JPEG ({e})")))?;
+    let decoded = u64::from(w) * u64::from(h) * 4;
+    if decoded > MAX_DECODED_BYTES {
+        return Err(bad(format!(
+            "{w}×{h} pixels take {} MiB decoded, above the {} MiB limit; downscale the image",
+            decoded >> 20,
+            MAX_DECODED_BYTES >> 20
+        )));
+    }
+    let image = image::load_from_memory(&bytes)
+        .map_err(|e| bad(format!("not a readable PNG or JPEG ({e})")))?
+        .to_rgb8();
+    let damage = (format == Some(image::ImageFormat::Jpeg) && !ends_with_jpeg_eoi(&bytes)).then(|| {
+        "the JPEG data ends without its end-of-image marker: the file is truncated or damaged, and its missing part decodes as grey".to_string()
+    });
+    Ok((image, damage))
+}
+
+/// Whether JPEG data ends with the end-of-image marker (FF D9), allowing the padding some
+/// writers append.
+fn ends_with_jpeg_eoi(bytes: &[u8]) -> bool {
+    let end = bytes
+        .iter()
+        .rposition(|&b| b != 0 && b != b'\n' && b != b'\r' && b != b' ')
+        .map_or(0, |i| i + 1);
+    bytes[..end].ends_with(&[0xFF, 0xD9])
+}
+
 /// The last run of digits in a file stem (`cam1_frame_0042` → 42).
 fn frame_number(path: &Path) -> Option<u64> {
     let stem = path.file_stem()?.to_str()?;
@@ -105,12 +155,10 @@ impl FrameSource for ImageFolderSource {
             if !self.selector.take(k) {
                 continue;
             }
-            let image = image::open(path)
-                .map_err(|e| VideoError::BadImage {
-                    path: path.clone(),
-                    reason: e.to_string(),
-                })?
-                .to_rgb8();
+            let (image, damage) = read_image(path)?;
+            if let Some(damage) = damage {
+                log::warn!("{}: {damage}", path.display());
+            }
             if image.dimensions() != (self.info.width, self.info.height) {
                 return Err(VideoError::BadImage {
                     path: path.clone(),

@@ -12,7 +12,7 @@ mod images;
 mod writer;
 
 pub use ffmpeg::{FfmpegSource, probe};
-pub use images::ImageFolderSource;
+pub use images::{ImageFolderSource, read_image};
 pub use writer::VideoWriter;
 
 use image::RgbImage;
@@ -55,7 +55,8 @@ pub enum VideoError {
         /// A hint on why (may be empty).
         hint: String,
     },
-    /// An image of a numbered-image folder could not be read or has another size.
+    /// An image file (given alone or in a numbered-image folder) could not be read, is too
+    /// large, or has another size than the folder's first.
     #[error("image {path}: {reason}")]
     BadImage {
         /// The image file.
@@ -251,6 +252,11 @@ pub trait FrameSource: Send {
     fn next_frame(&mut self) -> Result<Option<Frame>, VideoError>;
     /// A name for messages (path or URL).
     fn name(&self) -> String;
+    /// After the end (`next_frame` gave `Ok(None)`): why the input ended before the length it
+    /// states (a truncated file, a damaged stream), or `None` when it ended where it said.
+    fn ended_early(&self) -> Option<String> {
+        None
+    }
 }
 
 /// Whether `input` is a network stream URL (RTSP, RTMP, HTTP(S), UDP, TCP, SRT) rather than a path.

@@ -75,6 +75,11 @@ impl Sink for ReportSink {
                 "the run ended early: {e}; the outputs cover the frames processed until then"
             ));
         }
+        if let Some(e) = &summary.input_ended_early {
+            report.note(&format!(
+                "the input ended early: {e}; the outputs cover the frames that could be decoded"
+            ));
+        }
         for (k, v) in self.lines.iter().chain(&run.contributed.summary) {
             report.summary(k, v);
         }
