@@ -179,6 +179,11 @@ fn invalid(message: impl Into<String>) -> CalibError {
     }
 }
 
+/// The finest ground resolution a calibration may state, metres per satellite pixel.
+const MIN_METRES_PER_PIXEL: f64 = 1e-4;
+/// The coarsest, metres per satellite pixel.
+const MAX_METRES_PER_PIXEL: f64 = 1e4;
+
 impl Calibration {
     /// A validated calibration of the current version without quality figures.
     pub fn new(
@@ -235,9 +240,13 @@ impl Calibration {
         if self.version == 0 {
             return Err(invalid("version 0 does not exist; versions start at 1"));
         }
-        if !(self.metres_per_pixel.is_finite() && self.metres_per_pixel > 0.0) {
+        // Satellite and aerial images are a few centimetres to tens of metres a pixel; far
+        // outside that the number is a typo (and 1e308 made every position infinite).
+        if !(self.metres_per_pixel.is_finite()
+            && (MIN_METRES_PER_PIXEL..=MAX_METRES_PER_PIXEL).contains(&self.metres_per_pixel))
+        {
             return Err(invalid(format!(
-                "metres_per_pixel must be a positive number, got {}",
+                "metres_per_pixel must be between {MIN_METRES_PER_PIXEL} and {MAX_METRES_PER_PIXEL} m, got {}",
                 self.metres_per_pixel
             )));
         }

@@ -108,7 +108,12 @@ fn project(m: &Matrix3<f64>, p: Point2<f64>) -> Result<Point2<f64>, CalibError> 
     if v.z.abs() <= W_EPS * scale || !v.z.is_finite() {
         return Err(CalibError::PointAtInfinity { x: p.x, y: p.y });
     }
-    Ok(Point2::new(v.x / v.z, v.y / v.z))
+    let q = Point2::new(v.x / v.z, v.y / v.z);
+    // Beyond f64 (a huge matrix entry or input): as good as at infinity.
+    if !(q.x.is_finite() && q.y.is_finite()) {
+        return Err(CalibError::PointAtInfinity { x: p.x, y: p.y });
+    }
+    Ok(q)
 }
 
 impl TryFrom<[[f64; 3]; 3]> for Homography {

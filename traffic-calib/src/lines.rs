@@ -57,11 +57,19 @@ impl RoadLines {
             path: path.to_path_buf(),
             source: e,
         })?;
-        let lines: RoadLines = serde_json::from_str(&text).map_err(|e| CalibError::InvalidInput {
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses and checks the text of a `lines.json`.
+    pub fn from_json_str(json: &str) -> Result<Self, CalibError> {
+        Self::parse(json, "lines JSON")
+    }
+
+    fn parse(json: &str, origin: &str) -> Result<Self, CalibError> {
+        let lines: RoadLines = serde_json::from_str(json).map_err(|e| CalibError::InvalidInput {
             what: "lines file",
             message: format!(
-                "{}: {e}; expected {{\"image_size\": [w, h], \"along_road\": [[a, b, c], ...], \"across_road\": [[a, b, c], ...], \"distances\": [{{\"p1\": [x, y], \"p2\": [x, y], \"metres\": d}}, ...]}}",
-                path.display()
+                "{origin}: {e}; expected {{\"image_size\": [w, h], \"along_road\": [[a, b, c], ...], \"across_road\": [[a, b, c], ...], \"distances\": [{{\"p1\": [x, y], \"p2\": [x, y], \"metres\": d}}, ...]}}"
             ),
         })?;
         lines.validate()?;
@@ -95,6 +103,40 @@ impl RoadLines {
             {
                 return Err(bad(format!(
                     "{name} line {l:?} is not a line (a and b both 0, or not finite)"
+                )));
+            }
+        }
+        let [w, h] = self.image_size.map(f64::from);
+        let inside = |p: [f64; 2]| {
+            p[0].is_finite()
+                && p[1].is_finite()
+                && (-1.0..=w + 1.0).contains(&p[0])
+                && (-1.0..=h + 1.0).contains(&p[1])
+        };
+        for (i, d) in self.distances.iter().enumerate() {
+            if !(d.metres.is_finite() && d.metres > 0.0) {
+                return Err(bad(format!(
+                    "distance {} (from 1): {} metres is not a length > 0",
+                    i + 1,
+                    d.metres
+                )));
+            }
+            for p in [d.p1, d.p2] {
+                if !inside(p) {
+                    return Err(bad(format!(
+                        "distance {} (from 1): point [{}, {}] lies outside the {}×{} image",
+                        i + 1,
+                        p[0],
+                        p[1],
+                        self.image_size[0],
+                        self.image_size[1]
+                    )));
+                }
+            }
+            if d.p1 == d.p2 {
+                return Err(bad(format!(
+                    "distance {} (from 1): p1 and p2 are the same point",
+                    i + 1
                 )));
             }
         }

@@ -114,14 +114,18 @@ fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
     ] {
         assert!(out.join(name).is_file(), "{name} missing");
     }
-    // No temporary files left behind.
+    // No temporary files left behind; the one hidden file is the list of what the run wrote
+    // (so a later run into the folder removes what it does not rewrite).
+    let manifest = traffic_net::output::MANIFEST_FILE;
     for e in std::fs::read_dir(&out)? {
         let name = e?.file_name().to_string_lossy().to_string();
         assert!(
-            !name.ends_with(".partial") && !name.starts_with('.'),
+            name == manifest || (!name.ends_with(".partial") && !name.starts_with('.')),
             "leftover {name}"
         );
     }
+    let listed: Vec<String> = serde_json::from_slice(&std::fs::read(out.join(manifest))?)?;
+    assert!(listed.iter().any(|n| n == "report.html") && listed.iter().any(|n| n == "bev.mp4"));
     let tracks = std::fs::read_to_string(out.join("tracks.csv"))?;
     let mut lines = tracks.lines();
     let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();

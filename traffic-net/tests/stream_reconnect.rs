@@ -407,7 +407,8 @@ fn ctrl_c_during_a_live_stream_finishes_the_outputs() -> TestResult {
     let mut rest = String::new();
     std::io::Read::read_to_string(&mut stderr, &mut rest)?;
     let output = child.wait_with_output()?;
-    assert!(output.status.success(), "{rest}");
+    // Interrupted, with the outputs finalised: 130, so a script does not take it for a whole run.
+    assert_eq!(output.status.code(), Some(130), "{rest}");
     let summary: serde_json::Value = serde_json::from_slice(&output.stdout)?;
     let summary = &summary["summary"];
     assert_eq!(summary["interrupted"], true, "{summary}");

@@ -197,15 +197,20 @@ impl MotAccumulator {
         for h in seen_h {
             *self.hypothesis_frames.entry(h).or_default() += 1;
         }
+        // Once per id pair and frame, like the id frame counts above: an id repeated in one
+        // frame (a broken file) must not count more overlap frames than the id has frames.
+        let mut pairs: Vec<(i64, i64)> = Vec::new();
         for i in 0..no {
             for j in 0..nh {
                 if dist[i * nh + j].is_finite() {
-                    *self
-                        .overlaps
-                        .entry((objects[i].0, hypotheses[j].0))
-                        .or_default() += 1;
+                    pairs.push((objects[i].0, hypotheses[j].0));
                 }
             }
+        }
+        pairs.sort_unstable();
+        pairs.dedup();
+        for pair in pairs {
+            *self.overlaps.entry(pair).or_default() += 1;
         }
         self.num_objects += no as u64;
         self.num_predictions += nh as u64;
@@ -329,8 +334,8 @@ impl MotAccumulator {
         };
         let object_frames: u64 = self.object_frames.values().sum();
         let hypothesis_frames: u64 = self.hypothesis_frames.values().sum();
-        let idfn = object_frames - idtp_pairs;
-        let idfp = hypothesis_frames - idtp_pairs;
+        let idfn = object_frames.saturating_sub(idtp_pairs);
+        let idfp = hypothesis_frames.saturating_sub(idtp_pairs);
         let idtp = self.num_objects.saturating_sub(idfn);
 
         let div = |a: f64, b: f64| a / b;

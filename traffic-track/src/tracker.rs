@@ -338,7 +338,8 @@ impl Tracker {
     /// by a detection in this frame and confirmed (see [`TrackerBuilder::min_hits`]).
     ///
     /// Call it once per frame, also with an empty slice for frames without detections, so
-    /// that tracks age correctly.
+    /// that tracks age correctly. A detection without area (zero width or height) starts no
+    /// track.
     pub fn update(&mut self, detections: &[Detection]) -> Vec<Track> {
         self.frame_count += 1;
         let class_vector = self.config.class_vector;
@@ -391,6 +392,15 @@ impl Tracker {
         }
         for d in unmatched {
             let det = &detections[d];
+            // A box without area gives the filter a NaN aspect ratio (SORT then reports NaN
+            // boxes): it starts no track. It never matches one either (its IoU is 0).
+            let b = det.bbox;
+            if !(b.x2 - b.x1 > 0.0
+                && b.y2 - b.y1 > 0.0
+                && (b.x2 - b.x1) * (b.y2 - b.y1) < f64::INFINITY)
+            {
+                continue;
+            }
             let c = &self.config;
             let kalman = BoxKalman::new(&det.bbox);
             let mut trajectory = Vec::new();
@@ -803,6 +813,22 @@ mod tests {
         assert_eq!(t.live_tracks(), 1);
         t.update(&[]);
         assert_eq!(t.live_tracks(), 0);
+    }
+
+    #[test]
+    fn a_box_without_area_starts_no_track() {
+        // Found by fuzzing det.txt: a zero-width box became a track with NaN boxes.
+        let mut t = Tracker::sort_compatible();
+        let flat = Detection::new(
+            BBox::new(203.0, 41.0, 203.0, 111.0),
+            0.9,
+            RoadUserClass::Car,
+        );
+        let good = Detection::new(BBox::new(10.0, 20.0, 40.0, 80.0), 0.9, RoadUserClass::Car);
+        let out = t.update(&[flat, good]);
+        assert_eq!(out.len(), 1);
+        assert_eq!(t.live_tracks(), 1);
+        assert!(out[0].bbox.x1.is_finite() && out[0].bbox.y1.is_finite());
     }
 
     #[test]

@@ -618,3 +618,76 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     println!("wrote {}", args.out.display());
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::{PointsFile, Targets};
+    use proptest::prelude::*;
+    use std::path::Path;
+
+    const POINTS: &str = r#"{"metres_per_pixel": 0.1, "pairs": [{"camera": [278, 300], "satellite": [50, 420]}, {"camera": [545, 300], "satellite": [105, 420]}, {"camera": [375, 170], "satellite": [105, 170]}, {"camera": [215, 170], "satellite": [50, 170]}]}"#;
+    const LAT_LON: &str = r#"{"satellite_bounds": {"top_left": [45.5005856, -73.6005], "bottom_right": [45.4994144, -73.5995]}, "pairs": [{"camera": [278, 300], "lat_lon": [45.50009, -73.60033]}, {"camera": [545, 300], "lat_lon": [45.50009, -73.60015]}, {"camera": [375, 170], "lat_lon": [45.50039, -73.60015]}, {"camera": [215, 170], "lat_lon": [45.50039, -73.60033]}]}"#;
+
+    /// The whole check a points file goes through before fitting.
+    fn check(text: &str) {
+        let path = Path::new("fuzz.json");
+        let Ok(file) = serde_json::from_str::<PointsFile>(text) else {
+            return;
+        };
+        if file.check_inside(path, [640, 352], [300, 500]).is_err() {
+            return;
+        }
+        for p in &file.pairs {
+            assert!(p.camera.iter().all(|v| v.is_finite()), "{text}");
+        }
+        match file.targets(path) {
+            Ok(Targets::SatellitePx(sat)) => {
+                assert!(sat.iter().all(|p| p.x.is_finite() && p.y.is_finite()))
+            }
+            Ok(Targets::LatLon(_)) => {
+                if let Ok(geo) = file.georeference(path, [300, 500]) {
+                    assert!(geo.affine.iter().all(|v| v.is_finite()), "{text}");
+                }
+            }
+            Err(_) => {}
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+
+        /// Any text, and either valid file with a byte range replaced: never a panic, and what
+        /// passes the checks holds finite numbers.
+        #[test]
+        fn points_files_of_any_text(
+            bytes in prop::collection::vec(any::<u8>(), 0..300),
+            which in any::<bool>(),
+            at in any::<usize>(),
+            len in 0usize..8,
+            with in prop::sample::select(vec!["1e308", "-1e308", "-1", "0", "NaN", "5278", "95", "201.5", "x", "", "]", "null"]),
+        ) {
+            check(&String::from_utf8_lossy(&bytes));
+            let base = if which { POINTS } else { LAT_LON };
+            let at = at % base.len();
+            let end = (at + len).min(base.len());
+            if base.is_char_boundary(at) && base.is_char_boundary(end) {
+                let mut text = base.to_string();
+                text.replace_range(at..end, with);
+                check(&text);
+            }
+        }
+    }
+
+    #[test]
+    fn the_valid_points_files_pass() -> anyhow::Result<()> {
+        let path = Path::new("points.json");
+        for text in [POINTS, LAT_LON] {
+            let file: PointsFile = serde_json::from_str(text)?;
+            file.check_inside(path, [640, 352], [300, 500])?;
+            if let Targets::LatLon(_) = file.targets(path)? {
+                file.georeference(path, [300, 500])?;
+            }
+        }
+        Ok(())
+    }
+}

@@ -294,8 +294,13 @@ pub fn run(args: RunArgs) -> Result<()> {
 fn load_size_priors(path: &Path) -> Result<traffic_bev::SizePriors> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("size priors {}", path.display()))?;
+    parse_size_priors(&text, path)
+}
+
+/// [`load_size_priors`] of the file's text.
+fn parse_size_priors(text: &str, path: &Path) -> Result<traffic_bev::SizePriors> {
     let sizes: std::collections::BTreeMap<String, traffic_bev::ClassSize> =
-        serde_json::from_str(&text).with_context(|| {
+        serde_json::from_str(text).with_context(|| {
             format!(
                 "size priors {}: expected {{\"car\": {{\"length_m\": 4.6, \"width_m\": 1.85, \"height_m\": 1.5}}, ...}}",
                 path.display()
@@ -352,4 +357,52 @@ fn model_detector(
     bail!(
         "this build has no ONNX detector (built without the `onnx` feature); use --detections det.txt"
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_size_priors;
+    use proptest::prelude::*;
+    use std::path::Path;
+
+    const PRIORS: &str = r#"{"car": {"length_m": 4.6, "width_m": 1.85, "height_m": 1.5}, "bus": {"length_m": 12, "width_m": 2.55, "height_m": 3.2}}"#;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+
+        /// Any text, and the valid file with any byte replaced or any number made extreme:
+        /// never a panic, and an accepted table holds only finite, positive sizes.
+        #[test]
+        fn size_priors_of_any_text(
+            bytes in prop::collection::vec(any::<u8>(), 0..200),
+            at in any::<usize>(),
+            with in prop::sample::select(vec!["1e308", "-1", "0", "NaN", "1e-320", "x", "", "}", "9e999"]),
+        ) {
+            let check = |text: &str| {
+                if let Ok(priors) = parse_size_priors(text, Path::new("fuzz.json")) {
+                    for class in traffic_detect::RoadUserClass::ALL {
+                        let s = priors.get(class);
+                        for v in [s.length_m, s.width_m, s.height_m] {
+                            assert!(v.is_finite() && v > 0.0, "{text}: {class:?} {v}");
+                        }
+                    }
+                }
+            };
+            check(&String::from_utf8_lossy(&bytes));
+            let at = at % PRIORS.len();
+            if PRIORS.is_char_boundary(at) {
+                let mut text = PRIORS.to_string();
+                let end = text[at..].find(|c: char| !c.is_ascii_digit() && c != '.').map_or(text.len(), |e| at + e);
+                text.replace_range(at..end, with);
+                check(&text);
+            }
+        }
+    }
+
+    #[test]
+    fn the_valid_size_priors_are_read() -> anyhow::Result<()> {
+        let p = parse_size_priors(PRIORS, Path::new("priors.json"))?;
+        assert_eq!(p.get(traffic_detect::RoadUserClass::Bus).length_m, 12.0);
+        Ok(())
+    }
 }

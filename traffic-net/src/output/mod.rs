@@ -53,18 +53,20 @@ pub enum OutputError {
     },
 }
 
-/// The name of the lock file [`FolderLock`] holds in an output folder.
-pub const LOCK_FILE: &str = ".traffic-net.lock";
+/// The lock file [`FolderLock`] holds where a folder cannot be locked itself (not Unix).
+#[cfg(not(unix))]
+const LOCK_FILE: &str = ".traffic-net.lock";
 
 /// The name of the list of files the last run wrote into an output folder.
 pub const MANIFEST_FILE: &str = ".traffic-net-outputs.json";
 
 /// An exclusive lock on an output folder for the life of a run, so a second run into the same
-/// folder is refused instead of both writing the same files. It is an OS file lock
-/// (`flock`): a run that is killed releases it with its process, nothing stale is left.
+/// folder is refused instead of both writing the same files. It is an OS lock (`flock`) on the
+/// folder itself: nothing is left on disk, and a run that is killed releases it with its
+/// process.
 #[derive(Debug)]
 pub struct FolderLock {
-    _file: std::fs::File,
+    _handle: std::fs::File,
 }
 
 impl FolderLock {
@@ -75,25 +77,26 @@ impl FolderLock {
     /// another run holds it.
     pub fn acquire(folder: &Path) -> Result<Self, OutputError> {
         prepare_folder(folder)?;
-        let path = folder.join(LOCK_FILE);
-        let file = std::fs::OpenOptions::new()
+        let err = |source| OutputError::Folder {
+            path: folder.into(),
+            source,
+        };
+        // A directory opens read-only on Unix, and flock works on it.
+        #[cfg(unix)]
+        let handle = std::fs::File::open(folder).map_err(err)?;
+        #[cfg(not(unix))]
+        let handle = std::fs::OpenOptions::new()
             .create(true)
             .truncate(false)
             .write(true)
-            .open(&path)
-            .map_err(|source| OutputError::Folder {
-                path: folder.into(),
-                source,
-            })?;
-        match file.try_lock() {
-            Ok(()) => Ok(Self { _file: file }),
+            .open(folder.join(LOCK_FILE))
+            .map_err(err)?;
+        match handle.try_lock() {
+            Ok(()) => Ok(Self { _handle: handle }),
             Err(std::fs::TryLockError::WouldBlock) => Err(OutputError::InUse {
                 path: folder.into(),
             }),
-            Err(std::fs::TryLockError::Error(source)) => Err(OutputError::Folder {
-                path: folder.into(),
-                source,
-            }),
+            Err(std::fs::TryLockError::Error(source)) => Err(err(source)),
         }
     }
 }
@@ -304,6 +307,45 @@ pub fn save_png_gray(path: &Path, image: &image::GrayImage) -> Result<(), Output
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_locked_folder_is_refused_until_released() -> Result<(), Box<dyn std::error::Error>> {
+        let dir = tempfile::tempdir()?;
+        let first = FolderLock::acquire(dir.path())?;
+        let second = FolderLock::acquire(dir.path()).err().map(|e| e.to_string());
+        assert!(
+            second.as_deref().is_some_and(|e| e.contains("in use")),
+            "{second:?}"
+        );
+        drop(first);
+        let _third = FolderLock::acquire(dir.path())?;
+        // Nothing is left on disk for the lock.
+        assert_eq!(std::fs::read_dir(dir.path())?.count(), 0);
+        Ok(())
+    }
+
+    #[test]
+    fn only_what_the_earlier_run_wrote_is_removed() -> Result<(), Box<dyn std::error::Error>> {
+        let dir = tempfile::tempdir()?;
+        let d = dir.path();
+        for name in ["a.mp4", "b.csv", "mine.txt"] {
+            std::fs::write(d.join(name), name)?;
+        }
+        // The first run wrote a.mp4 and b.csv; nothing was there before, so nothing goes.
+        let first = replace_earlier_outputs(d, &[d.join("a.mp4"), d.join("b.csv")])?;
+        assert!(first.is_empty());
+        // The second writes b.csv only: a.mp4 is stale, mine.txt is the user's.
+        let second = replace_earlier_outputs(d, &[d.join("b.csv")])?;
+        assert_eq!(second, vec!["a.mp4".to_string()]);
+        assert!(!d.join("a.mp4").exists() && d.join("mine.txt").is_file());
+        // A manifest that names a path outside the folder is not followed.
+        std::fs::write(
+            d.join(MANIFEST_FILE),
+            br#"["../outside.txt", "mine.txt/.."]"#,
+        )?;
+        assert!(replace_earlier_outputs(d, &[])?.is_empty());
+        Ok(())
+    }
 
     #[test]
     fn atomic_file_appears_only_on_commit() -> Result<(), Box<dyn std::error::Error>> {
