@@ -140,17 +140,58 @@ pub struct Bin {
 }
 
 /// Frame summaries of a run, with binning, CSV output and charts.
+///
+/// [`TimeSeries::new`] keeps every frame (a few hundred bytes each); a series that runs for
+/// days is made with [`TimeSeries::folded`], which keeps one [`Bin`] per second (or minute)
+/// and only the frames of the bin still open.
 #[derive(Debug, Clone, Default)]
 pub struct TimeSeries {
     frames: Vec<FrameSummary>,
     classes: BTreeSet<String>,
     event_kinds: BTreeSet<String>,
+    /// The interval frames are folded into, if any ...
+    fold_to: Option<Interval>,
+    /// ... and the bins closed so far (`frames` then holds the open bin's frames), with
+    /// their class and event columns in the order first seen.
+    folded: Vec<FoldedBin>,
+    class_order: Vec<String>,
+    event_order: Vec<String>,
+}
+
+/// A closed bin of a folded series: a [`Bin`] without its per-bin maps (a few hundred bytes
+/// less each), values by column in [`TimeSeries`]'s first-seen order, absent ones 0.
+#[derive(Debug, Clone)]
+struct FoldedBin {
+    start_s: f64,
+    end_s: f64,
+    first_frame: u64,
+    frames: u32,
+    vehicles_mean: f64,
+    vehicles_max: u32,
+    pedestrians_mean: f64,
+    pedestrians_max: u32,
+    moving_vehicles_mean: f64,
+    mean_speed_mps: Option<f64>,
+    class_means: Box<[f64]>,
+    events: Box<[u64]>,
 }
 
 impl TimeSeries {
     /// An empty series; class and event columns appear as they are seen.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// An empty series that folds its frames into bins of `interval` as they come, so its
+    /// memory grows with the bins (about 300 bytes a second of video per-second), not the
+    /// frames. [`TimeSeries::bins`] then gives bins of that interval or coarser ones (a finer
+    /// interval is answered at the folded one); [`TimeSeries::frames`] only the open bin's.
+    /// `Interval::Frame` keeps every frame, as [`TimeSeries::new`].
+    pub fn folded(interval: Interval) -> Self {
+        Self {
+            fold_to: interval.seconds().map(|_| interval),
+            ..Self::default()
+        }
     }
 
     /// An empty series whose CSV always has these class and event columns (plus any others
@@ -163,6 +204,7 @@ impl TimeSeries {
             frames: Vec::new(),
             classes: classes.into_iter().map(str::to_string).collect(),
             event_kinds: event_kinds.into_iter().map(str::to_string).collect(),
+            ..Self::default()
         }
     }
 
@@ -182,14 +224,52 @@ impl TimeSeries {
                 summary.frame, summary.time_s, last.frame, last.time_s
             )));
         }
-        self.classes.extend(summary.class_counts.keys().cloned());
-        self.event_kinds
-            .extend(summary.event_counts.keys().cloned());
+        for c in summary.class_counts.keys() {
+            if self.classes.insert(c.clone()) {
+                self.class_order.push(c.clone());
+            }
+        }
+        for e in summary.event_counts.keys() {
+            if self.event_kinds.insert(e.clone()) {
+                self.event_order.push(e.clone());
+            }
+        }
+        if let Some(len) = self.fold_to.and_then(Interval::seconds)
+            && let Some(first) = self.frames.first()
+            && (summary.time_s / len).floor() != (first.time_s / len).floor()
+        {
+            let k = (first.time_s / len).floor();
+            let bin = self.summarise(&self.frames, k * len, (k + 1.0) * len);
+            let folded = FoldedBin {
+                start_s: bin.start_s,
+                end_s: bin.end_s,
+                first_frame: bin.first_frame,
+                frames: bin.frames,
+                vehicles_mean: bin.vehicles_mean,
+                vehicles_max: bin.vehicles_max,
+                pedestrians_mean: bin.pedestrians_mean,
+                pedestrians_max: bin.pedestrians_max,
+                moving_vehicles_mean: bin.moving_vehicles_mean,
+                mean_speed_mps: bin.mean_speed_mps,
+                class_means: self
+                    .class_order
+                    .iter()
+                    .map(|c| bin.class_means.get(c).copied().unwrap_or(0.0))
+                    .collect(),
+                events: self
+                    .event_order
+                    .iter()
+                    .map(|e| bin.events.get(e).copied().unwrap_or(0))
+                    .collect(),
+            };
+            self.folded.push(folded);
+            self.frames.clear();
+        }
         self.frames.push(summary);
         Ok(())
     }
 
-    /// The frames pushed so far.
+    /// The frames pushed so far (of a [`TimeSeries::folded`] series: those of the open bin).
     pub fn frames(&self) -> &[FrameSummary] {
         &self.frames
     }
@@ -204,8 +284,56 @@ impl TimeSeries {
         self.event_kinds.iter().map(String::as_str)
     }
 
-    /// The series binned by `interval`; bins without frames are left out.
+    /// The series binned by `interval`; bins without frames are left out. Every bin names
+    /// every class and event kind of the series (0 where absent).
     pub fn bins(&self, interval: Interval) -> Vec<Bin> {
+        let Some(fold) = self.fold_to else {
+            return self.frame_bins(interval);
+        };
+        let mut bins: Vec<Bin> = self.folded.iter().map(|b| self.unfold(b)).collect();
+        bins.extend(self.frame_bins(fold));
+        for b in &mut bins {
+            for c in &self.classes {
+                b.class_means.entry(c.clone()).or_insert(0.0);
+            }
+            for e in &self.event_kinds {
+                b.events.entry(e.clone()).or_insert(0);
+            }
+        }
+        match (interval.seconds(), fold.seconds()) {
+            (Some(len), Some(folded)) if len > folded => merge_bins(&bins, len),
+            _ => bins,
+        }
+    }
+
+    fn unfold(&self, b: &FoldedBin) -> Bin {
+        Bin {
+            start_s: b.start_s,
+            end_s: b.end_s,
+            first_frame: b.first_frame,
+            frames: b.frames,
+            vehicles_mean: b.vehicles_mean,
+            vehicles_max: b.vehicles_max,
+            pedestrians_mean: b.pedestrians_mean,
+            pedestrians_max: b.pedestrians_max,
+            moving_vehicles_mean: b.moving_vehicles_mean,
+            mean_speed_mps: b.mean_speed_mps,
+            class_means: self
+                .class_order
+                .iter()
+                .zip(b.class_means.iter())
+                .map(|(c, v)| (c.clone(), *v))
+                .collect(),
+            events: self
+                .event_order
+                .iter()
+                .zip(b.events.iter())
+                .map(|(e, v)| (e.clone(), *v))
+                .collect(),
+        }
+    }
+
+    fn frame_bins(&self, interval: Interval) -> Vec<Bin> {
         let mut out = Vec::new();
         let mut i = 0;
         while i < self.frames.len() {
@@ -347,12 +475,15 @@ impl TimeSeries {
                     .map(|v| num(v * MPS_TO_KMH, 3))
                     .unwrap_or_default(),
             );
+            row.extend(self.classes.iter().map(|c| {
+                let v = b.class_means.get(c).copied().unwrap_or(0.0);
+                num(v, if per_frame { 0 } else { 4 })
+            }));
             row.extend(
-                b.class_means
-                    .values()
-                    .map(|v| num(*v, if per_frame { 0 } else { 4 })),
+                self.event_kinds
+                    .iter()
+                    .map(|e| b.events.get(e).copied().unwrap_or(0).to_string()),
             );
-            row.extend(b.events.values().map(u64::to_string));
             writeln!(w, "{}", row.join(","))?;
         }
         Ok(())
@@ -426,6 +557,60 @@ impl TimeSeries {
     }
 }
 
+/// Bins of `len` seconds from finer ones: means weighted by frames, maxima and event counts
+/// over the group, the mean speed over all moving vehicle-frames.
+fn merge_bins(bins: &[Bin], len: f64) -> Vec<Bin> {
+    let mut out: Vec<Bin> = Vec::new();
+    for group in bins.chunk_by(|a, b| (a.start_s / len).floor() == (b.start_s / len).floor()) {
+        let k = (group[0].start_s / len).floor();
+        let frames: u32 = group.iter().map(|b| b.frames).sum();
+        let n = f64::from(frames.max(1));
+        let weighted = |f: fn(&Bin) -> f64| {
+            group
+                .iter()
+                .map(|b| f(b) * f64::from(b.frames))
+                .sum::<f64>()
+                / n
+        };
+        let moving: f64 = group
+            .iter()
+            .map(|b| b.moving_vehicles_mean * f64::from(b.frames))
+            .sum();
+        let speed_sum: f64 = group
+            .iter()
+            .filter_map(|b| {
+                b.mean_speed_mps
+                    .map(|v| v * b.moving_vehicles_mean * f64::from(b.frames))
+            })
+            .sum();
+        let mut class_means = BTreeMap::new();
+        let mut events = BTreeMap::new();
+        for b in group {
+            for (c, v) in &b.class_means {
+                *class_means.entry(c.clone()).or_insert(0.0) += v * f64::from(b.frames) / n;
+            }
+            for (e, v) in &b.events {
+                *events.entry(e.clone()).or_insert(0) += v;
+            }
+        }
+        out.push(Bin {
+            start_s: k * len,
+            end_s: (k + 1.0) * len,
+            first_frame: group[0].first_frame,
+            frames,
+            vehicles_mean: weighted(|b| b.vehicles_mean),
+            vehicles_max: group.iter().map(|b| b.vehicles_max).max().unwrap_or(0),
+            pedestrians_mean: weighted(|b| b.pedestrians_mean),
+            pedestrians_max: group.iter().map(|b| b.pedestrians_max).max().unwrap_or(0),
+            moving_vehicles_mean: moving / n,
+            mean_speed_mps: (moving > 0.5).then(|| speed_sum / moving),
+            class_means,
+            events,
+        });
+    }
+    out
+}
+
 /// Bins plotted at their start in seconds, or minutes for runs longer than ten minutes.
 fn time_axis(bins: &[Bin]) -> (fn(&Bin) -> f64, &'static str) {
     let span = bins.last().map_or(0.0, |b| b.end_s);
@@ -462,6 +647,55 @@ fn num(v: f64, decimals: usize) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Frames at 10 fps over 150 s with a class that first appears late and events now and
+    /// then: the folded series gives the same per-second and per-minute bins and CSV as the
+    /// one that keeps every frame, while holding one second of frames.
+    #[test]
+    fn a_folded_series_bins_like_the_whole_one() {
+        let mut whole = TimeSeries::new();
+        let mut folded = TimeSeries::folded(Interval::Second);
+        for i in 0..1500u64 {
+            let mut f = FrameSummary::new(i, i as f64 / 10.0);
+            for _ in 0..(i % 4) {
+                f.add_road_user("car", true);
+                f.add_moving_vehicle(8.0 + (i % 7) as f64);
+            }
+            if i > 900 && i % 3 == 0 {
+                f.add_road_user("pedestrian", false);
+            }
+            if i % 97 == 0 {
+                f.add_event("speeding");
+            }
+            whole.push(f.clone()).unwrap();
+            folded.push(f).unwrap();
+        }
+        assert!(folded.frames().len() <= 10);
+        for interval in [Interval::Second, Interval::Minute] {
+            let (a, b) = (whole.bins(interval), folded.bins(interval));
+            assert_eq!(a.len(), b.len(), "{interval:?}");
+            for (x, y) in a.iter().zip(&b) {
+                assert_eq!(
+                    (x.first_frame, x.frames, x.vehicles_max),
+                    (y.first_frame, y.frames, y.vehicles_max)
+                );
+                assert!((x.vehicles_mean - y.vehicles_mean).abs() < 1e-9);
+                assert!((x.moving_vehicles_mean - y.moving_vehicles_mean).abs() < 1e-9);
+                match (x.mean_speed_mps, y.mean_speed_mps) {
+                    (Some(p), Some(q)) => assert!((p - q).abs() < 1e-9, "{p} {q}"),
+                    (p, q) => assert_eq!(p, q),
+                }
+                assert_eq!(x.events, y.events);
+                for (c, v) in &x.class_means {
+                    assert!((v - y.class_means[c]).abs() < 1e-9, "{c}");
+                }
+            }
+            let (mut ca, mut cb) = (Vec::new(), Vec::new());
+            whole.write_csv(interval, &mut ca).unwrap();
+            folded.write_csv(interval, &mut cb).unwrap();
+            assert_eq!(String::from_utf8_lossy(&ca), String::from_utf8_lossy(&cb));
+        }
+    }
 
     /// 10 fps for 2.5 s: 2 cars at 10 m/s and 1 bus at 5 m/s move; one pedestrian from 1 s on;
     /// a speeding event every 10th frame.

@@ -625,3 +625,43 @@ fn points_file_mistakes_are_refused_by_value() -> TestResult {
     );
     Ok(())
 }
+
+#[cfg(unix)]
+#[test]
+fn a_file_size_limit_mid_run_fails_clearly_and_leaves_no_partial_files() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let out = dir.path().join("out");
+    // 300 kB: the tables fit, the annotated video of the whole clip does not. Without care the
+    // process died of SIGXFSZ with its partial files left.
+    let r = Command::new("sh")
+        .arg("-c")
+        .arg("ulimit -f 300 && exec \"$@\"")
+        .arg("sh")
+        .args([
+            BIN,
+            "run",
+            "--video",
+            STREET,
+            "--detections",
+            "/dev/null",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&out)
+        .output()?;
+    let stderr = text(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("annotated.mp4") || stderr.contains("video"),
+        "{stderr}"
+    );
+    assert!(stderr.to_lowercase().contains("too large"), "{stderr}");
+    let names = names_in(&out);
+    assert!(
+        !names.iter().any(|n| n.ends_with(".partial")),
+        "partial files left: {names:?}"
+    );
+    // Nothing half-written under a final name: what is there is whole (here: nothing).
+    assert!(!names.iter().any(|n| n == "annotated.mp4"), "{names:?}");
+    Ok(())
+}

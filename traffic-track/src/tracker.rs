@@ -3,9 +3,14 @@
 use traffic_detect::{BBox, Detection, RoadUserClass};
 
 use crate::assignment;
+
 use crate::error::{Result, TrackError};
 use crate::kalman::{BoxKalman, ClassFilter};
 use crate::trajectory::{Trajectory, TrajectoryPoint};
+
+/// The smallest box side a detection may have to start a track, pixels: far below any real
+/// detection, far above the subnormal slivers whose aspect ratio overflows.
+const MIN_BOX_SIDE_PX: f64 = 1e-3;
 
 /// A tracked road user as reported for one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -338,7 +343,7 @@ impl Tracker {
     /// by a detection in this frame and confirmed (see [`TrackerBuilder::min_hits`]).
     ///
     /// Call it once per frame, also with an empty slice for frames without detections, so
-    /// that tracks age correctly. A detection without area (zero width or height) starts no
+    /// that tracks age correctly. A detection without area (a side under 0.001 px) starts no
     /// track.
     pub fn update(&mut self, detections: &[Detection]) -> Vec<Track> {
         self.frame_count += 1;
@@ -393,12 +398,10 @@ impl Tracker {
         for d in unmatched {
             let det = &detections[d];
             // A box without area gives the filter a NaN aspect ratio (SORT then reports NaN
-            // boxes): it starts no track. It never matches one either (its IoU is 0).
-            let b = det.bbox;
-            if !(b.x2 - b.x1 > 0.0
-                && b.y2 - b.y1 > 0.0
-                && (b.x2 - b.x1) * (b.y2 - b.y1) < f64::INFINITY)
-            {
+            // boxes), a sliver of 1e-320 px an infinite one: it starts no track. It never
+            // matches one either (its IoU is 0).
+            let (w, h) = (det.bbox.x2 - det.bbox.x1, det.bbox.y2 - det.bbox.y1);
+            if !(w >= MIN_BOX_SIDE_PX && h >= MIN_BOX_SIDE_PX && w * h < f64::INFINITY) {
                 continue;
             }
             let c = &self.config;

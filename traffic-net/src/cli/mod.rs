@@ -46,6 +46,7 @@ enum Command {
 
 /// Parses the arguments, runs the subcommand, and turns an error into a message and exit code 1.
 pub fn main() -> ExitCode {
+    ignore_file_size_signal();
     let cli = Cli::parse();
     let level = match cli.verbose {
         0 => "warn",
@@ -75,6 +76,18 @@ pub fn main() -> ExitCode {
             eprintln!("traffic-net: error: {}", error_chain(&e));
             ExitCode::FAILURE
         }
+    }
+}
+
+/// A write past the file-size limit (`ulimit -f`) kills the process with SIGXFSZ by default,
+/// leaving partial files and no message. Ignored, the write fails with EFBIG instead, which
+/// the outputs report by file name and clean up after (ffmpeg children inherit it too).
+fn ignore_file_size_signal() {
+    #[cfg(unix)]
+    // SAFETY: setting a signal's disposition to SIG_IGN at start-up, before any thread exists,
+    // touches no Rust state.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
     }
 }
 

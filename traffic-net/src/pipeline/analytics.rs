@@ -5,7 +5,7 @@
 use super::road::{MIN_ROAD_SEEDS, RoadGrowing, RoadSource, road_segmenter};
 use super::{PipelineError, RunArtifacts, RunSummary, SinkOutput, transition_name};
 use crate::video::Frame;
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, HashMap};
 use std::time::Duration;
 use traffic_bev::{
     BevAnalyser, BevMapper, CuboidBuilder, RoadUserState, SizePriors, StateConfig,
@@ -41,12 +41,14 @@ impl FrameAnalysis {
 /// Speed above which a non-parked vehicle counts as moving for heat maps and mean speed, m/s.
 pub(crate) const MOVING_SPEED_MPS: f64 = 1.0;
 
+/// How often the tracker's recorded trajectories are dropped, frames.
+const TRAJECTORY_DRAIN_FRAMES: u64 = 256;
+
 pub(crate) struct Analytics {
     tracker: Tracker,
     bev: Option<BevAnalyser>,
     heat: Option<HeatMap>,
     timeseries: TimeSeries,
-    confirmed: BTreeSet<u64>,
     detections: u64,
     events: u64,
     calibration: Option<Calibration>,
@@ -54,10 +56,8 @@ pub(crate) struct Analytics {
     road: Option<RoadGrowing>,
     road_given: bool,
     last_time_s: f64,
-    /// Last class of every confirmed track.
-    classes: HashMap<u64, RoadUserClass>,
-    /// Speeds of each vehicle while moving (not parked), km/h.
-    moving_speeds_kmh: HashMap<u64, Vec<f32>>,
+    /// Every confirmed track's class and speed, for the report.
+    tally: Tally,
     /// Entered events per state name.
     entered: BTreeMap<&'static str, u64>,
 }
@@ -134,8 +134,8 @@ impl Analytics {
             tracker,
             bev,
             heat,
-            timeseries: TimeSeries::new(),
-            confirmed: BTreeSet::new(),
+            // Only per-second bins are written: fold as the frames come, so a run of days stays small.
+            timeseries: TimeSeries::folded(traffic_heatmap::Interval::Second),
             detections: 0,
             events: 0,
             calibration: calibration.cloned(),
@@ -143,8 +143,7 @@ impl Analytics {
             road,
             road_given,
             last_time_s: 0.0,
-            classes: HashMap::new(),
-            moving_speeds_kmh: HashMap::new(),
+            tally: Tally::default(),
             entered: BTreeMap::new(),
         })
     }
@@ -152,7 +151,15 @@ impl Analytics {
     pub(crate) fn process(&mut self, frame: Frame, detections: Vec<Detection>) -> FrameAnalysis {
         self.detections += detections.len() as u64;
         let tracks = self.tracker.update(&detections);
-        self.confirmed.extend(tracks.iter().map(|t| t.id));
+        // The BEV stage keeps what it needs of each track; trajectories a caller's tracker
+        // records would only pile up over a long run.
+        if self
+            .tracker
+            .frame_count()
+            .is_multiple_of(TRAJECTORY_DRAIN_FRAMES)
+        {
+            drop(self.tracker.drain_trajectories());
+        }
         let (states, events) = match self.bev.as_mut() {
             Some(bev) => {
                 // Each track brings the detection that updated it; the BEV stage reads that
@@ -172,16 +179,17 @@ impl Analytics {
         };
         self.events += events.len() as u64;
         self.last_time_s = frame.time_s;
+        let frame_no = self.tracker.frame_count();
         for t in &tracks {
-            self.classes.insert(t.id, t.class);
+            self.tally.seen(t.id, t.class, frame_no);
         }
         for s in &states {
             if let Some(kmh) = moving_vehicle_kmh(s) {
-                self.moving_speeds_kmh
-                    .entry(s.id)
-                    .or_default()
-                    .push(kmh as f32);
+                self.tally.moving(s.id, kmh as f32);
             }
+        }
+        if frame_no.is_multiple_of(TRAJECTORY_DRAIN_FRAMES) {
+            self.tally.fold_gone(frame_no);
         }
         for e in &events {
             // A parked car seen again under a new track id goes on with its episode.
@@ -247,7 +255,7 @@ impl Analytics {
     pub(crate) fn finish(mut self, mut summary: RunSummary, detector: String) -> RunArtifacts {
         self.final_road();
         summary.detections = self.detections;
-        summary.tracks = self.confirmed.len() as u64;
+        summary.tracks = self.tally.tracks();
         summary.events = self.events;
         let (segmentations, time) = self
             .road
@@ -273,8 +281,8 @@ impl Analytics {
     fn traffic_summary(&self) -> Vec<(String, String)> {
         let mut lines = Vec::new();
         let mut per_class: BTreeMap<&str, u64> = BTreeMap::new();
-        for c in self.classes.values() {
-            *per_class.entry(c.name()).or_default() += 1;
+        for (c, n) in self.tally.per_class() {
+            *per_class.entry(c.name()).or_default() += n;
         }
         let text = |m: &BTreeMap<&str, u64>| {
             if m.is_empty() {
@@ -290,7 +298,7 @@ impl Analytics {
         if self.bev.is_some() {
             lines.push((
                 "vehicle speeds (median per vehicle)".to_string(),
-                speed_study(&self.moving_speeds_kmh),
+                speed_study(self.tally.vehicle_speeds()),
             ));
             lines.push(("events entered by state".to_string(), text(&self.entered)));
         }
@@ -371,18 +379,84 @@ fn heat_samples(states: &[RoadUserState]) -> Vec<HeatSample> {
     samples
 }
 
-/// One speed per vehicle (its median while moving, after at least 10 frames), as spot-speed
-/// studies count vehicles, not frames: mean, median, 85th percentile and maximum.
-fn speed_study(moving_speeds_kmh: &HashMap<u64, Vec<f32>>) -> String {
-    let mut speeds: Vec<f64> = moving_speeds_kmh
-        .values()
-        .filter(|v| v.len() >= 10)
-        .map(|v| {
-            let mut v = v.clone();
-            v.sort_by(f32::total_cmp);
-            f64::from(v[v.len() / 2])
-        })
-        .collect();
+/// A track unseen this many frames is gone for good (the tracker drops one after its max age,
+/// 8 frames, 60 when stationary, by default), and is folded into the totals.
+const TRACK_GONE_FRAMES: u64 = 3000;
+
+/// The report's per-track figures (class, speed while moving), with the tracks gone for good
+/// folded into totals, so a run of days holds only the recent tracks.
+#[derive(Default)]
+struct Tally {
+    /// Live (recent) tracks: last class, last frame seen, speeds while moving (km/h).
+    live: HashMap<u64, (RoadUserClass, u64, Vec<f32>)>,
+    /// Tracks folded per class.
+    folded: HashMap<RoadUserClass, u64>,
+    /// One speed per folded vehicle that moved for 10 frames (see [`vehicle_speed`]).
+    folded_speeds: Vec<f32>,
+}
+
+impl Tally {
+    fn seen(&mut self, id: u64, class: RoadUserClass, frame: u64) {
+        let entry = self.live.entry(id).or_insert((class, frame, Vec::new()));
+        entry.0 = class;
+        entry.1 = frame;
+    }
+
+    fn moving(&mut self, id: u64, kmh: f32) {
+        if let Some(entry) = self.live.get_mut(&id) {
+            entry.2.push(kmh);
+        }
+    }
+
+    fn fold_gone(&mut self, frame: u64) {
+        let gone: Vec<u64> = self
+            .live
+            .iter()
+            .filter(|(_, (_, last, _))| frame.saturating_sub(*last) > TRACK_GONE_FRAMES)
+            .map(|(id, _)| *id)
+            .collect();
+        for id in gone {
+            if let Some((class, _, speeds)) = self.live.remove(&id) {
+                *self.folded.entry(class).or_default() += 1;
+                self.folded_speeds.extend(vehicle_speed(&speeds));
+            }
+        }
+    }
+
+    fn tracks(&self) -> u64 {
+        self.live.len() as u64 + self.folded.values().sum::<u64>()
+    }
+
+    fn per_class(&self) -> Vec<(RoadUserClass, u64)> {
+        let mut counts = self.folded.clone();
+        for (class, _, _) in self.live.values() {
+            *counts.entry(*class).or_default() += 1;
+        }
+        counts.into_iter().collect()
+    }
+
+    fn vehicle_speeds(&self) -> Vec<f32> {
+        let mut speeds = self.folded_speeds.clone();
+        speeds.extend(self.live.values().filter_map(|(_, _, s)| vehicle_speed(s)));
+        speeds
+    }
+}
+
+/// A vehicle's speed for a spot-speed study: its median while moving, after at least 10
+/// frames.
+fn vehicle_speed(moving_kmh: &[f32]) -> Option<f32> {
+    if moving_kmh.len() < 10 {
+        return None;
+    }
+    let mut v = moving_kmh.to_vec();
+    v.sort_by(f32::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+/// One speed per vehicle (see [`vehicle_speed`]), as spot-speed studies count vehicles, not
+/// frames: mean, median, 85th percentile and maximum.
+fn speed_study(vehicle_speeds: Vec<f32>) -> String {
+    let mut speeds: Vec<f64> = vehicle_speeds.into_iter().map(f64::from).collect();
     if speeds.is_empty() {
         return "no vehicle moved for 10 frames".to_string();
     }

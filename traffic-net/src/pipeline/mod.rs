@@ -118,7 +118,9 @@ pub struct PipelineBuilder {
 }
 
 impl PipelineBuilder {
-    /// The tracker (default: MOMCT with the class vector, `Tracker::new()`).
+    /// The tracker (default: MOMCT with the class vector, `Tracker::new()`, without recording
+    /// trajectories). Trajectories a given tracker records are dropped as the run goes: the
+    /// BEV stage keeps its own track memory, and a long run must not pile them up.
     pub fn tracker(mut self, tracker: Tracker) -> Self {
         self.tracker = Some(tracker);
         self
@@ -251,7 +253,12 @@ impl PipelineBuilder {
             _ => road::RoadSource::None,
         };
         let analytics = analytics::Analytics::new(
-            self.tracker.unwrap_or_default(),
+            self.tracker.unwrap_or_else(|| {
+                Tracker::builder()
+                    .record_trajectories(false)
+                    .build()
+                    .unwrap_or_default()
+            }),
             self.calibration.as_ref(),
             analytics::AnalyticsConfig {
                 fps,
