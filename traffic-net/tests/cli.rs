@@ -4,15 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use traffic_testkit::shared::{STREET_VIDEO as STREET, YOLOX_NANO as MODEL, text};
+
 const BIN: &str = env!("CARGO_BIN_EXE_traffic-net");
-const STREET: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/data/video/street_pole_640x352.mp4"
-);
-const MODEL: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/models/yolox_nano.onnx"
-);
 
 const STREET_POINTS: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -27,10 +21,6 @@ type TestResult = Result<(), Box<dyn std::error::Error>>;
 
 fn traffic_net(args: &[&str]) -> std::io::Result<Output> {
     Command::new(BIN).args(args).output()
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).to_string()
 }
 
 /// The hand-made calibration of the street video (tests/data/street_pole_640x352.points.json:

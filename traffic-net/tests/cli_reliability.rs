@@ -7,15 +7,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+use traffic_testkit::shared::{STREET_VIDEO as STREET, YOLOX_NANO as MODEL, text};
+
 const BIN: &str = env!("CARGO_BIN_EXE_traffic-net");
-const STREET: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/data/video/street_pole_640x352.mp4"
-);
-const MODEL: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/models/yolox_nano.onnx"
-);
 const STREET_POINTS: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/tests/data/street_pole_640x352.points.json"
@@ -27,8 +21,23 @@ fn traffic_net(args: &[&str]) -> std::io::Result<Output> {
     Command::new(BIN).args(args).output()
 }
 
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
+/// `track` of a det.txt with `det` as its text, in `dir`, into `dir/out_name`.
+fn track(
+    dir: &Path,
+    det: &str,
+    out_name: &str,
+) -> Result<(Output, PathBuf), Box<dyn std::error::Error>> {
+    let det_path = dir.join("det.txt");
+    std::fs::write(&det_path, det)?;
+    let out = dir.join(out_name);
+    let r = traffic_net(&[
+        "track",
+        "--det",
+        &det_path.to_string_lossy(),
+        "--out",
+        &out.to_string_lossy(),
+    ])?;
+    Ok((r, out))
 }
 
 fn names_in(dir: &Path) -> Vec<String> {
@@ -83,19 +92,11 @@ fn track_over_a_jump_to_the_largest_frame_number_finishes() -> TestResult {
 #[test]
 fn track_refuses_absurd_boxes_naming_the_line() -> TestResult {
     let dir = tempfile::tempdir()?;
-    let det = dir.path().join("det.txt");
-    std::fs::write(
-        &det,
+    let (r, out) = track(
+        dir.path(),
         "1,-1,10,10,20,20,0.9\n2,-1,1e308,10,1e308,20,0.9\n3,-1,10,10,20,20,0.9\n",
+        "res.txt",
     )?;
-    let out = dir.path().join("res.txt");
-    let r = traffic_net(&[
-        "track",
-        "--det",
-        &det.to_string_lossy(),
-        "--out",
-        &out.to_string_lossy(),
-    ])?;
     let stderr = text(&r.stderr);
     // It gave exit 0 and NaN boxes.
     assert!(!r.status.success(), "{stderr}");
@@ -110,17 +111,9 @@ fn track_refuses_absurd_boxes_naming_the_line() -> TestResult {
 #[test]
 fn track_into_a_folder_fails_once_and_leaves_nothing() -> TestResult {
     let dir = tempfile::tempdir()?;
-    let det = dir.path().join("det.txt");
-    std::fs::write(&det, "1,-1,10,10,20,20,0.9\n")?;
     let folder = dir.path().join("folder");
     std::fs::create_dir(&folder)?;
-    let r = traffic_net(&[
-        "track",
-        "--det",
-        &det.to_string_lossy(),
-        "--out",
-        &folder.to_string_lossy(),
-    ])?;
+    let (r, _) = track(dir.path(), "1,-1,10,10,20,20,0.9\n", "folder")?;
     let stderr = text(&r.stderr);
     assert!(!r.status.success());
     // The OS error was printed twice: "Is a directory (os error 21): Is a directory (os error 21)".
@@ -143,18 +136,9 @@ fn track_into_a_folder_fails_once_and_leaves_nothing() -> TestResult {
 #[test]
 fn track_leaves_a_users_file_of_the_old_temporary_name_alone() -> TestResult {
     let dir = tempfile::tempdir()?;
-    let det = dir.path().join("det.txt");
-    std::fs::write(&det, "1,-1,10,10,20,20,0.9\n")?;
     let mine = dir.path().join("res.txt.tmp");
     std::fs::write(&mine, "mine")?;
-    let out = dir.path().join("res.txt");
-    let r = traffic_net(&[
-        "track",
-        "--det",
-        &det.to_string_lossy(),
-        "--out",
-        &out.to_string_lossy(),
-    ])?;
+    let (r, _) = track(dir.path(), "1,-1,10,10,20,20,0.9\n", "res.txt")?;
     assert!(r.status.success(), "{}", text(&r.stderr));
     assert_eq!(std::fs::read_to_string(&mine)?, "mine");
     assert_eq!(names_in(dir.path()), ["det.txt", "res.txt", "res.txt.tmp"]);

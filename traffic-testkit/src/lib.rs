@@ -48,6 +48,7 @@ mod grid;
 mod montreal;
 mod pyramid;
 mod scoring;
+pub mod shared;
 mod texture;
 mod view;
 

@@ -133,7 +133,14 @@ impl VideoWriter {
             return String::new();
         };
         match child.wait_with_output() {
-            Ok(out) => String::from_utf8_lossy(&out.stderr).trim().to_string(),
+            // ffmpeg's first complaint is the cause; what follows repeats it or names the
+            // temporary file (`Last message repeated 11 times`, `Error closing file ...`).
+            Ok(out) => String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .map(str::trim)
+                .find(|l| !l.is_empty())
+                .unwrap_or("")
+                .to_string(),
             Err(e) => e.to_string(),
         }
     }
