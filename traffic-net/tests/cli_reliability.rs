@@ -649,3 +649,29 @@ fn a_file_size_limit_mid_run_fails_clearly_and_leaves_no_partial_files() -> Test
     assert!(!names.iter().any(|n| n == "annotated.mp4"), "{names:?}");
     Ok(())
 }
+
+#[test]
+fn absurd_video_options_are_refused_in_plain_numbers() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let out = dir.path().join("out");
+    // --start 1e300 reached ffmpeg and came back as a 300-digit number in the message.
+    for (flag, value, says) in [
+        ("--start", "1e300", "from 0 to"),
+        ("--fps", "1e9", "beyond any camera"),
+    ] {
+        let r = quick_run(&out, &[flag, value], None)?;
+        let stderr = text(&r.stderr);
+        assert_eq!(r.status.code(), Some(1), "{stderr}");
+        assert!(stderr.contains(says) && stderr.len() < 200, "{stderr}");
+    }
+    assert!(!out.exists());
+    // An --out below a file: the OS error once.
+    let r = quick_run(Path::new("/dev/null/x"), &[], None)?;
+    assert_eq!(
+        text(&r.stderr).matches("os error 20").count(),
+        1,
+        "{}",
+        text(&r.stderr)
+    );
+    Ok(())
+}

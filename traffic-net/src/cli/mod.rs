@@ -101,13 +101,13 @@ pub struct Interrupted {
 }
 
 /// The error and its causes joined by `: `, each cause left out when the message before already
-/// ends with it (a library error that shows its source, wrapped by context, would otherwise
-/// print `Is a directory (os error 21): Is a directory (os error 21)`).
+/// shows it (a library error that shows its source, wrapped by context, would otherwise print
+/// `Is a directory (os error 21): Is a directory (os error 21)`).
 fn error_chain(error: &anyhow::Error) -> String {
     let mut text = String::new();
     for cause in error.chain() {
         let part = cause.to_string();
-        if text.ends_with(&part) {
+        if text.contains(&part) {
             continue;
         }
         if !text.is_empty() {
@@ -143,6 +143,10 @@ mod tests {
             error_chain(&e),
             "writing folder: renaming into place folder: Is a directory (os error 21)"
         );
+        // Shown in the middle of the message, as `OutputError::Folder` does.
+        let folder = anyhow::Error::new(std::io::Error::other("Not a directory (os error 20)"))
+            .context("output folder /dev/null/x: not writable (Not a directory (os error 20)); choose another --out folder");
+        assert_eq!(error_chain(&folder).matches("os error 20").count(), 1);
         let plain = anyhow::anyhow!("inner").context("outer");
         assert_eq!(error_chain(&plain), "outer: inner");
     }

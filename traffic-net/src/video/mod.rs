@@ -201,10 +201,25 @@ impl Default for VideoOptions {
 impl VideoOptions {
     /// Checks the options for values that make no sense.
     pub fn validate(&self) -> Result<(), VideoError> {
-        if !(self.start_s.is_finite() && self.start_s >= 0.0) {
+        const MAX_START_S: f64 = 3.2e7;
+        const MAX_FPS: f64 = 10_000.0;
+        // A year of video is more than any file holds; past that the number is a typo (and
+        // 1e300 s reached ffmpeg as a 300-digit seek).
+        if !(self.start_s.is_finite() && (0.0..=MAX_START_S).contains(&self.start_s)) {
             return Err(VideoError::BadOption {
                 name: "start",
-                reason: format!("{} is not a time ≥ 0 s", self.start_s),
+                reason: format!(
+                    "{:e} s is not a time from 0 to {MAX_START_S:e} s",
+                    self.start_s
+                ),
+            });
+        }
+        if let Some(fps) = self.fps_override
+            && fps > MAX_FPS
+        {
+            return Err(VideoError::BadOption {
+                name: "fps",
+                reason: format!("{fps:e} frames a second is beyond any camera (at most {MAX_FPS})"),
             });
         }
         if self.step == 0 {
