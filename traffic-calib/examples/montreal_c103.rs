@@ -6,7 +6,9 @@
 //! ```text
 //! cargo run --release -p traffic-calib --example montreal_c103 [-- quick] [-- hints]
 //! ```
-//! `RADIUS=r` sets the first IPM search radius (satellite px, default 12).
+//! `RADIUS=r` sets the first IPM search radius (satellite px, default 12). `CAMERA_AT=x,y`
+//! (satellite px), `FACING=deg` and `RANGE=m` (default 150) give the automatic runs the
+//! camera-position hint (`calibrate --camera-at --facing --view-range`).
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -68,14 +70,36 @@ fn main() {
         ("xfeat", FeatureMethod::XFeat(xfeat)),
     ];
     let all: Vec<usize> = (0..8).collect();
+    let camera_at = std::env::var("CAMERA_AT").ok().and_then(|v| {
+        let xy: Vec<f64> = v.split(',').filter_map(|t| t.trim().parse().ok()).collect();
+        (xy.len() == 2).then(|| traffic_calib::Point2::new(xy[0], xy[1]))
+    });
+    let facing: Option<f64> = std::env::var("FACING").ok().and_then(|v| v.parse().ok());
+    let range_m: f64 = std::env::var("RANGE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(150.0);
+    let roi = camera_at.and_then(|at| {
+        traffic_calib::auto::Rect::ground_ahead(
+            at,
+            facing,
+            range_m / MONTREAL_METRES_PER_PX,
+            [satellite.width(), satellite.height()],
+        )
+    });
+    if let Some(r) = roi {
+        println!("camera-position hint: satellite ROI {r:?}");
+    }
     for (name, method) in methods.iter().filter(|_| !hints_only) {
-        let options = AutoCalibOptions::builder()
+        let mut builder = AutoCalibOptions::builder()
             .features(method.clone())
             .distortion(d)
             .metres_per_pixel(MONTREAL_METRES_PER_PX)
-            .ipm_passes(4)
-            .build()
-            .expect("options");
+            .ipm_passes(4);
+        if let Some(r) = roi {
+            builder = builder.satellite_roi(r);
+        }
+        let options = builder.build().expect("options");
         let t = Instant::now();
         match auto_calibrate_detailed(CameraInput::Background(&camera), &satellite, &options) {
             Ok(r) => {
@@ -93,6 +117,9 @@ fn main() {
                 t.elapsed().as_secs_f64()
             ),
         }
+    }
+    if roi.is_some() {
+        return;
     }
     let mut subsets = Vec::new();
     for a in 0..8 {

@@ -469,6 +469,73 @@ fn automatic_calibration_of_a_simulated_camera_view_matches_the_truth() -> TestR
         (img.width(), img.height()),
         sim.satellite_image().dimensions()
     );
+    // The camera-position hint, as a user gives it: the camera's spot on the satellite image
+    // and its heading (here from the truth: image bottom centre → image centre on the ground),
+    // both rounded; the calibration is as good with it.
+    let iota = sim.metres_per_pixel();
+    let [px, py] = sim.config().camera.position_m.map(|m| (m / iota).round());
+    let near = truth.camera_px_to_satellite_px(Point2::new(640.0, 700.0))?;
+    let far = truth.camera_px_to_satellite_px(Point2::new(640.0, 400.0))?;
+    let facing = (far.x - near.x).atan2(near.y - far.y).to_degrees().round();
+    let hinted = dir.path().join("hinted.json");
+    let r = traffic_net(&[
+        "calibrate",
+        "--satellite",
+        &satellite.to_string_lossy(),
+        "--image",
+        &camera.to_string_lossy(),
+        "--metres-per-pixel",
+        "0.1",
+        "--k1",
+        "0.08",
+        "--camera-at",
+        &format!("{px},{py}"),
+        "--facing",
+        &facing.to_string(),
+        "--view-range",
+        "120",
+        "--out",
+        &hinted.to_string_lossy(),
+    ])?;
+    assert!(r.status.success(), "{}", text(&r.stderr));
+    let hinted = Calibration::load(&hinted)?;
+    let mut errors = Vec::new();
+    for i in 1..16 {
+        for j in 0..6 {
+            let p = Point2::new(80.0 * f64::from(i), 400.0 + 60.0 * f64::from(j));
+            if let (Ok(t), Ok(e)) = (truth.camera_to_metres(p), hinted.camera_to_metres(p)) {
+                errors.push((t.x - e.x).hypot(t.y - e.y));
+            }
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    let median = errors[errors.len() / 2];
+    eprintln!("with --camera-at {px},{py} --facing {facing}: ground error median {median:.3} m");
+    assert!(
+        median < 0.05,
+        "with --camera-at {px},{py} --facing {facing}: median {median} m"
+    );
+    // Facing away from everything the camera sees, the hint leaves no ground: said plainly.
+    let r = traffic_net(&[
+        "calibrate",
+        "--satellite",
+        &satellite.to_string_lossy(),
+        "--image",
+        &camera.to_string_lossy(),
+        "--metres-per-pixel",
+        "0.1",
+        "--camera-at",
+        "-5000,-5000",
+        "--facing",
+        "0",
+        "--out",
+        &dir.path().join("never.json").to_string_lossy(),
+    ])?;
+    let stderr = text(&r.stderr);
+    assert!(
+        !r.status.success() && stderr.contains("no ground within"),
+        "{stderr}"
+    );
     Ok(())
 }
 

@@ -57,7 +57,7 @@ pub use features::{AffineView, AsiftOptions, Features, Keypoint, SiftOptions, as
 pub use matching::{Match, MatchOptions, match_features};
 pub use options::{
     AutoCalibOptions, AutoCalibOptionsBuilder, FeatureMethod, HistogramMatching, ManualPair,
-    QualityGates, Rect,
+    QualityGates, Rect, VIEW_HALF_ANGLE_DEG,
 };
 pub use overlay::calibration_overlay;
 pub use prepare::{

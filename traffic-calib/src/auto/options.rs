@@ -107,7 +107,55 @@ impl Rect {
     pub(super) fn area(&self) -> f64 {
         (self.x1 - self.x0).max(0.0) * (self.y1 - self.y0).max(0.0)
     }
+
+    /// The satellite rectangle a camera standing at `at` (satellite pixels) can see: the ground
+    /// up to `range_px` away, in the ±[`VIEW_HALF_ANGLE_DEG`] sector about `facing_deg`
+    /// (degrees clockwise from the image's up, i.e. from north on a north-up image) when it is
+    /// known, all around otherwise; with a tenth of the range as margin, clipped to the image.
+    /// `None` when nothing of it lies in the image, or for non-finite or non-positive input.
+    pub fn ground_ahead(
+        at: Point2<f64>,
+        facing_deg: Option<f64>,
+        range_px: f64,
+        satellite_size: [u32; 2],
+    ) -> Option<Self> {
+        if !(at.x.is_finite() && at.y.is_finite() && range_px.is_finite() && range_px > 0.0)
+            || facing_deg.is_some_and(|f| !f.is_finite())
+        {
+            return None;
+        }
+        let (mut x0, mut y0, mut x1, mut y1) = (at.x, at.y, at.x, at.y);
+        let mut take = |deg: f64| {
+            let a = deg.to_radians();
+            let (x, y) = (at.x + range_px * a.sin(), at.y - range_px * a.cos());
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+        };
+        match facing_deg {
+            Some(f) => {
+                let steps = 20;
+                for i in 0..=steps {
+                    take(
+                        f - VIEW_HALF_ANGLE_DEG
+                            + 2.0 * VIEW_HALF_ANGLE_DEG * f64::from(i) / f64::from(steps),
+                    );
+                }
+            }
+            None => (0..4).for_each(|q| take(90.0 * f64::from(q))),
+        }
+        let m = 0.1 * range_px;
+        let r = Self::new(
+            (x0 - m).max(0.0),
+            (y0 - m).max(0.0),
+            (x1 + m).min(f64::from(satellite_size[0])),
+            (y1 + m).min(f64::from(satellite_size[1])),
+        );
+        (r.x1 > r.x0 && r.y1 > r.y0).then_some(r)
+    }
 }
+
+/// Half the horizontal field of view [`Rect::ground_ahead`] allows a camera, degrees: wider
+/// than almost any traffic camera's lens (a 100° lens sees ±50°), so a rough heading is enough.
+pub const VIEW_HALF_ANGLE_DEG: f64 = 60.0;
 
 /// A hand-picked correspondence: an observed camera pixel and the satellite pixel it shows.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -429,6 +477,28 @@ impl AutoCalibOptionsBuilder {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_ground_ahead_of_a_camera_is_the_sector_it_faces() {
+        let at = Point2::new(500.0, 500.0);
+        // Facing north (up): the ground above the camera, 400 px deep.
+        let up = Rect::ground_ahead(at, Some(0.0), 400.0, [1000, 1000]).unwrap();
+        assert!(up.contains(500.0, 150.0) && up.contains(500.0, 510.0));
+        assert!(!up.contains(500.0, 700.0));
+        assert!((up.y0 - 60.0).abs() < 1e-9, "{up:?}");
+        // Facing east (90°): to the right.
+        let east = Rect::ground_ahead(at, Some(90.0), 400.0, [1000, 1000]).unwrap();
+        assert!(east.contains(850.0, 500.0) && !east.contains(200.0, 500.0));
+        // No heading: all around, clipped to the image.
+        let all = Rect::ground_ahead(at, None, 800.0, [1000, 1000]).unwrap();
+        assert_eq!((all.x0, all.y0, all.x1, all.y1), (0.0, 0.0, 1000.0, 1000.0));
+        // Off the image and facing away: nothing.
+        assert!(
+            Rect::ground_ahead(Point2::new(-900.0, 500.0), Some(270.0), 400.0, [1000, 1000])
+                .is_none()
+        );
+        assert!(Rect::ground_ahead(at, Some(f64::NAN), 400.0, [1000, 1000]).is_none());
+    }
 
     #[test]
     fn options_are_validated() {

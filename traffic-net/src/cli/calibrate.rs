@@ -48,8 +48,24 @@ pub struct CalibrateArgs {
     #[arg(long, value_name = "X0,Y0,X1,Y1")]
     camera_roi: Option<String>,
     /// Hint: only this satellite rectangle X0,Y0,X1,Y1 (pixels) is matched (what the camera sees).
-    #[arg(long, value_name = "X0,Y0,X1,Y1")]
+    #[arg(long, value_name = "X0,Y0,X1,Y1", conflicts_with = "camera_at")]
     satellite_roi: Option<String>,
+    /// Hint: where the camera stands on the satellite image, X,Y pixels: only the ground
+    /// within --view-range of it is matched (with --facing, only the sector it faces).
+    #[arg(long, value_name = "X,Y", allow_hyphen_values = true)]
+    camera_at: Option<String>,
+    /// Hint: the camera's rough heading, degrees clockwise from the satellite image's up
+    /// (north on a north-up image); needs --camera-at.
+    #[arg(
+        long,
+        value_name = "DEG",
+        requires = "camera_at",
+        allow_hyphen_values = true
+    )]
+    facing: Option<f64>,
+    /// How far the camera sees the ground for --camera-at, metres.
+    #[arg(long, value_name = "M", default_value_t = 150.0)]
+    view_range: f64,
     /// Local features of the automatic calibration: `auto` (SIFT first, XFeat's view
     /// synthesis when SIFT finds too little, stage 2 with the features that worked), `xfeat`
     /// (learned features throughout; survive season and weather) or `sift`. XFeat needs the
@@ -142,6 +158,44 @@ fn parse_rect(flag: &str, text: &str) -> Result<Rect> {
         bail!("{flag} {text:?}: the rectangle is empty (need X1 > X0 and Y1 > Y0)");
     }
     Ok(Rect::new(x0, y0, x1, y1))
+}
+
+/// `--camera-at X,Y [--facing DEG] [--view-range M]` as the satellite rectangle to match.
+fn ground_ahead(
+    args: &CalibrateArgs,
+    at: &str,
+    iota: f64,
+    satellite_size: [u32; 2],
+) -> Result<Rect> {
+    let v: Vec<f64> = at
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| {
+            format!("--camera-at {at:?}: expected two numbers X,Y (satellite pixels)")
+        })?;
+    let [x, y] = v[..] else {
+        bail!(
+            "--camera-at {at:?}: expected two numbers X,Y (satellite pixels), got {}",
+            v.len()
+        );
+    };
+    if !(args.view_range.is_finite() && args.view_range > 0.0) {
+        bail!(
+            "--view-range {}: give a distance > 0 metres",
+            args.view_range
+        );
+    }
+    let range_px = args.view_range / iota;
+    Rect::ground_ahead(Point2::new(x, y), args.facing, range_px, satellite_size).ok_or_else(|| {
+        anyhow::anyhow!(
+            "--camera-at {x},{y}{}: no ground within {} m of it lies on the {}×{} satellite image (are the coordinates satellite pixels, and the heading clockwise from the image's up?)",
+            args.facing.map(|f| format!(" --facing {f}")).unwrap_or_default(),
+            args.view_range,
+            satellite_size[0],
+            satellite_size[1]
+        )
+    })
 }
 
 /// The features the automatic calibration uses, with the model loaded.
@@ -562,12 +616,14 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
             if let Some(r) = &args.satellite_roi {
                 b = b.satellite_roi(parse_rect("--satellite-roi", r)?);
             }
-            if let Some(m) = args.metres_per_pixel {
-                b = b.metres_per_pixel(m);
-            } else {
+            let Some(iota) = args.metres_per_pixel else {
                 bail!(
                     "automatic calibration needs the satellite image's scale: give --metres-per-pixel"
                 );
+            };
+            b = b.metres_per_pixel(iota);
+            if let Some(at) = &args.camera_at {
+                b = b.satellite_roi(ground_ahead(&args, at, iota, sat_size)?);
             }
             let options = b.build()?;
             let auto = auto_calibrate_detailed(CameraInput::Frames(&frames), &satellite, &options)
