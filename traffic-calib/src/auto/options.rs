@@ -293,6 +293,11 @@ impl AutoCalibOptionsBuilder {
     /// first `G`, stage 1 is skipped, and stage 2 refines it on image evidence alone; the
     /// result must stay within the manual-pairs gate of them. The pairs are not treated as
     /// truth (a click a metre off does not pull the fit).
+    ///
+    /// Fewer than four are refused: measured on montreal_c103, a start from two or three
+    /// pairs (a similarity or an affine map, SIFT or XFeat) was accepted in 11 of 24 tries,
+    /// every one 8.5–25 m off at the pairs held back: two or three pairs cannot check a
+    /// homography.
     pub fn hint_pairs(mut self, pairs: Vec<ManualPair>) -> Self {
         self.0.manual_pairs = pairs;
         self.0.start_from_manual_pairs = true;
