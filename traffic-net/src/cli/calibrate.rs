@@ -186,6 +186,13 @@ fn ground_ahead(
             args.view_range
         );
     }
+    if let Some(f) = args.facing
+        && !f.is_finite()
+    {
+        bail!(
+            "--facing {f}: give the heading in degrees clockwise from the image's up (e.g. 0 = up, 90 = right)"
+        );
+    }
     let range_px = args.view_range / iota;
     Rect::ground_ahead(Point2::new(x, y), args.facing, range_px, satellite_size).ok_or_else(|| {
         anyhow::anyhow!(

@@ -102,10 +102,11 @@ pub fn stop_on_ctrl_c(out_dir: Option<PathBuf>) -> Arc<AtomicBool> {
         if flag.swap(true, Ordering::SeqCst) {
             // Second signal: the user wants out now. The run's folder is locked, so every
             // partial file in it is this run's.
+            // Said first, so nothing runs between the clean-up and the exit.
+            eprintln!("traffic-net: aborted; unfinished outputs deleted");
             if let Some(dir) = &out_dir {
                 traffic_net::output::remove_partial_files(dir);
             }
-            eprintln!("traffic-net: aborted; unfinished outputs deleted");
             abort_now();
         }
         eprintln!(
