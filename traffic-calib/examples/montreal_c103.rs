@@ -8,7 +8,9 @@
 //! ```
 //! `RADIUS=r` sets the first IPM search radius (satellite px, default 12). `CAMERA_AT=x,y`
 //! (satellite px), `FACING=deg` and `RANGE=m` (default 150) give the automatic runs the
-//! camera-position hint (`calibrate --camera-at --facing --view-range`).
+//! camera-position hint (`calibrate --camera-at --facing --view-range`); with `-- pose`, each
+//! pinhole pose at that spot and heading (a grid of focal length, height and tilt) is tried as
+//! the start instead (an experiment, scored on all 8 pairs).
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -89,6 +91,12 @@ fn main() {
     });
     if let Some(r) = roi {
         println!("camera-position hint: satellite ROI {r:?}");
+    }
+    if let (Some(at), Some(facing)) = (camera_at, facing)
+        && std::env::args().any(|a| a == "pose")
+    {
+        pose_starts(&camera, &satellite, &pairs, &methods, at, facing);
+        return;
     }
     for (name, method) in methods.iter().filter(|_| !hints_only) {
         let mut builder = AutoCalibOptions::builder()
@@ -209,6 +217,138 @@ fn main() {
                 rows.iter().filter(|r| r.3 < r.1).count(),
                 rows.len()
             );
+        }
+    }
+}
+
+/// Satellite pixel → undistorted camera pixel of a pinhole camera standing at `at` (satellite
+/// px), `height_m` up, looking `facing_deg` clockwise from the image's up, `tilt_deg` down.
+fn pose_g(
+    at: traffic_calib::Point2<f64>,
+    facing_deg: f64,
+    height_m: f64,
+    tilt_deg: f64,
+    focal_px: f64,
+    size: [u32; 2],
+) -> Option<traffic_calib::Homography> {
+    use nalgebra::{Matrix3, Vector3};
+    let iota = MONTREAL_METRES_PER_PX;
+    let (t, a) = (tilt_deg.to_radians(), facing_deg.to_radians());
+    let d = Vector3::new(a.sin(), -a.cos(), 0.0);
+    let right = Vector3::new(a.cos(), a.sin(), 0.0);
+    let up = Vector3::new(0.0, 0.0, 1.0);
+    let z = d * t.cos() - up * t.sin();
+    let x = right;
+    let y = x.cross(&z);
+    let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+    let c = Vector3::new(at.x * iota, at.y * iota, height_m);
+    let k = Matrix3::new(
+        focal_px,
+        0.0,
+        f64::from(size[0]) / 2.0,
+        0.0,
+        focal_px,
+        f64::from(size[1]) / 2.0,
+        0.0,
+        0.0,
+        1.0,
+    );
+    let m = Matrix3::from_columns(&[r.column(0) * iota, r.column(1) * iota, -(r * c)]);
+    let ground_to_camera = traffic_calib::Homography::from_matrix(k * m).ok()?;
+    Some(ground_to_camera.inverse())
+}
+
+/// Every pose of the grid as the start (as four virtual hint pairs), the one with the most
+/// inliers kept; all scored on the 8 pairs.
+fn pose_starts(
+    camera: &image::RgbImage,
+    satellite: &image::RgbImage,
+    pairs: &[traffic_testkit::MontrealPair],
+    methods: &[(&str, FeatureMethod)],
+    at: traffic_calib::Point2<f64>,
+    facing: f64,
+) {
+    let d = montreal_distortion();
+    let all: Vec<usize> = (0..8).collect();
+    let size = [camera.width(), camera.height()];
+    let (w, h) = (f64::from(size[0]), f64::from(size[1]));
+    let anchors = [(0.3, 0.6), (0.7, 0.6), (0.15, 0.9), (0.85, 0.9)];
+    for (name, method) in methods {
+        let t = Instant::now();
+        let mut best: Option<(usize, Vec<f64>, String)> = None;
+        for focal in [0.6 * w, 0.9 * w, 1.3 * w] {
+            for height in [5.0, 8.0, 12.0] {
+                for tilt in [15.0, 25.0, 40.0] {
+                    let Some(g) = pose_g(at, facing, height, tilt, focal, size) else {
+                        continue;
+                    };
+                    let start_e = montreal_errors_m(&g, pairs, &all);
+                    let hints: Option<Vec<ManualPair>> = anchors
+                        .iter()
+                        .map(|&(u, v)| {
+                            let raw = traffic_calib::Point2::new(u * w, v * h);
+                            g.apply(d.undistort(raw)).ok().map(|satellite| ManualPair {
+                                camera: raw,
+                                satellite,
+                            })
+                        })
+                        .collect();
+                    let Some(hints) = hints else { continue };
+                    // The virtual pairs are the pose's guess, not clicks: no manual-pairs gate.
+                    let mut gates = *AutoCalibOptions::builder()
+                        .build()
+                        .expect("defaults")
+                        .gates();
+                    gates.max_manual_error_px = 1e9;
+                    let options = AutoCalibOptions::builder()
+                        .features(method.clone())
+                        .distortion(d)
+                        .metres_per_pixel(MONTREAL_METRES_PER_PX)
+                        .hint_pairs(hints)
+                        .gates(gates)
+                        .ipm_passes(4)
+                        .build()
+                        .expect("options");
+                    let label = format!("f {focal:.0} h {height} tilt {tilt}");
+                    match auto_calibrate_detailed(
+                        CameraInput::Background(camera),
+                        satellite,
+                        &options,
+                    ) {
+                        Ok(r) => {
+                            let e =
+                                montreal_errors_m(&r.calibration.camera_to_satellite, pairs, &all);
+                            let n = r.report.final_inliers;
+                            println!(
+                                "  {name} {label}: start median {:.1} m -> ACCEPTED {n} inliers, median {:.2} m max {:.2} m",
+                                median(start_e.clone()),
+                                median(e.clone()),
+                                max(&e)
+                            );
+                            if best.as_ref().is_none_or(|(b, _, _)| n > *b) {
+                                best = Some((n, e, label));
+                            }
+                        }
+                        Err(e) => println!(
+                            "  {name} {label}: start median {:.1} m -> refused: {}",
+                            median(start_e),
+                            e.to_string().chars().take(90).collect::<String>()
+                        ),
+                    }
+                }
+            }
+        }
+        match best {
+            Some((n, e, label)) => println!(
+                "{name} pose starts: best by inliers {label} ({n}): median {:.2} m max {:.2} m ({:.0} s)",
+                median(e.clone()),
+                max(&e),
+                t.elapsed().as_secs_f64()
+            ),
+            None => println!(
+                "{name} pose starts: none accepted ({:.0} s)",
+                t.elapsed().as_secs_f64()
+            ),
         }
     }
 }
