@@ -487,6 +487,27 @@ fn detect_warns_of_a_jpeg_cut_short() -> TestResult {
         warnings[0].contains("cut.jpg") && warnings[0].contains("truncated"),
         "{stderr}"
     );
+    // An unreadable image in a batch is skipped and counted; the others are still detected.
+    let broken = dir.path().join("broken.jpg");
+    std::fs::write(&broken, b"not an image")?;
+    let r = traffic_net(&[
+        "detect",
+        "--model",
+        MODEL,
+        &whole.to_string_lossy(),
+        &broken.to_string_lossy(),
+        &cut.to_string_lossy(),
+    ])?;
+    let (stdout, stderr) = (text(&r.stdout), text(&r.stderr));
+    assert_eq!(r.status.code(), Some(1), "{stderr}");
+    assert!(
+        stdout.contains("frame.jpg") && stdout.contains("cut.jpg"),
+        "{stdout}"
+    );
+    assert!(
+        stderr.contains("broken.jpg") && stderr.contains("1 of 3 images"),
+        "{stderr}"
+    );
     Ok(())
 }
 

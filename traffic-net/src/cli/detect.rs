@@ -103,8 +103,18 @@ pub fn run(args: DetectArgs) -> Result<()> {
 
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
+    // An unreadable image among thousands costs that image, not the batch: said, counted, and
+    // the exit status says it at the end.
+    let mut unreadable = 0usize;
     for path in &args.images {
-        let image = load_image(path)?;
+        let image = match load_image(path) {
+            Ok(image) => image,
+            Err(e) => {
+                eprintln!("traffic-net: error: {e:#}; skipped");
+                unreadable += 1;
+                continue;
+            }
+        };
         let detections = detector
             .detect_all(&image)
             .with_context(|| format!("detecting in {}", path.display()))?;
@@ -158,6 +168,12 @@ pub fn run(args: DetectArgs) -> Result<()> {
         }
     }
     out.flush()?;
+    if unreadable > 0 {
+        bail!(
+            "{unreadable} of {} images could not be read (see above); the others were processed",
+            args.images.len()
+        );
+    }
     Ok(())
 }
 
