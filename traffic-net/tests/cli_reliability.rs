@@ -554,6 +554,28 @@ fn an_image_too_large_to_decode_is_refused_with_its_size() -> TestResult {
         stderr.contains("huge.png") && stderr.contains("20000×20000") && stderr.contains("MiB"),
         "{stderr}"
     );
+    // The same as a road mask of `run`, named as such, before the output folder is touched.
+    let out = dir.path().join("out");
+    let calibration = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/street_pole_640x352.calib.json"
+    );
+    let r = quick_run(
+        &out,
+        &[
+            "--calibration",
+            calibration,
+            "--road-mask",
+            &huge.to_string_lossy(),
+        ],
+        None,
+    )?;
+    let stderr = text(&r.stderr);
+    assert!(
+        !r.status.success() && stderr.contains("road mask") && stderr.contains("20000×20000"),
+        "{stderr}"
+    );
+    assert!(!out.exists());
     Ok(())
 }
 

@@ -382,15 +382,7 @@ fn camera_frames(args: &CalibrateArgs) -> Result<Vec<RgbImage>> {
         return Ok(frames);
     }
     if let Some(p) = &args.image {
-        let (img, damage) =
-            video::read_image(p).with_context(|| format!("camera image {}", p.display()))?;
-        if let Some(damage) = damage {
-            eprintln!(
-                "traffic-net: warning: camera image {}: {damage}",
-                p.display()
-            );
-        }
-        return Ok(vec![img]);
+        return Ok(vec![super::open_image(p, "camera image")?]);
     }
     bail!("give the camera view with --video VIDEO or --image IMAGE")
 }
@@ -436,9 +428,7 @@ fn run_lines(args: &CalibrateArgs, lines_path: &Path) -> Result<()> {
     let Some(image_path) = &args.image else {
         bail!("--lines needs the camera frame the lines were drawn on: give --image FRAME");
     };
-    let frame = image::open(image_path)
-        .with_context(|| format!("camera image {}", image_path.display()))?
-        .to_rgb8();
+    let frame = super::open_image(image_path, "camera image")?;
     if [frame.width(), frame.height()] != lines.image_size {
         bail!(
             "{} is {}×{} but {} says image_size {:?}: draw the lines on this frame, or fix image_size",
@@ -524,9 +514,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     let Some(satellite_path) = &args.satellite else {
         bail!("give the satellite image with --satellite IMAGE (or calibrate from --lines)");
     };
-    let satellite = image::open(satellite_path)
-        .with_context(|| format!("satellite image {}", satellite_path.display()))?
-        .to_rgb8();
+    let satellite = super::open_image(satellite_path, "satellite image")?;
     let frames = camera_frames(&args)?;
     let Some(first) = frames.first() else {
         bail!("the camera input has no frames");

@@ -79,6 +79,22 @@ pub fn main() -> ExitCode {
     }
 }
 
+/// Reads an image given on the command line (`what` names it in messages: "satellite image",
+/// "road mask"): too large or unreadable is an error naming the file, a damaged (cut-short)
+/// one a warning.
+pub(crate) fn open_image(path: &std::path::Path, what: &str) -> anyhow::Result<image::RgbImage> {
+    let (image, damage) = traffic_net::video::read_image(path).map_err(|e| match e {
+        traffic_net::video::VideoError::BadImage { reason, .. } => {
+            anyhow::anyhow!("{what} {}: {reason}", path.display())
+        }
+        other => anyhow::Error::new(other).context(format!("{what} {}", path.display())),
+    })?;
+    if let Some(damage) = damage {
+        eprintln!("traffic-net: warning: {what} {}: {damage}", path.display());
+    }
+    Ok(image)
+}
+
 /// A write past the file-size limit (`ulimit -f`) kills the process with SIGXFSZ by default,
 /// leaving partial files and no message. Ignored, the write fails with EFBIG instead, which
 /// the outputs report by file name and clean up after (ffmpeg children inherit it too).

@@ -196,18 +196,13 @@ pub fn run(args: RunArgs) -> Result<()> {
         None => None,
     };
     let satellite = match &args.satellite {
-        Some(p) => Some(
-            image::open(p)
-                .with_context(|| format!("satellite image {}", p.display()))?
-                .to_rgb8(),
-        ),
+        Some(p) => Some(super::open_image(p, "satellite image")?),
         None => None,
     };
     let road_mask = match &args.road_mask {
         Some(p) => {
-            let grey = image::open(p)
-                .with_context(|| format!("road mask {}", p.display()))?
-                .to_luma8();
+            let grey =
+                image::DynamicImage::ImageRgb8(super::open_image(p, "road mask")?).to_luma8();
             Some(
                 traffic_bev::RoadMask::from_image(&grey)
                     .with_context(|| format!("road mask {}", p.display()))?,
