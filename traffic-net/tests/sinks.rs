@@ -22,10 +22,14 @@ struct CarClip {
 
 impl CarClip {
     fn new(frames: u64) -> Self {
+        Self::at_fps(frames, 25.0)
+    }
+
+    fn at_fps(frames: u64, fps: f64) -> Self {
         let info = VideoInfo {
             width: 96,
             height: 64,
-            fps: 25.0,
+            fps,
             frame_count: Some(frames),
             duration_s: None,
         };
@@ -50,7 +54,8 @@ impl FrameSource for CarClip {
         self.next += 1;
         let image = Arc::new(image::RgbImage::new(self.info.width, self.info.height));
         Ok(Some(
-            Frame::new(i, i as f64 / 25.0, image).with_ground_truth(Arc::new(car_box(i))),
+            Frame::new(i, i as f64 / self.info.fps, image)
+                .with_ground_truth(Arc::new(car_box(i % 30))),
         ))
     }
     fn name(&self) -> String {
@@ -192,6 +197,31 @@ fn outputs_are_readable_by_others_like_any_file() -> TestResult {
                 .mode();
             assert_eq!(mode & 0o777, expected, "{name}");
         }
+    }
+    Ok(())
+}
+
+#[test]
+fn runs_longer_than_an_hour_are_charted_per_minute() -> TestResult {
+    // One frame a second: 3700 frames are an hour and a bit of video.
+    for (frames, per) in [(600u64, "per second"), (3700, "per minute")] {
+        let dir = tempfile::tempdir()?;
+        Pipeline::builder(Box::new(CarClip::at_fps(frames, 1.0)), truth_detector())
+            .progress(Progress::Quiet)
+            .output_dir(dir.path())
+            .videos(false)
+            .build()?
+            .run()?;
+        let svg = std::fs::read_to_string(dir.path().join("counts.svg"))?;
+        assert!(
+            svg.contains(&format!("Road users {per}")),
+            "{frames} frames"
+        );
+        // The CSV stays per second.
+        let rows = std::fs::read_to_string(dir.path().join(OutputFiles::TIMESERIES))?
+            .lines()
+            .count();
+        assert_eq!(rows as u64, frames + 1, "{frames} frames");
     }
     Ok(())
 }

@@ -225,6 +225,9 @@ impl Sink for HeatMapSink {
     }
 }
 
+/// Runs up to this long (video seconds) are charted per second, longer ones per minute.
+const CHART_PER_SECOND_UP_TO_S: f64 = 3600.0;
+
 /// `timeseries.csv` (per second) and its charts `counts.svg`, `speed.svg`, `events.svg`.
 pub(super) struct TimeSeriesSink {
     dir: PathBuf,
@@ -251,22 +254,23 @@ impl Sink for TimeSeriesSink {
                 source,
             })?;
         let mut out = SinkOutput::default().file(f.commit()?);
-        let mut charts = vec![(
-            "counts.svg",
-            "Road users per second",
-            ts.counts_chart(Interval::Second),
-        )];
+        // A point a second for an hour is readable; a day of them (86 400 points a series) is
+        // megabytes of figure inlined in the report: longer runs are charted per minute (the
+        // CSV stays per second).
+        let video_s = run.summary.frames as f64 / run.summary.fps.max(1e-9);
+        let (interval, counts_caption) = if video_s > CHART_PER_SECOND_UP_TO_S {
+            (Interval::Minute, "Road users per minute")
+        } else {
+            (Interval::Second, "Road users per second")
+        };
+        let mut charts = vec![("counts.svg", counts_caption, ts.counts_chart(interval))];
         if run.calibration.is_some() {
             charts.push((
                 "speed.svg",
                 "Mean speed of moving vehicles",
-                ts.speed_chart(Interval::Second),
+                ts.speed_chart(interval),
             ));
-            charts.push((
-                "events.svg",
-                "Traffic events",
-                ts.events_chart(Interval::Second),
-            ));
+            charts.push(("events.svg", "Traffic events", ts.events_chart(interval)));
         }
         for (name, caption, chart) in charts {
             let svg = chart.to_svg();
