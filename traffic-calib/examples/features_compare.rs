@@ -6,6 +6,9 @@
 //! ```text
 //! cargo run --release -p traffic-calib --example features_compare [-- SEED ...]
 //! ```
+//! `HINT=camera`: `auto` alone, with the camera-position hint (`calibrate --camera-at
+//! --facing`, 120 m) taken from the truth: the camera's spot and the heading from the image's
+//! bottom centre to its centre on the ground, both rounded.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -50,16 +53,19 @@ fn main() {
     {
         for &seed in &seeds {
             let sim = Simulation::new(config.clone(), seed).expect("scene");
-            for (name, method) in &methods {
+            let hint = std::env::var("HINT").is_ok_and(|h| h == "camera");
+            for (name, method) in methods.iter().filter(|m| !hint || m.0 == "auto") {
                 {
                     let passes = 4;
-                    let options = AutoCalibOptions::builder()
+                    let mut builder = AutoCalibOptions::builder()
                         .features(method.clone())
                         .distortion(sim.distortion())
                         .metres_per_pixel(sim.metres_per_pixel())
-                        .ipm_passes(passes)
-                        .build()
-                        .expect("options");
+                        .ipm_passes(passes);
+                    if hint {
+                        builder = builder.satellite_roi(camera_hint(&sim).expect("hint"));
+                    }
+                    let options = builder.build().expect("options");
                     let t = Instant::now();
                     let r = auto_calibrate_detailed(
                         CameraInput::Background(sim.background_image()),
@@ -90,4 +96,26 @@ fn main() {
             }
         }
     }
+}
+
+/// The camera-position hint a user would give for `sim`, as the satellite ROI it becomes.
+fn camera_hint(sim: &Simulation) -> Option<traffic_calib::auto::Rect> {
+    let iota = sim.metres_per_pixel();
+    let [x, y] = sim.config().camera.position_m.map(|m| (m / iota).round());
+    let truth = sim.calibration();
+    let [w, h] = sim.camera_size().map(f64::from);
+    let near = truth
+        .camera_px_to_satellite_px(traffic_calib::Point2::new(w / 2.0, 0.97 * h))
+        .ok()?;
+    let far = truth
+        .camera_px_to_satellite_px(traffic_calib::Point2::new(w / 2.0, 0.55 * h))
+        .ok()?;
+    let facing = (far.x - near.x).atan2(near.y - far.y).to_degrees().round();
+    let s = sim.satellite_image();
+    traffic_calib::auto::Rect::ground_ahead(
+        traffic_calib::Point2::new(x, y),
+        Some(facing),
+        120.0 / iota,
+        [s.width(), s.height()],
+    )
 }

@@ -441,18 +441,21 @@ fn automatic_calibration_of_a_simulated_camera_view_matches_the_truth() -> TestR
     let cal = Calibration::load(&calib)?;
     assert_eq!(cal.distortion.k1, 0.08);
     let truth = sim.calibration();
-    // Ground error over the road half of the view against the exact calibration.
-    let mut errors = Vec::new();
-    for i in 1..16 {
-        for j in 0..6 {
-            let p = Point2::new(80.0 * f64::from(i), 400.0 + 60.0 * f64::from(j));
-            let (Ok(t), Ok(e)) = (truth.camera_to_metres(p), cal.camera_to_metres(p)) else {
-                continue;
-            };
-            errors.push((t.x - e.x).hypot(t.y - e.y));
+    // Ground error over the road half of the view against the exact calibration, sorted.
+    let ground_errors = |cal: &Calibration| {
+        let mut errors = Vec::new();
+        for i in 1..16 {
+            for j in 0..6 {
+                let p = Point2::new(80.0 * f64::from(i), 400.0 + 60.0 * f64::from(j));
+                if let (Ok(t), Ok(e)) = (truth.camera_to_metres(p), cal.camera_to_metres(p)) {
+                    errors.push((t.x - e.x).hypot(t.y - e.y));
+                }
+            }
         }
-    }
-    errors.sort_by(f64::total_cmp);
+        errors.sort_by(f64::total_cmp);
+        errors
+    };
+    let errors = ground_errors(&cal);
     let median = errors[errors.len() / 2];
     let p90 = errors[errors.len() * 9 / 10];
     eprintln!(
@@ -498,17 +501,7 @@ fn automatic_calibration_of_a_simulated_camera_view_matches_the_truth() -> TestR
         &hinted.to_string_lossy(),
     ])?;
     assert!(r.status.success(), "{}", text(&r.stderr));
-    let hinted = Calibration::load(&hinted)?;
-    let mut errors = Vec::new();
-    for i in 1..16 {
-        for j in 0..6 {
-            let p = Point2::new(80.0 * f64::from(i), 400.0 + 60.0 * f64::from(j));
-            if let (Ok(t), Ok(e)) = (truth.camera_to_metres(p), hinted.camera_to_metres(p)) {
-                errors.push((t.x - e.x).hypot(t.y - e.y));
-            }
-        }
-    }
-    errors.sort_by(f64::total_cmp);
+    let errors = ground_errors(&Calibration::load(&hinted)?);
     let median = errors[errors.len() / 2];
     eprintln!("with --camera-at {px},{py} --facing {facing}: ground error median {median:.3} m");
     assert!(

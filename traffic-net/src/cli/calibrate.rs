@@ -141,20 +141,27 @@ enum FeaturesArg {
 const XFEAT_ENV: &str = "TRAFFIC_NET_XFEAT_MODEL";
 const XFEAT_DEFAULT: &str = "../shared/models/xfeat.onnx";
 
-/// `X0,Y0,X1,Y1` as a rectangle.
-fn parse_rect(flag: &str, text: &str) -> Result<Rect> {
+/// `N` finite comma-separated numbers of `flag`; `expected` says which ("two numbers X,Y").
+fn parse_numbers<const N: usize>(flag: &str, text: &str, expected: &str) -> Result<[f64; N]> {
     let v: Vec<f64> = text
         .split(',')
         .map(|t| t.trim().parse::<f64>())
         .collect::<Result<_, _>>()
-        .with_context(|| format!("{flag} {text:?}: expected four numbers X0,Y0,X1,Y1"))?;
-    let [x0, y0, x1, y1] = v[..] else {
-        bail!(
-            "{flag} {text:?}: expected four numbers X0,Y0,X1,Y1, got {}",
-            v.len()
-        );
-    };
-    if !(x1 > x0 && y1 > y0) || v.iter().any(|c| !c.is_finite()) {
+        .with_context(|| format!("{flag} {text:?}: expected {expected}"))?;
+    let numbers: [f64; N] = v
+        .as_slice()
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("{flag} {text:?}: expected {expected}, got {}", v.len()))?;
+    if numbers.iter().any(|c| !c.is_finite()) {
+        bail!("{flag} {text:?}: expected {expected}, all finite");
+    }
+    Ok(numbers)
+}
+
+/// `X0,Y0,X1,Y1` as a rectangle.
+fn parse_rect(flag: &str, text: &str) -> Result<Rect> {
+    let [x0, y0, x1, y1] = parse_numbers(flag, text, "four numbers X0,Y0,X1,Y1")?;
+    if !(x1 > x0 && y1 > y0) {
         bail!("{flag} {text:?}: the rectangle is empty (need X1 > X0 and Y1 > Y0)");
     }
     Ok(Rect::new(x0, y0, x1, y1))
@@ -167,19 +174,7 @@ fn ground_ahead(
     iota: f64,
     satellite_size: [u32; 2],
 ) -> Result<Rect> {
-    let v: Vec<f64> = at
-        .split(',')
-        .map(|t| t.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .with_context(|| {
-            format!("--camera-at {at:?}: expected two numbers X,Y (satellite pixels)")
-        })?;
-    let [x, y] = v[..] else {
-        bail!(
-            "--camera-at {at:?}: expected two numbers X,Y (satellite pixels), got {}",
-            v.len()
-        );
-    };
+    let [x, y] = parse_numbers("--camera-at", at, "two numbers X,Y (satellite pixels)")?;
     if !(args.view_range.is_finite() && args.view_range > 0.0) {
         bail!(
             "--view-range {}: give a distance > 0 metres",

@@ -57,8 +57,9 @@ impl OutputFolder<'_> {
     /// The file sinks, in the order they finish (the report's figures follow it): videos,
     /// records, calibration overlay, road mask, heat maps, time series. The report sink is made
     /// apart, so sinks added by the caller finish before it.
+    /// The folder was created, proven writable and locked by the builder
+    /// ([`output::FolderLock::acquire`]).
     pub(crate) fn sinks(self) -> Result<Vec<Box<dyn Sink>>, PipelineError> {
-        output::prepare_folder(self.dir)?;
         // Without a satellite image the BEV is drawn on a neutral canvas of its size.
         let background: Option<Arc<RgbImage>> = match (self.satellite, self.calibration) {
             (Some(s), _) => Some(Arc::new(s.clone())),
