@@ -56,6 +56,14 @@ pub enum BevError {
     /// The calibration is not the ground plane of a pinhole camera this crate can recover.
     #[error("no camera model: {0}")]
     NotACamera(String),
+    /// A counting line or zone cannot be used.
+    #[error("counting line or zone \"{name}\": {reason}")]
+    InvalidZone {
+        /// The line's or zone's name.
+        name: String,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// A fit did not have enough data.
     #[error("{0}")]
     NotEnoughData(String),

@@ -76,6 +76,7 @@
 
 mod analyser;
 mod box_fit;
+pub mod counting;
 mod cuboid;
 mod error;
 mod heading;

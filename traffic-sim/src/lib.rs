@@ -64,6 +64,7 @@
 #![deny(missing_docs)]
 
 mod camera;
+mod counting;
 mod detector;
 mod error;
 mod geometry;
@@ -77,6 +78,7 @@ mod truth;
 mod world;
 
 pub use camera::{Camera, CameraConfig};
+pub use counting::{CrossSection, TruthCrossing, TruthVisit};
 pub use detector::{SimulatedDetector, SimulatedDetectorBuilder};
 pub use error::SimError;
 pub use scene::{

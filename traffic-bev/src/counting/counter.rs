@@ -1,0 +1,781 @@
+//! The counter: per road user, line crossings with hysteresis, zone entries and exits, and per
+//! zone its occupancy and queue, frame by frame.
+
+use super::geometry::{CountingLine, Zone};
+use crate::error::{check_non_negative, check_positive};
+use crate::{BevError, RoadUserState, SizePriors};
+use rustc_hash::FxHashMap;
+use traffic_detect::RoadUserClass;
+
+/// How the counter decides; distances are in the counter's units (metres on the BEV plane,
+/// pixels in a camera image).
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub struct CountingConfig {
+    /// How far past a line (or into / out of a zone) a road user must be seen before the
+    /// crossing counts; also how far on one side it must have been first. Default 0.5 m.
+    pub hysteresis: f64,
+    /// A road user that stays on the new side this long counts even if it stops within
+    /// `hysteresis` of the line, seconds. Default 0.5 s.
+    pub confirm_s: f64,
+    /// A track lost for at most this long and found again as a new track (same class group,
+    /// where its motion predicts) is the same road user: it counts once. Default 2 s.
+    pub stitch_gap_s: f64,
+    /// How far from its predicted position a new track may start and still continue a lost
+    /// one. Default 3 m.
+    pub stitch_radius: f64,
+    /// Vehicles at most this fast count as queued, m/s. Default 5 km/h.
+    pub queue_speed_mps: f64,
+    /// The largest gap between queued vehicles (and between the stop line and the first),
+    /// metres. Default 8 m.
+    pub queue_gap_m: f64,
+    /// Length of the report intervals, seconds. Default 15 minutes.
+    pub interval_s: f64,
+    /// Class lengths for road users without a measured one (occupancy, gaps, queues).
+    pub sizes: SizePriors,
+}
+
+impl Default for CountingConfig {
+    fn default() -> Self {
+        Self {
+            hysteresis: 0.5,
+            confirm_s: 0.5,
+            stitch_gap_s: 2.0,
+            stitch_radius: 3.0,
+            queue_speed_mps: 5.0 / 3.6,
+            queue_gap_m: 8.0,
+            interval_s: 900.0,
+            sizes: SizePriors::default(),
+        }
+    }
+}
+
+impl CountingConfig {
+    /// Settings for counting in camera pixels (no calibration): 6 px hysteresis, 40 px
+    /// stitching radius; no metric figures.
+    pub fn camera_pixels() -> Self {
+        Self {
+            hysteresis: 6.0,
+            stitch_radius: 40.0,
+            ..Self::default()
+        }
+    }
+
+    /// The same settings with another interval length, seconds.
+    pub fn with_interval_s(mut self, seconds: f64) -> Self {
+        self.interval_s = seconds;
+        self
+    }
+
+    fn validate(&self) -> Result<(), BevError> {
+        check_non_negative("hysteresis", self.hysteresis)?;
+        check_non_negative("confirm_s", self.confirm_s)?;
+        check_non_negative("stitch_gap_s", self.stitch_gap_s)?;
+        check_non_negative("stitch_radius", self.stitch_radius)?;
+        check_non_negative("queue_speed_mps", self.queue_speed_mps)?;
+        check_non_negative("queue_gap_m", self.queue_gap_m)?;
+        check_positive("interval_s", self.interval_s)
+    }
+}
+
+/// One road user in one frame, as the counter sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CountObservation {
+    /// Track id.
+    pub id: u64,
+    /// The track's class in this frame.
+    pub class: RoadUserClass,
+    /// Where it is: the footprint centre on the BEV plane (or a camera pixel).
+    pub position: [f64; 2],
+    /// Its speed, m/s, when known.
+    pub speed_mps: Option<f64>,
+    /// Its measured length, metres, when known.
+    pub length_m: Option<f64>,
+    /// The position is the filter's prediction, not an observation: such frames keep the road
+    /// user present but move nothing.
+    pub predicted: bool,
+}
+
+impl From<&RoadUserState> for CountObservation {
+    fn from(s: &RoadUserState) -> Self {
+        Self {
+            id: s.id,
+            class: s.class,
+            position: s.position_m,
+            speed_mps: s.speed.map(|v| v.mps),
+            length_m: s.cuboid.as_ref().map(|c| c.length_m),
+            predicted: s.predicted,
+        }
+    }
+}
+
+/// A counted crossing of a line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Crossing {
+    /// Index of the line in the counter's lines.
+    pub line: usize,
+    /// Index of the lane in the line's lanes, when it has lanes.
+    pub lane: Option<usize>,
+    /// True in the line's forward direction (right side → left side).
+    pub forward: bool,
+    /// When the line was crossed (interpolated between frames), seconds.
+    pub time_s: f64,
+    /// Where it was crossed.
+    pub point: [f64; 2],
+    /// Speed at the crossing, m/s, when known.
+    pub speed_mps: Option<f64>,
+    /// Time the road user's length covered the line, seconds.
+    pub occupancy_s: f64,
+}
+
+/// A stay in a zone.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ZoneVisit {
+    /// Index of the zone in the counter's zones.
+    pub zone: usize,
+    /// When it entered (the first frame seen, if it was first seen inside), seconds.
+    pub entered_s: f64,
+    /// When it left (the last frame seen, if it was last seen inside), seconds.
+    pub exited_s: f64,
+    /// Whether it was already inside when first seen.
+    pub inside_when_first_seen: bool,
+    /// Whether it was still inside when last seen.
+    pub inside_when_last_seen: bool,
+}
+
+impl ZoneVisit {
+    /// Time in the zone, seconds.
+    pub fn dwell_s(&self) -> f64 {
+        self.exited_s - self.entered_s
+    }
+}
+
+/// One road user's whole passage, handed out once it is over (lost for longer than
+/// [`CountingConfig::stitch_gap_s`], or at [`Counter::finish`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Journey {
+    /// The id of its first track.
+    pub id: u64,
+    /// The track ids it was seen under, in order (more than one after an identity switch).
+    pub track_ids: Vec<u64>,
+    /// The class it was seen as most often.
+    pub class: RoadUserClass,
+    /// First and last time seen, seconds.
+    pub first_s: f64,
+    /// Last time seen, seconds.
+    pub last_s: f64,
+    /// Its length, metres (measured median, or the class size).
+    pub length_m: f64,
+    /// Its path: `(time_s, position)`, thinned to a point per [`CountingConfig::hysteresis`]
+    /// moved (and one at least every 10 s).
+    pub path: Vec<(f64, [f64; 2])>,
+    /// Its crossings, in time order.
+    pub crossings: Vec<Crossing>,
+    /// Its zone visits, in order of entry.
+    pub visits: Vec<ZoneVisit>,
+}
+
+impl Journey {
+    /// The zones it entered, in order, a zone repeated only after another one.
+    pub fn zone_sequence(&self) -> Vec<usize> {
+        let mut seq: Vec<usize> = Vec::new();
+        for v in &self.visits {
+            if seq.last() != Some(&v.zone) {
+                seq.push(v.zone);
+            }
+        }
+        seq
+    }
+}
+
+/// Per zone and frame: road users inside and the queue.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ZoneFrame {
+    /// Road users inside.
+    pub occupancy: u32,
+    /// Queue length from the zone's stop line, metres (zones with `queue_from`).
+    pub queue_m: Option<f64>,
+}
+
+/// Occupancy and queue figures of one zone over one interval.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ZoneInterval {
+    /// Frames in the interval.
+    pub frames: u64,
+    /// Sum of the per-frame occupancy.
+    pub occupancy_sum: u64,
+    /// Largest per-frame occupancy.
+    pub occupancy_max: u32,
+    /// Sum of the per-frame queue lengths, metres.
+    pub queue_sum_m: f64,
+    /// Longest queue, metres.
+    pub queue_max_m: f64,
+}
+
+#[derive(Debug, Clone)]
+struct Pending {
+    forward: bool,
+    time_s: f64,
+    point: [f64; 2],
+    speed_mps: Option<f64>,
+}
+
+#[derive(Debug, Clone, Default)]
+struct LineState {
+    /// The side it was last established on (true: left), at least `hysteresis` away.
+    armed_left: Option<bool>,
+    pending: Option<Pending>,
+    counted: bool,
+    occupancy_s: f64,
+    last_left: bool,
+}
+
+#[derive(Debug, Clone, Default)]
+struct ZoneState {
+    inside: bool,
+    /// A border crossing seen but not yet confirmed: to inside?, when.
+    candidate: Option<(bool, f64)>,
+    entered_s: f64,
+    inside_when_first_seen: bool,
+}
+
+#[derive(Debug, Clone)]
+struct Open {
+    journey: Journey,
+    votes: [u32; RoadUserClass::COUNT],
+    lengths: Vec<f64>,
+    /// Last observed time, position and velocity estimate.
+    last: Option<(f64, [f64; 2])>,
+    velocity: [f64; 2],
+    speed_mps: Option<f64>,
+    /// Observed frames so far.
+    observations: u32,
+    /// Seen in the first frame the counter was given.
+    at_start: bool,
+    /// The track id whose observations move it now.
+    current_track: u64,
+    lines: Vec<LineState>,
+    zones: Vec<ZoneState>,
+    present: bool,
+}
+
+impl Open {
+    fn majority(&self) -> RoadUserClass {
+        let (best, _) = self
+            .votes
+            .iter()
+            .enumerate()
+            .max_by_key(|&(i, &n)| (n, std::cmp::Reverse(i)))
+            .unwrap_or((0, &0));
+        RoadUserClass::from_index(best).unwrap_or(RoadUserClass::Car)
+    }
+}
+
+/// Road users that should not be stitched into one another's passages.
+fn class_group(c: RoadUserClass) -> u8 {
+    match c {
+        RoadUserClass::Pedestrian => 0,
+        RoadUserClass::Bicycle | RoadUserClass::Motorcycle => 1,
+        _ => 2,
+    }
+}
+
+/// Counts road users over lines and through zones, frame by frame.
+///
+/// Rules (the same in metres and in camera pixels):
+/// - a crossing is a sign change of the road user's position (the filtered footprint centre)
+///   across the line, between two observed frames, alongside the line (not around its ends);
+/// - it counts only if the road user was first seen at least `hysteresis` away on the side it
+///   came from, and once it is `hysteresis` past the line or has stayed past it for
+///   `confirm_s`, or was last seen past it: a box flickering on the line counts once, at the
+///   time it first crossed;
+/// - one count per road user and line; its direction is the order of the sides; its lane the
+///   lane the crossing point lies in or nearest to; its class the class it was seen as most
+///   often over its whole passage;
+/// - a track lost for at most `stitch_gap_s` and found again as a new track of the same class
+///   group within `stitch_radius` of where its motion predicts continues the same passage;
+/// - a zone is entered when the position is `hysteresis` inside it (or has stayed inside for
+///   `confirm_s`), at the time it crossed the border, and left the same way.
+///
+/// ```
+/// use traffic_bev::counting::{Counter, CountingConfig, CountingLine, CountObservation};
+/// use traffic_detect::RoadUserClass;
+/// let line = CountingLine::new("stop line", vec![[10.0, -5.0], [10.0, 5.0]])?;
+/// let mut counter = Counter::new(vec![line], vec![], CountingConfig::default())?;
+/// for k in 0..40 {
+///     let x = 0.5 * k as f64; // 0.5 m per frame east, across x = 10
+///     let car = CountObservation { id: 7, class: RoadUserClass::Car, position: [x, 0.0],
+///         speed_mps: Some(12.5), length_m: None, predicted: false };
+///     counter.update(k as f64 / 25.0, &[car]);
+/// }
+/// let journeys = counter.finish();
+/// assert_eq!(journeys[0].crossings.len(), 1);
+/// // The line points south (y down): a car driving east crosses it from its right to its left.
+/// assert!(journeys[0].crossings[0].forward);
+/// assert!((journeys[0].crossings[0].time_s - 20.0 / 25.0).abs() < 1e-9);
+/// # Ok::<(), traffic_bev::BevError>(())
+/// ```
+#[derive(Debug, Clone)]
+pub struct Counter {
+    lines: Vec<CountingLine>,
+    zones: Vec<Zone>,
+    config: CountingConfig,
+    open: FxHashMap<u64, Open>,
+    /// Track id → the passage it moves.
+    track_journey: FxHashMap<u64, u64>,
+    closed: Vec<Journey>,
+    zone_intervals: Vec<Vec<ZoneInterval>>,
+    zone_frames: Vec<ZoneFrame>,
+    now_s: f64,
+    /// Time of the first frame.
+    start_s: Option<f64>,
+}
+
+impl Counter {
+    /// A counter over `lines` and `zones`.
+    pub fn new(
+        lines: Vec<CountingLine>,
+        zones: Vec<Zone>,
+        config: CountingConfig,
+    ) -> Result<Self, BevError> {
+        config.validate()?;
+        let n = zones.len();
+        Ok(Self {
+            lines,
+            zones,
+            config,
+            open: FxHashMap::default(),
+            track_journey: FxHashMap::default(),
+            closed: Vec::new(),
+            zone_intervals: vec![Vec::new(); n],
+            zone_frames: vec![
+                ZoneFrame {
+                    occupancy: 0,
+                    queue_m: None
+                };
+                n
+            ],
+            now_s: 0.0,
+            start_s: None,
+        })
+    }
+
+    /// The lines.
+    pub fn lines(&self) -> &[CountingLine] {
+        &self.lines
+    }
+
+    /// The zones.
+    pub fn zones(&self) -> &[Zone] {
+        &self.zones
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &CountingConfig {
+        &self.config
+    }
+
+    /// Takes one frame's road users (time in seconds, non-decreasing); returns per zone its
+    /// occupancy and queue in this frame.
+    pub fn update(&mut self, time_s: f64, observations: &[CountObservation]) -> &[ZoneFrame] {
+        self.now_s = time_s;
+        self.start_s.get_or_insert(time_s);
+        for o in self.open.values_mut() {
+            o.present = false;
+        }
+        for obs in observations {
+            if !obs.position[0].is_finite() || !obs.position[1].is_finite() {
+                continue;
+            }
+            let journey = match self.track_journey.get(&obs.id) {
+                Some(&j) => Some(j),
+                None => self.start(time_s, obs, observations),
+            };
+            let Some(j) = journey else { continue };
+            let (lines, zones, config) = (&self.lines, &self.zones, &self.config);
+            if let Some(open) = self.open.get_mut(&j) {
+                if open.current_track != obs.id {
+                    // A track this passage was handed on from: ignore what it still reports.
+                    continue;
+                }
+                open.present = true;
+                if !obs.predicted {
+                    observe(open, time_s, obs, lines, zones, config);
+                }
+            }
+        }
+        self.close_lost(time_s);
+        self.zone_frame(time_s);
+        &self.zone_frames
+    }
+
+    /// The passages that are over since the last call, in the order they ended.
+    pub fn drain_finished(&mut self) -> Vec<Journey> {
+        std::mem::take(&mut self.closed)
+    }
+
+    /// Per zone, its occupancy and queue figures per interval (index `k` covers
+    /// `[k·interval_s, (k+1)·interval_s)`).
+    pub fn zone_intervals(&self) -> &[Vec<ZoneInterval>] {
+        &self.zone_intervals
+    }
+
+    /// Ends every open passage (pending crossings of road users last seen past the line count)
+    /// and returns all passages not drained yet.
+    pub fn finish(&mut self) -> Vec<Journey> {
+        let ids: Vec<u64> = self.open.keys().copied().collect();
+        let mut ids = ids;
+        ids.sort_unstable();
+        for id in ids {
+            self.close(id);
+        }
+        self.drain_finished()
+    }
+
+    /// A track seen for the first time: continues a lost passage or starts a new one.
+    fn start(
+        &mut self,
+        time_s: f64,
+        obs: &CountObservation,
+        frame: &[CountObservation],
+    ) -> Option<u64> {
+        if obs.predicted {
+            return None;
+        }
+        let group = class_group(obs.class);
+        let mut best: Option<(f64, u64)> = None;
+        for (&id, open) in &self.open {
+            let Some((t0, p0)) = open.last else { continue };
+            let dt = time_s - t0;
+            if dt <= 0.0 || dt > self.config.stitch_gap_s {
+                continue;
+            }
+            // Its own track still observed in this frame: a different road user.
+            if frame
+                .iter()
+                .any(|o| o.id == open.current_track && !o.predicted)
+            {
+                continue;
+            }
+            if class_group(open.majority()) != group {
+                continue;
+            }
+            let predicted = [p0[0] + open.velocity[0] * dt, p0[1] + open.velocity[1] * dt];
+            let d = (obs.position[0] - predicted[0]).hypot(obs.position[1] - predicted[1]);
+            let speed = open.velocity[0].hypot(open.velocity[1]);
+            let gate = self.config.stitch_radius + 0.2 * speed * dt;
+            if d <= gate && best.is_none_or(|(bd, _)| d < bd) {
+                best = Some((d, id));
+            }
+        }
+        if let Some((_, id)) = best {
+            if let Some(open) = self.open.get_mut(&id) {
+                open.current_track = obs.id;
+                open.journey.track_ids.push(obs.id);
+            }
+            self.track_journey.insert(obs.id, id);
+            return Some(id);
+        }
+        let open = Open {
+            journey: Journey {
+                id: obs.id,
+                track_ids: vec![obs.id],
+                class: obs.class,
+                first_s: time_s,
+                last_s: time_s,
+                length_m: 0.0,
+                path: Vec::new(),
+                crossings: Vec::new(),
+                visits: Vec::new(),
+            },
+            votes: [0; RoadUserClass::COUNT],
+            lengths: Vec::new(),
+            last: None,
+            velocity: [0.0; 2],
+            speed_mps: None,
+            observations: 0,
+            at_start: self.start_s.is_none_or(|s| s == time_s),
+            current_track: obs.id,
+            lines: vec![LineState::default(); self.lines.len()],
+            zones: vec![ZoneState::default(); self.zones.len()],
+            present: false,
+        };
+        self.open.insert(obs.id, open);
+        self.track_journey.insert(obs.id, obs.id);
+        Some(obs.id)
+    }
+
+    fn close_lost(&mut self, time_s: f64) {
+        let gap = self.config.stitch_gap_s;
+        let mut lost: Vec<u64> = self
+            .open
+            .iter()
+            .filter(|(_, o)| !o.present && o.last.is_none_or(|(t, _)| time_s - t > gap))
+            .map(|(&id, _)| id)
+            .collect();
+        lost.sort_unstable();
+        for id in lost {
+            self.close(id);
+        }
+    }
+
+    fn close(&mut self, id: u64) {
+        let Some(mut open) = self.open.remove(&id) else {
+            return;
+        };
+        for t in &open.journey.track_ids {
+            self.track_journey.remove(t);
+        }
+        let class = open.majority();
+        let length = if open.lengths.is_empty() {
+            self.config.sizes.get(class).length_m
+        } else {
+            open.lengths.sort_by(f64::total_cmp);
+            open.lengths[open.lengths.len() / 2]
+        };
+        let Some((last_t, _)) = open.last else { return };
+        let mut journey = open.journey;
+        journey.class = class;
+        journey.length_m = length;
+        for (k, state) in open.lines.iter_mut().enumerate() {
+            if let Some(p) = state.pending.take()
+                && !state.counted
+                && state.last_left == p.forward
+            {
+                state.counted = true;
+                journey.crossings.push(Crossing {
+                    line: k,
+                    lane: self.lines[k].lane_at(p.point),
+                    forward: p.forward,
+                    time_s: p.time_s,
+                    point: p.point,
+                    speed_mps: p.speed_mps,
+                    occupancy_s: 0.0,
+                });
+            }
+        }
+        for c in &mut journey.crossings {
+            c.occupancy_s = open.lines[c.line].occupancy_s;
+        }
+        journey
+            .crossings
+            .sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+        for (k, z) in open.zones.iter().enumerate() {
+            // An unconfirmed border crossing at the end stands: the road user was last seen
+            // on that side.
+            let (entered_s, exited_s, last_inside) = match (z.inside, z.candidate) {
+                (true, Some((false, when))) => (z.entered_s, when, false),
+                (true, _) => (z.entered_s, last_t, true),
+                (false, Some((true, when))) => (when, last_t, true),
+                (false, _) => continue,
+            };
+            journey.visits.push(ZoneVisit {
+                zone: k,
+                entered_s,
+                exited_s,
+                inside_when_first_seen: z.inside && z.inside_when_first_seen,
+                inside_when_last_seen: last_inside,
+            });
+        }
+        if let Some((_, p)) = open.last
+            && journey.path.last().is_none_or(|&(t, _)| t < last_t)
+        {
+            journey.path.push((last_t, p));
+        }
+        journey
+            .visits
+            .sort_by(|a, b| a.entered_s.total_cmp(&b.entered_s));
+        self.closed.push(journey);
+    }
+
+    fn zone_frame(&mut self, time_s: f64) {
+        let bin = (time_s / self.config.interval_s).floor().max(0.0) as usize;
+        for (k, zone) in self.zones.iter().enumerate() {
+            let inside = || {
+                self.open
+                    .values()
+                    .filter(move |o| o.present && o.zones[k].inside)
+            };
+            let occupancy = inside().count() as u32;
+            let queue_m = zone.queue_from.map(|stop| {
+                let mut queued: Vec<(f64, f64)> = inside()
+                    .filter(|o| {
+                        o.majority().is_vehicle()
+                            && o.speed_mps
+                                .is_some_and(|v| v <= self.config.queue_speed_mps)
+                    })
+                    .filter_map(|o| {
+                        let (_, p) = o.last?;
+                        let half = o
+                            .lengths
+                            .last()
+                            .copied()
+                            .unwrap_or(self.config.sizes.get(o.majority()).length_m)
+                            / 2.0;
+                        Some(((p[0] - stop[0]).hypot(p[1] - stop[1]), half))
+                    })
+                    .collect();
+                queued.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let mut end = 0.0f64;
+                for (d, half) in queued {
+                    if d - half - end > self.config.queue_gap_m {
+                        break;
+                    }
+                    end = end.max(d + half);
+                }
+                end
+            });
+            self.zone_frames[k] = ZoneFrame { occupancy, queue_m };
+            let bins = &mut self.zone_intervals[k];
+            if bins.len() <= bin {
+                bins.resize(bin + 1, ZoneInterval::default());
+            }
+            let b = &mut bins[bin];
+            b.frames += 1;
+            b.occupancy_sum += u64::from(occupancy);
+            b.occupancy_max = b.occupancy_max.max(occupancy);
+            if let Some(q) = queue_m {
+                b.queue_sum_m += q;
+                b.queue_max_m = b.queue_max_m.max(q);
+            }
+        }
+    }
+}
+
+/// Observed frames of a road user in view at the start that arm no line.
+const ARM_AFTER_OBSERVATIONS: u32 = 3;
+
+/// One observed position of a passage: crossings, zones, path, class votes.
+fn observe(
+    open: &mut Open,
+    t: f64,
+    obs: &CountObservation,
+    lines: &[CountingLine],
+    zones: &[Zone],
+    config: &CountingConfig,
+) {
+    let p = obs.position;
+    let h = config.hysteresis;
+    open.votes[obs.class.index()] += 1;
+    if let Some(l) = obs.length_m.filter(|l| l.is_finite() && *l > 0.0) {
+        open.lengths.push(l);
+    }
+    let half_length = open
+        .lengths
+        .last()
+        .copied()
+        .unwrap_or(config.sizes.get(obs.class).length_m)
+        / 2.0;
+    let prev = open.last;
+    // A road user already in view when counting starts may have crossed a line before: its
+    // first positions (the box's ground point, then the footprint centre up to half a vehicle
+    // on, once a heading is known) arm no line, so straddling a line at the start is no count.
+    let arms = !open.at_start || open.observations > ARM_AFTER_OBSERVATIONS;
+    open.observations += 1;
+    for (k, line) in lines.iter().enumerate() {
+        let state = &mut open.lines[k];
+        let (d, alongside) = line.side(p);
+        if let Some((t0, p0)) = prev {
+            if let Some((u, x)) = line.crossing(p0, p) {
+                let forward = line.side(p0).0 < 0.0;
+                match &state.pending {
+                    Some(pd) if pd.forward != forward => state.pending = None,
+                    Some(_) => {}
+                    None => {
+                        if !state.counted && state.armed_left == Some(!forward) {
+                            state.pending = Some(Pending {
+                                forward,
+                                time_s: t0 + u * (t - t0),
+                                point: x,
+                                speed_mps: obs.speed_mps,
+                            });
+                        }
+                    }
+                }
+            }
+            if alongside && d.abs() <= half_length {
+                state.occupancy_s += t - t0;
+            }
+        }
+        state.last_left = d > 0.0;
+        if let Some(pd) = &state.pending {
+            let past = (d > 0.0) == pd.forward;
+            if past && ((alongside && d.abs() >= h) || t - pd.time_s >= config.confirm_s) {
+                open.journey.crossings.push(Crossing {
+                    line: k,
+                    lane: line.lane_at(pd.point),
+                    forward: pd.forward,
+                    time_s: pd.time_s,
+                    point: pd.point,
+                    speed_mps: pd.speed_mps,
+                    occupancy_s: 0.0,
+                });
+                state.counted = true;
+                state.armed_left = Some(pd.forward);
+                state.pending = None;
+            }
+        } else if arms && alongside && d.abs() >= h {
+            state.armed_left = Some(d > 0.0);
+        }
+    }
+    for (k, zone) in zones.iter().enumerate() {
+        let state = &mut open.zones[k];
+        let depth = zone.depth(p);
+        let raw_inside = depth > 0.0;
+        let Some((t0, p0)) = prev else {
+            state.inside = raw_inside;
+            state.inside_when_first_seen = raw_inside;
+            state.entered_s = t;
+            continue;
+        };
+        if raw_inside == state.inside {
+            state.candidate = None;
+            continue;
+        }
+        let when = match state.candidate {
+            Some((to, when)) if to == raw_inside => when,
+            _ => {
+                let u = zone.crossing(p0, p).unwrap_or(1.0);
+                t0 + u * (t - t0)
+            }
+        };
+        state.candidate = Some((raw_inside, when));
+        if depth.abs() >= h || t - when >= config.confirm_s {
+            state.candidate = None;
+            state.inside = raw_inside;
+            if raw_inside {
+                state.entered_s = when;
+                state.inside_when_first_seen = false;
+            } else {
+                open.journey.visits.push(ZoneVisit {
+                    zone: k,
+                    entered_s: state.entered_s,
+                    exited_s: when,
+                    inside_when_first_seen: state.inside_when_first_seen,
+                    inside_when_last_seen: false,
+                });
+            }
+        }
+    }
+    if let Some((t0, p0)) = prev {
+        let dt = t - t0;
+        if dt > 0.0 {
+            let v = [(p[0] - p0[0]) / dt, (p[1] - p0[1]) / dt];
+            // Smoothed: a single step's jitter must not fling the stitching gate.
+            open.velocity = [
+                0.7 * open.velocity[0] + 0.3 * v[0],
+                0.7 * open.velocity[1] + 0.3 * v[1],
+            ];
+        }
+    }
+    open.speed_mps = obs.speed_mps;
+    let path = &mut open.journey.path;
+    let keep = path.last().is_none_or(|&(tl, pl)| {
+        (p[0] - pl[0]).hypot(p[1] - pl[1]) >= h.max(1e-9) || t - tl >= 10.0
+    });
+    if keep {
+        path.push((t, p));
+    }
+    open.journey.last_s = t;
+    open.last = Some((t, p));
+}

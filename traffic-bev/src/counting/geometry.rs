@@ -1,0 +1,376 @@
+//! Counting lines and zones on the ground plane: which side of a line a point is on, where a
+//! step crosses it, whether a point is inside a zone and how far from its border.
+
+use crate::BevError;
+
+/// A counting line (a cross-section of the road): a polyline of at least two points, in the
+/// units the counter runs in (BEV metres, or camera pixels without a calibration).
+///
+/// Sides are named looking along the line from its first point to its last on the map as
+/// displayed (x right, y down): a road user crossing from the right side to the left counts in
+/// the line's *forward* direction, the other way in its *reverse* direction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CountingLine {
+    pub(crate) name: String,
+    pub(crate) points: Vec<[f64; 2]>,
+    pub(crate) lanes: Vec<Lane>,
+    pub(crate) directions: [String; 2],
+}
+
+/// One lane of a counting line: where a crossing of the line is attributed to it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Lane {
+    pub(crate) id: String,
+    pub(crate) shape: LaneShape,
+}
+
+/// The shape of a lane.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LaneShape {
+    /// The lane's part of the counting line (a sub-line): a crossing belongs to the nearest one.
+    Line(Vec<[f64; 2]>),
+    /// The lane's area: a crossing belongs to the lane it lies in (or the nearest).
+    Polygon(Vec<[f64; 2]>),
+}
+
+/// A zone (an approach, a junction arm, a parking area): a simple polygon.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Zone {
+    pub(crate) name: String,
+    pub(crate) ring: Vec<[f64; 2]>,
+    pub(crate) queue_from: Option<[f64; 2]>,
+}
+
+fn check_points(name: &str, what: &str, points: &[[f64; 2]], min: usize) -> Result<(), BevError> {
+    if points.len() < min {
+        return Err(BevError::InvalidZone {
+            name: name.to_owned(),
+            reason: format!("{what} needs at least {min} points, got {}", points.len()),
+        });
+    }
+    if let Some(p) = points
+        .iter()
+        .find(|p| !p[0].is_finite() || !p[1].is_finite())
+    {
+        return Err(BevError::InvalidZone {
+            name: name.to_owned(),
+            reason: format!("{what} has a non-finite point ({}, {})", p[0], p[1]),
+        });
+    }
+    if polyline_length(points) <= 0.0 {
+        return Err(BevError::InvalidZone {
+            name: name.to_owned(),
+            reason: format!("{what} has no length (all its points are the same)"),
+        });
+    }
+    Ok(())
+}
+
+fn polyline_length(points: &[[f64; 2]]) -> f64 {
+    points
+        .windows(2)
+        .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
+        .sum()
+}
+
+impl CountingLine {
+    /// A line through `points` (at least two, finite, not all equal).
+    pub fn new(name: impl Into<String>, points: Vec<[f64; 2]>) -> Result<Self, BevError> {
+        let name = name.into();
+        check_points(&name, "a counting line", &points, 2)?;
+        Ok(Self {
+            name,
+            points,
+            lanes: Vec::new(),
+            directions: ["forward".into(), "reverse".into()],
+        })
+    }
+
+    /// Adds a lane; crossings are attributed to the nearest lane.
+    pub fn lane(mut self, id: impl Into<String>, shape: LaneShape) -> Result<Self, BevError> {
+        let id = id.into();
+        match &shape {
+            LaneShape::Line(p) => check_points(&self.name, &format!("lane {id}"), p, 2)?,
+            LaneShape::Polygon(p) => check_points(&self.name, &format!("lane {id}"), p, 3)?,
+        }
+        self.lanes.push(Lane { id, shape });
+        Ok(self)
+    }
+
+    /// Names the two directions (default `forward`, right side → left side, and `reverse`),
+    /// e.g. `("eastbound", "westbound")`.
+    pub fn directions(mut self, forward: impl Into<String>, reverse: impl Into<String>) -> Self {
+        self.directions = [forward.into(), reverse.into()];
+        self
+    }
+
+    /// The line's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The line's points.
+    pub fn points(&self) -> &[[f64; 2]] {
+        &self.points
+    }
+
+    /// The lanes' ids, in the order given.
+    pub fn lane_ids(&self) -> impl Iterator<Item = &str> {
+        self.lanes.iter().map(|l| l.id.as_str())
+    }
+
+    /// The names of the forward and the reverse direction.
+    pub fn direction_names(&self) -> [&str; 2] {
+        [&self.directions[0], &self.directions[1]]
+    }
+
+    /// The signed distance from `p` to the line (positive on its left side, looking from the
+    /// first point to the last with y down), and whether `p` lies alongside it (its nearest
+    /// point is not an end of the line reached from beyond that end).
+    pub(crate) fn side(&self, p: [f64; 2]) -> (f64, bool) {
+        let mut best = (f64::INFINITY, 0.0, false);
+        let n = self.points.len() - 1;
+        for (i, w) in self.points.windows(2).enumerate() {
+            let (a, b) = (w[0], w[1]);
+            let d = [b[0] - a[0], b[1] - a[1]];
+            let len2 = d[0] * d[0] + d[1] * d[1];
+            if len2 == 0.0 {
+                continue;
+            }
+            let t = ((p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1]) / len2;
+            let tc = t.clamp(0.0, 1.0);
+            let q = [a[0] + tc * d[0], a[1] + tc * d[1]];
+            let dist = (p[0] - q[0]).hypot(p[1] - q[1]);
+            if dist < best.0 {
+                // y down: the displayed left of a→b is where the cross product is negative.
+                let cross = d[0] * (p[1] - a[1]) - d[1] * (p[0] - a[0]);
+                let beyond = (i == 0 && t < 0.0) || (i == n - 1 && t > 1.0);
+                best = (dist, if cross <= 0.0 { dist } else { -dist }, !beyond);
+            }
+        }
+        (best.1, best.2)
+    }
+
+    /// Where the step `p0 → p1` crosses the line: the fraction along the step and the point.
+    pub(crate) fn crossing(&self, p0: [f64; 2], p1: [f64; 2]) -> Option<(f64, [f64; 2])> {
+        self.points
+            .windows(2)
+            .filter_map(|w| segment_intersection(p0, p1, w[0], w[1]))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+    }
+
+    /// The lane (index into the lanes as added) a crossing at `p` belongs to: the lane it lies
+    /// in, else the nearest; `None` for a line without lanes.
+    pub fn lane_at(&self, p: [f64; 2]) -> Option<usize> {
+        self.lanes
+            .iter()
+            .enumerate()
+            .map(|(i, l)| {
+                let d = match &l.shape {
+                    LaneShape::Line(pts) => distance_to_polyline(p, pts),
+                    LaneShape::Polygon(ring) => {
+                        if contains(ring, p) {
+                            0.0
+                        } else {
+                            distance_to_ring(p, ring)
+                        }
+                    }
+                };
+                (i, d)
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(i, _)| i)
+    }
+}
+
+impl Zone {
+    /// A zone bounded by `ring` (at least three points; closing point optional).
+    pub fn new(name: impl Into<String>, mut ring: Vec<[f64; 2]>) -> Result<Self, BevError> {
+        let name = name.into();
+        if ring.len() > 3 && ring.first() == ring.last() {
+            ring.pop();
+        }
+        check_points(&name, "a zone", &ring, 3)?;
+        if ring_area(&ring).abs() <= 0.0 {
+            return Err(BevError::InvalidZone {
+                name,
+                reason: "a zone has no area (its points lie on one line)".into(),
+            });
+        }
+        Ok(Self {
+            name,
+            ring,
+            queue_from: None,
+        })
+    }
+
+    /// Measures the queue in this zone from `stop` (the middle of its stop line): stationary or
+    /// crawling vehicles contiguous from there.
+    pub fn queue_from(mut self, stop: [f64; 2]) -> Result<Self, BevError> {
+        if !stop[0].is_finite() || !stop[1].is_finite() {
+            return Err(BevError::InvalidZone {
+                name: self.name,
+                reason: "queue_from must be a finite point".into(),
+            });
+        }
+        self.queue_from = Some(stop);
+        Ok(self)
+    }
+
+    /// The zone's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The zone's boundary.
+    pub fn ring(&self) -> &[[f64; 2]] {
+        &self.ring
+    }
+
+    /// Where its queue is measured from, if it has one.
+    pub fn queue_start(&self) -> Option<[f64; 2]> {
+        self.queue_from
+    }
+
+    /// The signed distance from `p` to the border: positive inside.
+    pub(crate) fn depth(&self, p: [f64; 2]) -> f64 {
+        let d = distance_to_ring(p, &self.ring);
+        if contains(&self.ring, p) { d } else { -d }
+    }
+
+    /// Where the step `p0 → p1` first crosses the border: the fraction along the step.
+    pub(crate) fn crossing(&self, p0: [f64; 2], p1: [f64; 2]) -> Option<f64> {
+        let n = self.ring.len();
+        (0..n)
+            .filter_map(|i| segment_intersection(p0, p1, self.ring[i], self.ring[(i + 1) % n]))
+            .map(|(u, _)| u)
+            .min_by(f64::total_cmp)
+    }
+}
+
+/// Twice the signed area of a ring.
+fn ring_area(ring: &[[f64; 2]]) -> f64 {
+    let n = ring.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = (ring[i], ring[(i + 1) % n]);
+            a[0] * b[1] - b[0] * a[1]
+        })
+        .sum()
+}
+
+/// Even–odd point in polygon.
+pub(crate) fn contains(ring: &[[f64; 2]], p: [f64; 2]) -> bool {
+    let n = ring.len();
+    let mut inside = false;
+    let mut j = n - 1;
+    for i in 0..n {
+        let (a, b) = (ring[i], ring[j]);
+        if (a[1] > p[1]) != (b[1] > p[1]) {
+            let x = a[0] + (p[1] - a[1]) * (b[0] - a[0]) / (b[1] - a[1]);
+            if p[0] < x {
+                inside = !inside;
+            }
+        }
+        j = i;
+    }
+    inside
+}
+
+fn distance_to_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let d = [b[0] - a[0], b[1] - a[1]];
+    let len2 = d[0] * d[0] + d[1] * d[1];
+    let t = if len2 > 0.0 {
+        (((p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1]) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p[0] - a[0] - t * d[0]).hypot(p[1] - a[1] - t * d[1])
+}
+
+fn distance_to_polyline(p: [f64; 2], pts: &[[f64; 2]]) -> f64 {
+    pts.windows(2)
+        .map(|w| distance_to_segment(p, w[0], w[1]))
+        .fold(f64::INFINITY, f64::min)
+}
+
+fn distance_to_ring(p: [f64; 2], ring: &[[f64; 2]]) -> f64 {
+    let n = ring.len();
+    (0..n)
+        .map(|i| distance_to_segment(p, ring[i], ring[(i + 1) % n]))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Where segment `p0 → p1` meets segment `a → b`: the fraction along `p0 → p1` and the point.
+/// Touching at `p0` does not count (the step started on the line), touching at `p1` does.
+fn segment_intersection(
+    p0: [f64; 2],
+    p1: [f64; 2],
+    a: [f64; 2],
+    b: [f64; 2],
+) -> Option<(f64, [f64; 2])> {
+    let r = [p1[0] - p0[0], p1[1] - p0[1]];
+    let s = [b[0] - a[0], b[1] - a[1]];
+    let denom = r[0] * s[1] - r[1] * s[0];
+    if denom == 0.0 {
+        return None;
+    }
+    let q = [a[0] - p0[0], a[1] - p0[1]];
+    let u = (q[0] * s[1] - q[1] * s[0]) / denom;
+    let v = (q[0] * r[1] - q[1] * r[0]) / denom;
+    ((0.0..=1.0).contains(&v) && u > 0.0 && u <= 1.0)
+        .then(|| (u, [p0[0] + u * r[0], p0[1] + u * r[1]]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn sides_follow_the_displayed_left() -> Result<(), BevError> {
+        // A line drawn east (x right, y down): displayed left is north, y smaller.
+        let line = CountingLine::new("l", vec![[0.0, 0.0], [10.0, 0.0]])?;
+        assert_eq!(line.side([5.0, -2.0]), (2.0, true));
+        assert_eq!(line.side([5.0, 3.0]), (-3.0, true));
+        let (_, alongside) = line.side([-1.0, 1.0]);
+        assert!(!alongside);
+        Ok(())
+    }
+
+    #[test]
+    fn zone_depth_is_positive_inside() -> Result<(), BevError> {
+        let z = Zone::new(
+            "z",
+            vec![[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0], [0.0, 0.0]],
+        )?;
+        assert!((z.depth([1.0, 2.0]) - 1.0).abs() < 1e-12);
+        assert!((z.depth([6.0, 2.0]) + 2.0).abs() < 1e-12);
+        assert!(Zone::new("flat", vec![[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]).is_err());
+        Ok(())
+    }
+
+    proptest! {
+        /// A step between two points on opposite sides of a straight line, both alongside it,
+        /// crosses it exactly once, at the point where the signed distance is zero.
+        #[test]
+        fn a_step_across_crosses_where_the_side_changes(
+            ax in -50.0..50.0f64, ay in -50.0..50.0f64, angle in 0.0..6.28f64, len in 1.0..40.0f64,
+            s0 in 0.05..0.95f64, s1 in 0.05..0.95f64, d0 in 0.1..10.0f64, d1 in 0.1..10.0f64,
+        ) {
+            let (c, s) = (angle.cos(), angle.sin());
+            let b = [ax + len * c, ay + len * s];
+            let line = CountingLine::new("l", vec![[ax, ay], b]).map_err(|e| TestCaseError::fail(e.to_string()))?;
+            let normal = [-s, c];
+            let at = |t: f64, d: f64| [ax + t * len * c + d * normal[0], ay + t * len * s + d * normal[1]];
+            let (p0, p1) = (at(s0, d0), at(s1, -d1));
+            let (side0, in0) = line.side(p0);
+            let (side1, in1) = line.side(p1);
+            prop_assert!(in0 && in1);
+            prop_assert!(side0 * side1 < 0.0);
+            let (u, x) = line.crossing(p0, p1).ok_or_else(|| TestCaseError::fail("no crossing"))?;
+            prop_assert!((u - d0 / (d0 + d1)).abs() < 1e-9);
+            prop_assert!(line.side(x).0.abs() < 1e-9);
+        }
+    }
+}
