@@ -297,6 +297,20 @@ impl GeoReference {
         Ok(self.world_to_pixel(self.lat_lon_to_world(p)))
     }
 
+    /// The WGS84 position of a pixel; `None` for [`WorldUnits::Metres`] (unknown projection).
+    pub fn pixel_to_lat_lon(&self, p: Point2<f64>) -> Option<LatLon> {
+        let [x, y] = self.pixel_to_world(p);
+        match self.units {
+            WorldUnits::Degrees => Some(LatLon::new(y, x)),
+            WorldUnits::WebMercator => Some(LatLon::new(
+                (2.0 * (y / WEB_MERCATOR_R).exp().atan() - std::f64::consts::FRAC_PI_2)
+                    .to_degrees(),
+                (x / WEB_MERCATOR_R).to_degrees(),
+            )),
+            WorldUnits::Metres => None,
+        }
+    }
+
     /// Ground metres per pixel at the image centre, `[along columns, along rows]`, as the 2×2
     /// Jacobian of (east, north) with respect to (column, row).
     fn ground_jacobian(&self) -> Matrix2<f64> {

@@ -6,6 +6,7 @@ use crate::pipeline::{
     RunSummary, Sink, SinkOutput,
 };
 use crate::video::{Frame, FrameSource, VideoError, VideoInfo};
+use std::collections::BTreeMap;
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -133,6 +134,87 @@ pub struct DemoReport {
     pub speeding: EventScore,
     /// Collision-risk episodes against the scene's pedestrian–vehicle close encounters.
     pub collision_risk: EventScore,
+    /// Road users counted over each carriageway's cross-section per direction (from the run's
+    /// `counts.csv`) against the scripted crossings in view; empty without an output folder.
+    pub counts: Vec<LineCount>,
+}
+
+/// One counting line and direction of the demo: what `counts.csv` says against the script.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LineCount {
+    /// The line.
+    pub line: String,
+    /// The direction.
+    pub direction: String,
+    /// Counted (sum of the all-classes rows of `counts.csv`).
+    pub counted: u64,
+    /// Scripted crossings with the road user in view.
+    pub truth: u64,
+}
+
+/// Demo counting intervals, seconds (the clips last a minute or two).
+const DEMO_INTERVAL_S: f64 = 30.0;
+
+/// The cross-section of every carriageway and a zone before and after it, in BEV metres.
+fn demo_counting_plan(
+    sim: &Simulation,
+) -> Result<crate::counting::CountingPlan, traffic_bev::BevError> {
+    use traffic_bev::counting::{CountingLine, LaneShape, Zone};
+    let mut lines = Vec::new();
+    let mut zones = Vec::new();
+    for section in sim.cross_sections() {
+        let mut line = CountingLine::new(section.name.clone(), section.points.to_vec())?
+            .directions(section.directions[0].clone(), section.directions[1].clone());
+        for (id, pts) in &section.lanes {
+            line = line.lane(id.clone(), LaneShape::Line(pts.to_vec()))?;
+        }
+        lines.push(line);
+        for (name, ring) in section.zones {
+            zones.push(Zone::new(name, ring)?);
+        }
+    }
+    Ok(crate::counting::CountingPlan {
+        space: crate::counting::CountSpace::Metres,
+        lines,
+        zones,
+        georeference: None,
+        metres_per_pixel: sim.metres_per_pixel(),
+    })
+}
+
+/// Sums the all-classes rows of a `counts.csv` per line and direction, against the script.
+fn score_counts(sim: &Simulation, counts_csv: &std::path::Path, frames: u64) -> Vec<LineCount> {
+    let text = std::fs::read_to_string(counts_csv).unwrap_or_default();
+    let mut counted: BTreeMap<(String, String), u64> = BTreeMap::new();
+    for row in text.lines().skip(1) {
+        let f: Vec<&str> = row.split(',').collect();
+        if f.len() > 8 && f[7] == "all" {
+            *counted
+                .entry((f[4].to_owned(), f[6].to_owned()))
+                .or_default() += f[8].parse::<u64>().unwrap_or(0);
+        }
+    }
+    let end_s = frames as f64 / sim.fps();
+    let mut out = Vec::new();
+    for section in sim.cross_sections() {
+        let truth = sim.truth_crossings(&section.points).unwrap_or_default();
+        for (k, direction) in section.directions.iter().enumerate() {
+            let n = truth
+                .iter()
+                .filter(|t| t.in_view && t.forward == (k == 0) && t.time_s < end_s)
+                .count() as u64;
+            out.push(LineCount {
+                line: section.name.clone(),
+                direction: direction.clone(),
+                counted: counted
+                    .get(&(section.name.clone(), direction.clone()))
+                    .copied()
+                    .unwrap_or(0),
+                truth: n,
+            });
+        }
+    }
+    out
 }
 
 /// Precision and recall of one traffic state's episodes against the scene's scripted ones: an
@@ -729,9 +811,19 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
             sim.config().name
         ));
     if let Some(dir) = &options.out_dir {
-        builder = builder.output_dir(dir);
+        builder = builder.output_dir(dir).counting(
+            demo_counting_plan(&sim)?,
+            traffic_bev::counting::CountingConfig::default().with_interval_s(DEMO_INTERVAL_S),
+            crate::counting::Clock::run_start(),
+        );
     }
     let outcome = builder.build()?.run_full()?;
+    let counts = match &options.out_dir {
+        Some(dir) if !outcome.summary.interrupted => {
+            score_counts(&sim, &dir.join(crate::counting::CountFiles::COUNTS), frames)
+        }
+        _ => Vec::new(),
+    };
     let run = outcome.summary;
     let road_iou = outcome
         .road_mask
@@ -758,6 +850,7 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         parked: m.parked,
         speeding: m.speeding,
         collision_risk: m.collision_risk,
+        counts,
     })
 }
 

@@ -59,6 +59,7 @@
 
 #![deny(missing_docs)]
 
+pub mod counting;
 #[cfg(feature = "demo")]
 pub mod demo;
 pub mod output;

@@ -223,6 +223,63 @@ fn demo_writes_all_outputs_and_meets_the_accuracy_bars() -> TestResult {
         "{on} of {all} on the road"
     );
     assert!(html.contains("Road region") && html.contains("Calibration: camera view"));
+
+    // Counting: the demo draws a cross-section over the carriageway; what counts.csv says per
+    // direction is the number of scripted crossings in view (one each way in these 8 s).
+    let counts = report["counts"].as_array().cloned().unwrap_or_default();
+    assert_eq!(counts.len(), 2, "{report}");
+    for c in &counts {
+        assert_eq!(c["counted"], c["truth"], "{c}");
+    }
+    let truth: u64 = counts.iter().filter_map(|c| c["truth"].as_u64()).sum();
+    assert!(truth >= 2, "{report}");
+    for name in [
+        "counts.csv",
+        "od.csv",
+        "zones.csv",
+        "zone_events.jsonl",
+        "tracks.geojson",
+        "traffic_flow.jsonld",
+        "counts_per_interval.svg",
+    ] {
+        assert!(out.join(name).is_file(), "{name} missing");
+    }
+    let flow: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("traffic_flow.jsonld"))?)?;
+    let entities = flow.as_array().cloned().unwrap_or_default();
+    let intensity: u64 = entities
+        .iter()
+        .filter(|e| e["type"] == "TrafficFlowObserved" && e.get("vehicleType").is_none())
+        .filter(|e| e.get("laneId").is_some())
+        .filter_map(|e| e["intensity"]["value"].as_u64())
+        .sum();
+    assert_eq!(
+        intensity, truth,
+        "the all-vehicle entities per lane add up to the counts"
+    );
+    assert!(
+        entities
+            .iter()
+            .all(|e| e["dateObservedFrom"]["value"]["@type"] == "DateTime")
+    );
+    let tracks: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("tracks.geojson"))?)?;
+    assert_eq!(tracks["type"], "FeatureCollection");
+    let features = tracks["features"].as_array().cloned().unwrap_or_default();
+    assert!(
+        features
+            .iter()
+            .all(|f| f["geometry"]["type"] == "LineString")
+    );
+    let crossed = features
+        .iter()
+        .filter(|f| {
+            f["properties"]["crossings"]
+                .as_array()
+                .is_some_and(|c| !c.is_empty())
+        })
+        .count() as u64;
+    assert_eq!(crossed, truth);
     Ok(())
 }
 

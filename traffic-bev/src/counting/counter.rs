@@ -227,6 +227,8 @@ struct LineState {
     pending: Option<Pending>,
     counted: bool,
     occupancy_s: f64,
+    /// Left the line after its crossing counted: occupancy is complete.
+    left_line: bool,
     last_left: bool,
 }
 
@@ -693,8 +695,16 @@ fn observe(
                     }
                 }
             }
+            // The time its length covers the line around its crossing: the stretch on the
+            // line before it counted and until it leaves the line after.
             if alongside && d.abs() <= half_length {
-                state.occupancy_s += t - t0;
+                if !state.left_line {
+                    state.occupancy_s += t - t0;
+                }
+            } else if state.counted {
+                state.left_line = true;
+            } else {
+                state.occupancy_s = 0.0;
             }
         }
         state.last_left = d > 0.0;

@@ -201,8 +201,10 @@ pub fn count_rows(
                             count: cell.count,
                             mean_speed_kmh: mean(&cell.speeds),
                             p85_speed_kmh: p85(&mut cell.speeds),
+                            // A vehicle standing on the line covers it for longer than
+                            // the interval it crossed in: capped at all of it.
                             occupancy_pct: if end > start {
-                                100.0 * cell.occupancy_s / (end - start)
+                                (100.0 * cell.occupancy_s / (end - start)).min(100.0)
                             } else {
                                 0.0
                             },

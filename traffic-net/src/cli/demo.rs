@@ -118,5 +118,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
             e.ours, e.truth, e.precision, e.recall
         );
     }
+    for c in &report.counts {
+        println!(
+            "counts       {} {}: {} counted, {} scripted crossings in view",
+            c.line, c.direction, c.counted, c.truth
+        );
+    }
     super::run::print_summary(&report.run, false)
 }

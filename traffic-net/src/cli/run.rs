@@ -6,6 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use traffic_bev::counting::CountingConfig;
 use traffic_calib::Calibration;
 use traffic_detect::RoadUserClass;
 use traffic_net::pipeline::{FrameDetector, Pipeline, PrecomputedDetector, Progress, RunSummary};
@@ -80,6 +81,18 @@ pub struct RunArgs {
     /// road_mask.png) instead of segmenting the road from the trajectories.
     #[arg(long, value_name = "PNG")]
     road_mask: Option<PathBuf>,
+    /// Counting lines and zones (GeoJSON FeatureCollection: LineString = counting line,
+    /// Polygon = zone; "units": satellite_px | bev_m | camera_px | wgs84): writes counts.csv,
+    /// od.csv, zones.csv, zone_events.jsonl, tracks.geojson and traffic_flow.jsonld.
+    #[arg(long, value_name = "GEOJSON")]
+    zones: Option<PathBuf>,
+    /// Length of the counting intervals: seconds, or with a unit (`15min`, `1h`, `30s`).
+    #[arg(long, default_value = "15min", value_name = "DURATION")]
+    interval: String,
+    /// When the video's first frame was recorded (RFC 3339, e.g. 2026-05-04T07:30:00Z), for the
+    /// date-times of the counts; default: the run's start.
+    #[arg(long, value_name = "TIME")]
+    recorded_at: Option<String>,
     /// Skip annotated.mp4 and bev.mp4.
     #[arg(long)]
     no_video: bool,
@@ -224,6 +237,20 @@ pub fn run(args: RunArgs) -> Result<()> {
         Some(p) => Some(load_size_priors(p)?),
         None => None,
     };
+    let counting = match &args.zones {
+        Some(path) => {
+            let plan =
+                traffic_net::counting::ZonesFile::load(path)?.resolve(calibration.as_ref())?;
+            let interval = parse_interval(&args.interval)?;
+            let config = match plan.space {
+                traffic_net::counting::CountSpace::Metres => CountingConfig::default(),
+                traffic_net::counting::CountSpace::CameraPixels => CountingConfig::camera_pixels(),
+            }
+            .with_interval_s(interval);
+            Some((plan, config, parse_clock(args.recorded_at.as_deref())?))
+        }
+        None => None,
+    };
     let detector: Box<dyn FrameDetector> = match &args.detections {
         Some(det) => Box::new(
             PrecomputedDetector::from_mot_file(det, RoadUserClass::Car)
@@ -262,6 +289,9 @@ pub fn run(args: RunArgs) -> Result<()> {
     if let Some(p) = size_priors {
         builder = builder.size_priors(p);
     }
+    if let Some((plan, config, clock)) = counting {
+        builder = builder.counting(plan, config, clock);
+    }
     let summary = builder.build()?.run()?;
     print_summary(&summary, args.json)?;
     if let Some(e) = &summary.input_ended_early {
@@ -284,6 +314,40 @@ pub fn run(args: RunArgs) -> Result<()> {
         .into());
     }
     Ok(())
+}
+
+/// `--interval`: `900`, `900s`, `15min`, `1h`.
+pub fn parse_interval(text: &str) -> Result<f64> {
+    let t = text.trim();
+    let (number, unit) = t
+        .find(|c: char| c.is_ascii_alphabetic())
+        .map_or((t, ""), |i| (&t[..i], &t[i..]));
+    let scale = match unit.trim() {
+        "" | "s" => 1.0,
+        "min" | "m" => 60.0,
+        "h" => 3600.0,
+        other => bail!("--interval {text}: unknown unit `{other}`; use s, min or h (e.g. 15min)"),
+    };
+    let value: f64 = number.trim().parse().map_err(|_| {
+        anyhow::anyhow!("--interval {text}: give a duration such as 15min, 30s or 900")
+    })?;
+    let seconds = value * scale;
+    if !(seconds.is_finite() && (1.0..=86_400.0).contains(&seconds)) {
+        bail!("--interval {text}: give an interval from 1 s to 24 h");
+    }
+    Ok(seconds)
+}
+
+/// `--recorded-at`: the camera's clock at the first frame, or the run's start.
+fn parse_clock(text: Option<&str>) -> Result<traffic_net::counting::Clock> {
+    Ok(match text {
+        Some(t) => traffic_net::counting::Clock::recorded_at(t.parse().map_err(|e| {
+            anyhow::anyhow!(
+                "--recorded-at {t}: {e}; give an RFC 3339 time such as 2026-05-04T07:30:00Z"
+            )
+        })?),
+        None => traffic_net::counting::Clock::run_start(),
+    })
 }
 
 /// The size table of `--size-priors`: the built-in one with the classes the file names replaced.

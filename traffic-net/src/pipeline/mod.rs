@@ -115,6 +115,11 @@ pub struct PipelineBuilder {
     title: String,
     extra_report: Vec<(String, String)>,
     calibration_overlay: Option<image::RgbImage>,
+    counting: Option<(
+        crate::counting::CountingPlan,
+        traffic_bev::counting::CountingConfig,
+        crate::counting::Clock,
+    )>,
 }
 
 impl PipelineBuilder {
@@ -215,6 +220,19 @@ impl PipelineBuilder {
         self
     }
 
+    /// Counts road users over the plan's lines and through its zones (from a
+    /// [`crate::counting::ZonesFile`]), written as `counts.csv`, `od.csv`, `zones.csv`,
+    /// `zone_events.jsonl`, `tracks.geojson` and `traffic_flow.jsonld` in the output folder.
+    pub fn counting(
+        mut self,
+        plan: crate::counting::CountingPlan,
+        config: traffic_bev::counting::CountingConfig,
+        clock: crate::counting::Clock,
+    ) -> Self {
+        self.counting = Some((plan, config, clock));
+        self
+    }
+
     /// Checks the configuration against the video and creates the output files (under temporary
     /// names), so every bad input fails here, before any work.
     pub fn build(self) -> Result<Pipeline, PipelineError> {
@@ -288,6 +306,24 @@ impl PipelineBuilder {
             .sinks()?,
             None => Vec::new(),
         };
+        if let Some((plan, config, clock)) = self.counting {
+            let Some(dir) = &self.out_dir else {
+                return Err(PipelineError::Config {
+                    name: "zones",
+                    reason: "counting writes its tables into the output folder: give one".into(),
+                });
+            };
+            if plan.space == crate::counting::CountSpace::Metres && self.calibration.is_none() {
+                return Err(PipelineError::Config {
+                    name: "zones",
+                    reason: "the lines and zones are in metres but the run has no calibration"
+                        .into(),
+                });
+            }
+            sinks.push(Box::new(crate::counting::CountsSink::create(
+                dir, plan, config, clock,
+            )?));
+        }
         sinks.extend(self.sinks);
         if let Some(dir) = &self.out_dir {
             sinks.push(Box::new(sinks::ReportSink::new(
@@ -372,6 +408,7 @@ impl Pipeline {
             title: "Traffic-Net report".into(),
             extra_report: Vec::new(),
             calibration_overlay: None,
+            counting: None,
         }
     }
 
