@@ -102,12 +102,9 @@ fn flicker_within_the_hysteresis_counts_once_forward() -> Result<(), Error> {
 }
 
 /// The documented rule: "a box flickering on the line counts once, at the time it first
-/// crossed" (0.98 s). The counter reports the last right-to-left crossing before the car got
-/// 0.5 m past the line instead: every step back across the line drops the pending crossing
-/// (`Some(pd) if pd.forward != forward => state.pending = None`), and the next step forward
-/// starts a new one with its own time, so here 3.94 s (the step from frame 98 to 99).
+/// crossed" (0.98 s), not at its last step across (3.94 s, what the counter reported before the
+/// first crossing was kept through the flicker).
 #[test]
-#[ignore = "counter bug: a flickering crossing is timed at its last forward step (3.94 s), not its first (0.98 s)"]
 fn flicker_within_the_hysteresis_counts_at_the_first_crossing_time() -> Result<(), Error> {
     let journeys = run_one(vec![line_x10()?], &flicker(0.3))?;
     let c = &journeys[0].crossings[0];

@@ -1,7 +1,7 @@
 //! The counter: per road user, line crossings with hysteresis, zone entries and exits, and per
 //! zone its occupancy and queue, frame by frame.
 
-use super::geometry::{CountingLine, Zone};
+use super::geometry::{CountingLine, Grid, Zone, grown_bounds, step_near};
 use crate::error::{check_non_negative, check_positive};
 use crate::{BevError, RoadUserState, SizePriors};
 use rustc_hash::FxHashMap;
@@ -225,6 +225,8 @@ struct LineState {
     /// The side it was last established on (true: left), at least `hysteresis` away.
     armed_left: Option<bool>,
     pending: Option<Pending>,
+    /// A crossing undone by a step back within the hysteresis.
+    flicker: Option<Pending>,
     counted: bool,
     occupancy_s: f64,
     /// Left the line after its crossing counted: occupancy is complete.
@@ -252,13 +254,18 @@ struct Open {
     speed_mps: Option<f64>,
     /// Observed frames so far.
     observations: u32,
+    /// Lines and zones it was near on its last step.
+    active_lines: Vec<u32>,
+    active_zones: Vec<u32>,
+    scratch: Vec<u32>,
     /// Seen in the first frame the counter was given.
     at_start: bool,
     /// The track id whose observations move it now.
     current_track: u64,
     lines: Vec<LineState>,
     zones: Vec<ZoneState>,
-    present: bool,
+    /// The counter's frame number when it was last reported (observed or predicted).
+    seen_frame: u64,
 }
 
 impl Open {
@@ -280,6 +287,19 @@ fn class_group(c: RoadUserClass) -> u8 {
         RoadUserClass::Bicycle | RoadUserClass::Motorcycle => 1,
         _ => 2,
     }
+}
+
+/// Where the counter looks at all: a road user outside a box is skipped for that line or zone.
+#[derive(Debug, Clone)]
+struct Bounds {
+    /// Each line's bounding box grown by how far from it anything can still happen.
+    lines: Vec<[f64; 4]>,
+    /// Each zone's bounding box grown by the hysteresis.
+    zones: Vec<[f64; 4]>,
+    /// The line boxes, indexed.
+    line_grid: Grid,
+    /// The zone boxes, indexed.
+    zone_grid: Grid,
 }
 
 /// Counts road users over lines and through zones, frame by frame.
@@ -321,6 +341,7 @@ fn class_group(c: RoadUserClass) -> u8 {
 pub struct Counter {
     lines: Vec<CountingLine>,
     zones: Vec<Zone>,
+    bounds: Bounds,
     config: CountingConfig,
     open: FxHashMap<u64, Open>,
     /// Track id → the passage it moves.
@@ -329,6 +350,8 @@ pub struct Counter {
     zone_intervals: Vec<Vec<ZoneInterval>>,
     zone_frames: Vec<ZoneFrame>,
     now_s: f64,
+    /// Frames given so far.
+    frame_no: u64,
     /// Time of the first frame.
     start_s: Option<f64>,
 }
@@ -342,7 +365,27 @@ impl Counter {
     ) -> Result<Self, BevError> {
         config.validate()?;
         let n = zones.len();
+        let longest = RoadUserClass::ALL
+            .iter()
+            .map(|&c| config.sizes.get(c).length_m)
+            .fold(0.0, f64::max);
+        // Beyond this a position neither arms (it arms again nearer), crosses nor covers a line.
+        let margin = 6.0 * config.hysteresis + longest / 2.0;
+        let line_bounds: Vec<[f64; 4]> = lines
+            .iter()
+            .map(|l| grown_bounds(l.points(), margin))
+            .collect();
+        let zone_bounds: Vec<[f64; 4]> = zones
+            .iter()
+            .map(|z| grown_bounds(z.ring(), config.hysteresis))
+            .collect();
         Ok(Self {
+            bounds: Bounds {
+                line_grid: Grid::new(&line_bounds),
+                zone_grid: Grid::new(&zone_bounds),
+                lines: line_bounds,
+                zones: zone_bounds,
+            },
             lines,
             zones,
             config,
@@ -358,6 +401,7 @@ impl Counter {
                 n
             ],
             now_s: 0.0,
+            frame_no: 0,
             start_s: None,
         })
     }
@@ -382,31 +426,45 @@ impl Counter {
     pub fn update(&mut self, time_s: f64, observations: &[CountObservation]) -> &[ZoneFrame] {
         self.now_s = time_s;
         self.start_s.get_or_insert(time_s);
-        for o in self.open.values_mut() {
-            o.present = false;
-        }
+        self.frame_no += 1;
+        let frame_no = self.frame_no;
         for obs in observations {
             if !obs.position[0].is_finite() || !obs.position[1].is_finite() {
                 continue;
             }
-            let journey = match self.track_journey.get(&obs.id) {
-                Some(&j) => Some(j),
-                None => self.start(time_s, obs, observations),
+            // A passage is keyed by its first track's id; later tracks are looked up.
+            let key = if self.open.contains_key(&obs.id) {
+                Some(obs.id)
+            } else {
+                match self.track_journey.get(&obs.id) {
+                    Some(&j) => Some(j),
+                    None => self.start(time_s, obs, observations),
+                }
             };
-            let Some(j) = journey else { continue };
-            let (lines, zones, config) = (&self.lines, &self.zones, &self.config);
-            if let Some(open) = self.open.get_mut(&j) {
-                if open.current_track != obs.id {
-                    // A track this passage was handed on from: ignore what it still reports.
-                    continue;
-                }
-                open.present = true;
-                if !obs.predicted {
-                    observe(open, time_s, obs, lines, zones, config);
-                }
+            let Some(open) = key.and_then(|j| self.open.get_mut(&j)) else {
+                continue;
+            };
+            if open.current_track != obs.id {
+                // A track this passage was handed on from: ignore what it still reports.
+                continue;
+            }
+            open.seen_frame = frame_no;
+            if !obs.predicted {
+                observe(
+                    open,
+                    time_s,
+                    obs,
+                    &self.lines,
+                    &self.zones,
+                    &self.bounds,
+                    &self.config,
+                );
             }
         }
-        self.close_lost(time_s);
+        // Lost passages wait `stitch_gap_s` anyway; looking every few frames is enough.
+        if self.frame_no.is_multiple_of(CLOSE_EVERY_FRAMES) {
+            self.close_lost(time_s);
+        }
         self.zone_frame(time_s);
         &self.zone_frames
     }
@@ -496,11 +554,14 @@ impl Counter {
             velocity: [0.0; 2],
             speed_mps: None,
             observations: 0,
+            active_lines: Vec::new(),
+            active_zones: Vec::new(),
+            scratch: Vec::new(),
             at_start: self.start_s.is_none_or(|s| s == time_s),
             current_track: obs.id,
             lines: vec![LineState::default(); self.lines.len()],
             zones: vec![ZoneState::default(); self.zones.len()],
-            present: false,
+            seen_frame: 0,
         };
         self.open.insert(obs.id, open);
         self.track_journey.insert(obs.id, obs.id);
@@ -512,7 +573,9 @@ impl Counter {
         let mut lost: Vec<u64> = self
             .open
             .iter()
-            .filter(|(_, o)| !o.present && o.last.is_none_or(|(t, _)| time_s - t > gap))
+            .filter(|(_, o)| {
+                o.seen_frame != self.frame_no && o.last.is_none_or(|(t, _)| time_s - t > gap)
+            })
             .map(|(&id, _)| id)
             .collect();
         lost.sort_unstable();
@@ -592,13 +655,25 @@ impl Counter {
 
     fn zone_frame(&mut self, time_s: f64) {
         let bin = (time_s / self.config.interval_s).floor().max(0.0) as usize;
+        // One pass over the road users: a zone it is inside is one it was near last.
+        for f in &mut self.zone_frames {
+            f.occupancy = 0;
+        }
+        let frame_no = self.frame_no;
+        for o in self.open.values().filter(|o| o.seen_frame == frame_no) {
+            for &k in &o.active_zones {
+                if o.zones[k as usize].inside {
+                    self.zone_frames[k as usize].occupancy += 1;
+                }
+            }
+        }
         for (k, zone) in self.zones.iter().enumerate() {
             let inside = || {
                 self.open
                     .values()
-                    .filter(move |o| o.present && o.zones[k].inside)
+                    .filter(move |o| o.seen_frame == frame_no && o.zones[k].inside)
             };
-            let occupancy = inside().count() as u32;
+            let occupancy = self.zone_frames[k].occupancy;
             let queue_m = zone.queue_from.map(|stop| {
                 let mut queued: Vec<(f64, f64)> = inside()
                     .filter(|o| {
@@ -644,6 +719,12 @@ impl Counter {
     }
 }
 
+/// How often lost passages are looked for, frames.
+const CLOSE_EVERY_FRAMES: u64 = 8;
+
+/// Measured lengths kept per road user for its median.
+const MAX_LENGTH_SAMPLES: usize = 64;
+
 /// Observed frames of a road user in view at the start that arm no line.
 const ARM_AFTER_OBSERVATIONS: u32 = 3;
 
@@ -654,13 +735,19 @@ fn observe(
     obs: &CountObservation,
     lines: &[CountingLine],
     zones: &[Zone],
+    bounds: &Bounds,
     config: &CountingConfig,
 ) {
     let p = obs.position;
     let h = config.hysteresis;
     open.votes[obs.class.index()] += 1;
     if let Some(l) = obs.length_m.filter(|l| l.is_finite() && *l > 0.0) {
-        open.lengths.push(l);
+        // Enough for the median; a parked car must not grow a sample every frame for hours.
+        if open.lengths.len() < MAX_LENGTH_SAMPLES {
+            open.lengths.push(l);
+        } else {
+            open.lengths[open.observations as usize % MAX_LENGTH_SAMPLES] = l;
+        }
     }
     let half_length = open
         .lengths
@@ -673,24 +760,76 @@ fn observe(
     // first positions (the box's ground point, then the footprint centre up to half a vehicle
     // on, once a heading is known) arm no line, so straddling a line at the start is no count.
     let arms = !open.at_start || open.observations > ARM_AFTER_OBSERVATIONS;
+    // The same for the previous observation, which may arm a line first seen near now.
+    let arms_prev = !open.at_start || open.observations > ARM_AFTER_OBSERVATIONS + 1;
     open.observations += 1;
-    for (k, line) in lines.iter().enumerate() {
+    // The lines near this step, and those it was near before (which may need to learn that it
+    // has left them); the others were far and still are.
+    let step_box = match prev {
+        Some((_, p0)) => [
+            p0[0].min(p[0]),
+            p0[1].min(p[1]),
+            p0[0].max(p[0]),
+            p0[1].max(p[1]),
+        ],
+        None => [p[0], p[1], p[0], p[1]],
+    };
+    let mut candidates = std::mem::take(&mut open.scratch);
+    candidates.clear();
+    bounds.line_grid.query(step_box, &mut candidates);
+    candidates.extend_from_slice(&open.active_lines);
+    candidates.sort_unstable();
+    candidates.dedup();
+    open.active_lines.clear();
+    for &k in &candidates {
+        let k = k as usize;
+        let line = &lines[k];
         let state = &mut open.lines[k];
+        let near = match prev {
+            Some((_, p0)) => step_near(&bounds.lines[k], p0, p),
+            None => step_near(&bounds.lines[k], p, p),
+        };
+        if !near && state.pending.is_none() {
+            // Too far to cross the line or cover it this step (most lines, most of the time).
+            if state.counted {
+                state.left_line = true;
+            } else {
+                state.occupancy_s = 0.0;
+            }
+            continue;
+        }
+        open.active_lines.push(k as u32);
+        // First step near the line: the side it came from may be the step's start.
+        if arms_prev
+            && state.armed_left.is_none()
+            && let Some((_, p0)) = prev
+        {
+            let (d0, alongside0) = line.side(p0);
+            if alongside0 && d0.abs() >= h {
+                state.armed_left = Some(d0 > 0.0);
+            }
+        }
         let (d, alongside) = line.side(p);
         if let Some((t0, p0)) = prev {
             if let Some((u, x)) = line.crossing(p0, p) {
                 let forward = line.side(p0).0 < 0.0;
                 match &state.pending {
-                    Some(pd) if pd.forward != forward => state.pending = None,
+                    // Back across before it counted: flicker, or it really turned back. The
+                    // first crossing is kept for the time it crosses again without having
+                    // been back on its side for good.
+                    Some(pd) if pd.forward != forward => state.flicker = state.pending.take(),
                     Some(_) => {}
                     None => {
                         if !state.counted && state.armed_left == Some(!forward) {
-                            state.pending = Some(Pending {
-                                forward,
-                                time_s: t0 + u * (t - t0),
-                                point: x,
-                                speed_mps: obs.speed_mps,
-                            });
+                            state.pending = match state.flicker.take() {
+                                Some(first) if first.forward == forward => Some(first),
+                                _ => Some(Pending {
+                                    forward,
+                                    time_s: t0 + u * (t - t0),
+                                    point: x,
+                                    speed_mps: obs.speed_mps,
+                                }),
+                            };
                         }
                     }
                 }
@@ -726,10 +865,25 @@ fn observe(
             }
         } else if arms && alongside && d.abs() >= h {
             state.armed_left = Some(d > 0.0);
+            state.flicker = None;
         }
     }
-    for (k, zone) in zones.iter().enumerate() {
+    candidates.clear();
+    bounds
+        .zone_grid
+        .query([p[0], p[1], p[0], p[1]], &mut candidates);
+    candidates.extend_from_slice(&open.active_zones);
+    candidates.sort_unstable();
+    candidates.dedup();
+    open.active_zones.clear();
+    for &k in &candidates {
+        let k = k as usize;
+        let zone = &zones[k];
         let state = &mut open.zones[k];
+        if !state.inside && state.candidate.is_none() && !step_near(&bounds.zones[k], p, p) {
+            continue;
+        }
+        open.active_zones.push(k as u32);
         let depth = zone.depth(p);
         let raw_inside = depth > 0.0;
         let Some((t0, p0)) = prev else {
@@ -767,6 +921,7 @@ fn observe(
             }
         }
     }
+    open.scratch = candidates;
     if let Some((t0, p0)) = prev {
         let dt = t - t0;
         if dt > 0.0 {
@@ -779,9 +934,12 @@ fn observe(
         }
     }
     open.speed_mps = obs.speed_mps;
+    // A point per metre (twice the hysteresis) draws the path and keeps a parked car's small.
+    let path_step = (2.0 * h).max(1e-9);
     let path = &mut open.journey.path;
     let keep = path.last().is_none_or(|&(tl, pl)| {
-        (p[0] - pl[0]).hypot(p[1] - pl[1]) >= h.max(1e-9) || t - tl >= 10.0
+        let (dx, dy) = (p[0] - pl[0], p[1] - pl[1]);
+        dx * dx + dy * dy >= path_step * path_step || t - tl >= 10.0
     });
     if keep {
         path.push((t, p));

@@ -73,6 +73,124 @@ fn polyline_length(points: &[[f64; 2]]) -> f64 {
         .sum()
 }
 
+/// The bounding box `[min x, min y, max x, max y]` of points, grown by `margin`.
+pub(crate) fn grown_bounds(points: &[[f64; 2]], margin: f64) -> [f64; 4] {
+    let mut b = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for p in points {
+        b = [
+            b[0].min(p[0]),
+            b[1].min(p[1]),
+            b[2].max(p[0]),
+            b[3].max(p[1]),
+        ];
+    }
+    [b[0] - margin, b[1] - margin, b[2] + margin, b[3] + margin]
+}
+
+/// Whether the segment `p0 → p1` (its bounding box) may meet the box `b`.
+pub(crate) fn step_near(b: &[f64; 4], p0: [f64; 2], p1: [f64; 2]) -> bool {
+    p0[0].max(p1[0]) >= b[0]
+        && p0[0].min(p1[0]) <= b[2]
+        && p0[1].max(p1[1]) >= b[1]
+        && p0[1].min(p1[1]) <= b[3]
+}
+
+/// A uniform grid over boxes: which boxes a query box may meet, without testing them all (a
+/// city junction has tens of lines and zones, a frame a hundred road users).
+#[derive(Debug, Clone)]
+pub(crate) struct Grid {
+    origin: [f64; 2],
+    cell: f64,
+    dims: [usize; 2],
+    cells: Vec<Vec<u32>>,
+}
+
+/// Cells along the grid's longer side at most.
+const GRID_MAX_CELLS: f64 = 128.0;
+
+impl Grid {
+    pub(crate) fn new(boxes: &[[f64; 4]]) -> Self {
+        let mut all = [
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        let mut smallest = f64::INFINITY;
+        for b in boxes {
+            all = [
+                all[0].min(b[0]),
+                all[1].min(b[1]),
+                all[2].max(b[2]),
+                all[3].max(b[3]),
+            ];
+            smallest = smallest.min((b[2] - b[0]).max(b[3] - b[1]));
+        }
+        if boxes.is_empty() || !smallest.is_finite() {
+            return Self {
+                origin: [0.0; 2],
+                cell: 1.0,
+                dims: [0, 0],
+                cells: Vec::new(),
+            };
+        }
+        let extent = (all[2] - all[0]).max(all[3] - all[1]);
+        let cell = (smallest / 2.0).max(extent / GRID_MAX_CELLS).max(1e-9);
+        let dims = [
+            ((all[2] - all[0]) / cell).floor() as usize + 1,
+            ((all[3] - all[1]) / cell).floor() as usize + 1,
+        ];
+        let mut grid = Self {
+            origin: [all[0], all[1]],
+            cell,
+            dims,
+            cells: vec![Vec::new(); dims[0] * dims[1]],
+        };
+        for (i, b) in boxes.iter().enumerate() {
+            if let Some([x0, y0, x1, y1]) = grid.span(b) {
+                for y in y0..=y1 {
+                    for x in x0..=x1 {
+                        grid.cells[y * dims[0] + x].push(i as u32);
+                    }
+                }
+            }
+        }
+        grid
+    }
+
+    /// The cells a box covers, clamped to the grid; `None` when it misses the grid.
+    fn span(&self, b: &[f64; 4]) -> Option<[usize; 4]> {
+        let [w, h] = self.dims;
+        if w == 0 {
+            return None;
+        }
+        let cx = |v: f64| ((v - self.origin[0]) / self.cell).floor();
+        let cy = |v: f64| ((v - self.origin[1]) / self.cell).floor();
+        let (x0, x1, y0, y1) = (cx(b[0]), cx(b[2]), cy(b[1]), cy(b[3]));
+        if x1 < 0.0 || y1 < 0.0 || x0 >= w as f64 || y0 >= h as f64 || x0.is_nan() || y0.is_nan() {
+            return None;
+        }
+        let clamp = |v: f64, n: usize| (v.max(0.0) as usize).min(n - 1);
+        Some([clamp(x0, w), clamp(y0, h), clamp(x1, w), clamp(y1, h)])
+    }
+
+    /// Appends the indices of the boxes that may meet `b` (with repeats).
+    pub(crate) fn query(&self, b: [f64; 4], out: &mut Vec<u32>) {
+        if let Some([x0, y0, x1, y1]) = self.span(&b) {
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    out.extend_from_slice(&self.cells[y * self.dims[0] + x]);
+                }
+            }
+        }
+    }
+}
+
 impl CountingLine {
     /// A line through `points` (at least two, finite, not all equal).
     pub fn new(name: impl Into<String>, points: Vec<[f64; 2]>) -> Result<Self, BevError> {
@@ -140,7 +258,7 @@ impl CountingLine {
             let t = ((p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1]) / len2;
             let tc = t.clamp(0.0, 1.0);
             let q = [a[0] + tc * d[0], a[1] + tc * d[1]];
-            let dist = (p[0] - q[0]).hypot(p[1] - q[1]);
+            let dist = norm(p[0] - q[0], p[1] - q[1]);
             if dist < best.0 {
                 // y down: the displayed left of a→b is where the cross product is negative.
                 let cross = d[0] * (p[1] - a[1]) - d[1] * (p[0] - a[0]);
@@ -285,7 +403,13 @@ fn distance_to_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     } else {
         0.0
     };
-    (p[0] - a[0] - t * d[0]).hypot(p[1] - a[1] - t * d[1])
+    norm(p[0] - a[0] - t * d[0], p[1] - a[1] - t * d[1])
+}
+
+/// `x.hypot(y)` without its overflow care (coordinates are metres or pixels): a fraction of
+/// the cost, and this runs for every road user and line each frame.
+fn norm(x: f64, y: f64) -> f64 {
+    (x * x + y * y).sqrt()
 }
 
 fn distance_to_polyline(p: [f64; 2], pts: &[[f64; 2]]) -> f64 {
@@ -355,7 +479,7 @@ mod tests {
         /// crosses it exactly once, at the point where the signed distance is zero.
         #[test]
         fn a_step_across_crosses_where_the_side_changes(
-            ax in -50.0..50.0f64, ay in -50.0..50.0f64, angle in 0.0..6.28f64, len in 1.0..40.0f64,
+            ax in -50.0..50.0f64, ay in -50.0..50.0f64, angle in 0.0..std::f64::consts::TAU, len in 1.0..40.0f64,
             s0 in 0.05..0.95f64, s1 in 0.05..0.95f64, d0 in 0.1..10.0f64, d1 in 0.1..10.0f64,
         ) {
             let (c, s) = (angle.cos(), angle.sin());

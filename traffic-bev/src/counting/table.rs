@@ -133,8 +133,8 @@ pub fn count_rows(
 ) -> Vec<CountRow> {
     // (line, lane, forward) → crossings in time order: (time, speed, length, class, occupancy).
     type Key = (usize, Option<usize>, bool);
-    let mut streams: BTreeMap<Key, Vec<(f64, Option<f64>, f64, RoadUserClass, f64)>> =
-        BTreeMap::new();
+    type Passing = (f64, Option<f64>, f64, RoadUserClass, f64);
+    let mut streams: BTreeMap<Key, Vec<Passing>> = BTreeMap::new();
     for j in journeys {
         for c in &j.crossings {
             streams
