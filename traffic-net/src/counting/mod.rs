@@ -4,12 +4,16 @@
 //! `traffic_flow.jsonld` (FIWARE `TrafficFlowObserved`, NGSI-LD), with a chart in the report.
 
 mod fiware;
+mod overlay;
 mod zones;
+
+pub(crate) use overlay::ZoneOverlay;
 
 pub use zones::{CountSpace, CountingPlan, ZoneUnits, ZonesError, ZonesFile};
 
 use crate::output::{AtomicFile, OutputError};
 use crate::pipeline::{Figure, FrameAnalysis, PipelineError, RunArtifacts, Sink, SinkOutput};
+use image::RgbImage;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use traffic_bev::counting::{
@@ -70,7 +74,7 @@ impl Clock {
     }
 }
 
-/// The counting output of a run; add it with [`crate::PipelineBuilder::counting`].
+/// The counting output of a run; added by [`crate::pipeline::PipelineBuilder::counting`].
 pub struct CountsSink {
     dir: PathBuf,
     counter: Counter,
@@ -81,16 +85,24 @@ pub struct CountsSink {
     tracks: Option<AtomicFile>,
     tracks_written: usize,
     last_time_s: f64,
+    /// The satellite image with the lines and zones, for the report.
+    map: Option<RgbImage>,
 }
 
 impl CountsSink {
     /// A sink writing into `dir`; its streamed files are created now (under temporary names).
-    pub fn create(
+    pub(crate) fn create(
         dir: &Path,
         plan: CountingPlan,
         config: CountingConfig,
         clock: Clock,
+        map: Option<(&RgbImage, &ZoneOverlay)>,
     ) -> Result<Self, PipelineError> {
+        let map = map.map(|(satellite, overlay)| {
+            let mut img = satellite.clone();
+            overlay.draw_satellite(&mut img, 1.0);
+            img
+        });
         let counter = Counter::new(plan.lines.clone(), plan.zones.clone(), config)?;
         let events = AtomicFile::create(&dir.join(CountFiles::ZONE_EVENTS))?;
         let mut tracks = AtomicFile::create(&dir.join(CountFiles::TRACKS_GEOJSON))?;
@@ -113,6 +125,7 @@ impl CountsSink {
             tracks: Some(tracks),
             tracks_written: 0,
             last_time_s: 0.0,
+            map,
         })
     }
 
@@ -454,6 +467,12 @@ impl Sink for CountsSink {
                     }
                 ),
                 svg,
+            });
+        }
+        if let Some(map) = self.map.take() {
+            out = out.figure(Figure::Png {
+                caption: "Counting lines (yellow) and zones (cyan) on the satellite image".into(),
+                png: crate::pipeline::figure_png(&map)?,
             });
         }
         if self.plan.space == CountSpace::CameraPixels {

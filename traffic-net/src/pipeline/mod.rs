@@ -16,6 +16,7 @@ pub use detector::{FnDetector, FrameDetector, PrecomputedDetector};
 pub use error::{DetectorError, PipelineError};
 pub use sink::{Figure, RunArtifacts, Sink, SinkOutput};
 pub use sinks::OutputFiles;
+pub(crate) use sinks::figure_png;
 
 use crate::video::{Frame, FrameSource, VideoError};
 use std::path::PathBuf;
@@ -293,8 +294,13 @@ impl PipelineBuilder {
         };
         // The output folder's files, then the caller's sinks, then the report (which shows
         // what the others added).
+        let zone_overlay = self
+            .counting
+            .as_ref()
+            .map(|(plan, _, _)| crate::counting::ZoneOverlay::new(plan, self.calibration.as_ref()));
         let mut sinks = match &self.out_dir {
             Some(dir) => sinks::OutputFolder {
+                zones: zone_overlay.clone(),
                 dir,
                 camera_size: [info.width, info.height],
                 fps,
@@ -320,8 +326,9 @@ impl PipelineBuilder {
                         .into(),
                 });
             }
+            let map = self.satellite.as_ref().zip(zone_overlay.as_ref());
             sinks.push(Box::new(crate::counting::CountsSink::create(
-                dir, plan, config, clock,
+                dir, plan, config, clock, map,
             )?));
         }
         sinks.extend(self.sinks);

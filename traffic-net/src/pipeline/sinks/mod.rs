@@ -51,6 +51,8 @@ pub(crate) struct OutputFolder<'a> {
     pub(crate) satellite: Option<&'a RgbImage>,
     /// A calibration overlay given by the caller (e.g. with the pairs it was fitted to).
     pub(crate) calibration_overlay: Option<RgbImage>,
+    /// Counting lines and zones to draw on the videos.
+    pub(crate) zones: Option<crate::counting::ZoneOverlay>,
 }
 
 impl OutputFolder<'_> {
@@ -79,6 +81,7 @@ impl OutputFolder<'_> {
                 self.fps,
                 self.calibration.map(|c| c.metres_per_pixel),
                 background.clone(),
+                self.zones,
             )?));
         }
         sinks.push(Box::new(records::TracksSink::create(dir)?));
@@ -111,7 +114,7 @@ const MAX_FIGURE_SIDE: u32 = 800;
 
 /// PNG bytes of `image` for the report, scaled down to [`MAX_FIGURE_SIDE`] so the
 /// self-contained HTML stays a few MB.
-fn figure_png(image: &RgbImage) -> Result<Vec<u8>, OutputError> {
+pub(crate) fn figure_png(image: &RgbImage) -> Result<Vec<u8>, OutputError> {
     let side = image.width().max(image.height());
     if side <= MAX_FIGURE_SIDE {
         return output::encode_png(image);

@@ -72,6 +72,7 @@ impl VideoSink {
         fps: f64,
         metres_per_pixel: Option<f64>,
         satellite: Option<Arc<RgbImage>>,
+        zones: Option<crate::counting::ZoneOverlay>,
     ) -> Result<Self, PipelineError> {
         let annotated = VideoWriter::create(
             &dir.join(OutputFiles::ANNOTATED),
@@ -83,7 +84,7 @@ impl VideoSink {
             Some(sat) => {
                 let scale =
                     (f64::from(MAX_BEV_SIDE) / f64::from(sat.width().max(sat.height()))).min(1.0);
-                let background = if scale < 1.0 {
+                let mut background = if scale < 1.0 {
                     image::imageops::resize(
                         sat.as_ref(),
                         ((f64::from(sat.width()) * scale).round() as u32).max(1),
@@ -93,6 +94,10 @@ impl VideoSink {
                 } else {
                     (**sat).clone()
                 };
+                // Drawn once into the background: every BEV frame shows them at no cost.
+                if let Some(z) = &zones {
+                    z.draw_satellite(&mut background, scale);
+                }
                 let writer = VideoWriter::create(
                     &dir.join(OutputFiles::BEV),
                     background.width(),
@@ -117,7 +122,10 @@ impl VideoSink {
             .spawn(move || -> RenderResult {
                 for job in rx.iter() {
                     let t0 = Instant::now();
-                    let camera = draw_camera(&job);
+                    let mut camera = draw_camera(&job);
+                    if let Some(z) = &zones {
+                        z.draw_camera(&mut camera);
+                    }
                     let bev = videos
                         .bev
                         .as_ref()
