@@ -4,6 +4,8 @@
 //! its traffic states (parked, speeding, collision risk, congested).
 //! The road region comes from seeded region growing on the satellite image (paper §3D
 //! Environment Modelling and Traffic Analysis).
+//! [`counting`] turns the road users into traffic counts: crossings of counting lines per lane and
+//! direction, turning movements between zones, dwell, occupancy and queues, per interval.
 //!
 //! Beyond the paper: when `G` is the ground plane of a pinhole camera (square pixels, principal
 //! point at the image centre), traffic-calib's [`CameraModel`](traffic_calib::CameraModel)
