@@ -910,6 +910,16 @@ fn observe(
             if raw_inside {
                 state.entered_s = when;
                 state.inside_when_first_seen = false;
+                // Out and back in within `confirm_s` (a position jump at the border, e.g. when
+                // the 3D box is first fitted): one stay.
+                if let Some(last) = open.journey.visits.last()
+                    && last.zone == k
+                    && when - last.exited_s <= config.confirm_s
+                {
+                    state.entered_s = last.entered_s;
+                    state.inside_when_first_seen = last.inside_when_first_seen;
+                    open.journey.visits.pop();
+                }
             } else {
                 open.journey.visits.push(ZoneVisit {
                     zone: k,

@@ -1,0 +1,193 @@
+//! Turning movements and dwell on the traffic-sim junction against the script: a zone on each
+//! arm of the intersection, the origin–destination matrix of the vehicles through the whole
+//! chain (simulated detector → tracker → BEV → counter) against the one from the scripted
+//! trajectories, and each matched vehicle's time in its zones.
+
+use std::collections::BTreeMap;
+use traffic_bev::counting::{CountObservation, Counter, CountingConfig, Zone, od_rows};
+use traffic_detect::RoadUserClass;
+use traffic_sim::{SceneConfig, Simulation};
+use traffic_testkit::SimChain;
+
+type Error = Box<dyn std::error::Error>;
+
+/// Stays that end this early in the clip are left out of the script's matrix, seconds.
+const START_S: f64 = 0.5;
+
+/// The four arms of the preset's junction (roads along y = 50 and x = 50, 3.5 m lanes): the
+/// carriageway from 6 m to 16 m from the centre.
+fn arms() -> Result<Vec<Zone>, Error> {
+    let (c, near, far, half) = (50.0, 6.0, 16.0, 3.5);
+    let rect = |x0: f64, y0: f64, x1: f64, y1: f64| vec![[x0, y0], [x1, y0], [x1, y1], [x0, y1]];
+    Ok(vec![
+        Zone::new("west", rect(c - far, c - half, c - near, c + half))?,
+        Zone::new("east", rect(c + near, c - half, c + far, c + half))?,
+        Zone::new("north", rect(c - half, c - far, c + half, c - near))?,
+        Zone::new("south", rect(c - half, c + near, c + half, c + far))?,
+    ])
+}
+
+#[test]
+fn junction_turning_movements_and_dwell_match_the_script() -> Result<(), Error> {
+    let sim = Simulation::new(SceneConfig::intersection(), 11)?;
+    let zones = arms()?;
+    // The script: every vehicle's zones in order of entry, and each stay.
+    let mut truth_visits: BTreeMap<u64, Vec<(usize, f64, f64)>> = BTreeMap::new();
+    let mut truth_class = BTreeMap::new();
+    for (k, z) in zones.iter().enumerate() {
+        for v in sim.truth_visits(z.ring())? {
+            if v.class != RoadUserClass::Pedestrian {
+                truth_visits
+                    .entry(v.id)
+                    .or_default()
+                    .push((k, v.entered_s, v.exited_s));
+                truth_class.insert(v.id, v.class);
+            }
+        }
+    }
+    let mut truth_od: BTreeMap<(usize, usize), u32> = BTreeMap::new();
+    for visits in truth_visits.values_mut() {
+        // A stay over before the tracker can have confirmed anyone (its first frames) is not
+        // one the camera can report.
+        visits.retain(|v| v.2 > START_S);
+        visits.sort_by(|a, b| a.1.total_cmp(&b.1));
+        if let (Some(first), Some(last)) = (visits.first(), visits.last())
+            && visits.len() >= 2
+        {
+            *truth_od.entry((first.0, last.0)).or_default() += 1;
+        }
+    }
+    let mut counter = Counter::new(vec![], zones.clone(), CountingConfig::default())?;
+    let mut chain = SimChain::builder(sim).build()?;
+    let fps = chain.sim().fps();
+    while let Some(f) = chain.next_frame()? {
+        let obs: Vec<CountObservation> = f.states.iter().map(CountObservation::from).collect();
+        counter.update(f.frame as f64 / fps, &obs);
+    }
+    let journeys = counter.finish();
+    let chain_sim = chain.into_sim();
+    let mut counted_od: BTreeMap<(usize, usize), u32> = BTreeMap::new();
+    for r in od_rows(&zones, &journeys, 1e6) {
+        if r.class == RoadUserClass::Pedestrian {
+            continue;
+        }
+        let index = |name: &str| zones.iter().position(|z| z.name() == name).unwrap_or(99);
+        *counted_od
+            .entry((index(&r.origin), index(&r.destination)))
+            .or_default() += r.count as u32;
+    }
+    eprintln!("truth OD {truth_od:?}\ncounted OD {counted_od:?}");
+    if std::env::var_os("OD_NOTES").is_some() {
+        for (id, v) in &truth_visits {
+            if v.len() >= 2 {
+                let seen: Vec<bool> = v
+                    .iter()
+                    .map(|&(_, a, b)| {
+                        let f = (((a + b) / 2.0) * fps) as u64;
+                        chain_sim
+                            .road_users(f)
+                            .ok()
+                            .and_then(|u| u.into_iter().find(|u| u.id == *id))
+                            .is_some_and(|u| u.in_view)
+                    })
+                    .collect();
+                eprintln!(
+                    "truth {id} {:?} {v:?} in view {seen:?}",
+                    truth_class.get(id)
+                );
+            }
+        }
+        for j in &journeys {
+            if j.visits.len() >= 2
+                || (j.class == RoadUserClass::Bus && j.first_s < 33.0 && j.last_s > 29.0)
+            {
+                eprintln!(
+                    "journey {} {:?} {:?} {:.1}..{:.1} path {:?}",
+                    j.id,
+                    j.class,
+                    j.visits
+                        .iter()
+                        .map(|v| (v.zone, v.entered_s, v.exited_s))
+                        .collect::<Vec<_>>(),
+                    j.first_s,
+                    j.last_s,
+                    j.path
+                        .iter()
+                        .filter(|(t, _)| (29.0..33.0).contains(t))
+                        .map(|(t, p)| format!("{t:.1}:{:.1},{:.1}", p[0], p[1]))
+                        .collect::<Vec<_>>()
+                );
+            }
+        }
+    }
+    let movements: u32 = truth_od.values().sum();
+    assert!(
+        movements >= 20,
+        "the scene has movements through the junction: {truth_od:?}"
+    );
+    // Measured: 29 of the 30 scripted movements, none invented. The miss is a bus (west → east,
+    // 29.6–32.8 s) whose BEV position, until its heading is known at 30.8 s, is its box's
+    // ground point 1.2 m off the carriageway, and by then it has left the west arm's zone.
+    let wrong: u32 = truth_od
+        .keys()
+        .chain(counted_od.keys())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .map(|k| {
+            truth_od
+                .get(k)
+                .copied()
+                .unwrap_or(0)
+                .abs_diff(counted_od.get(k).copied().unwrap_or(0))
+        })
+        .sum();
+    let invented: u32 = counted_od
+        .iter()
+        .map(|(k, n)| n.saturating_sub(truth_od.get(k).copied().unwrap_or(0)))
+        .sum();
+    assert_eq!(invented, 0, "counted {counted_od:?}, script {truth_od:?}");
+    assert!(wrong <= 1, "counted {counted_od:?}, script {truth_od:?}");
+
+    // Dwell: each scripted stay of a vehicle matched by the counted stay in the same zone that
+    // overlaps it most; its entry and exit times against the script's.
+    let mut errors = Vec::new();
+    for visits in truth_visits.values() {
+        for &(zone, entered, exited) in visits {
+            let best = journeys
+                .iter()
+                .filter(|j| j.class != RoadUserClass::Pedestrian)
+                .flat_map(|j| j.visits.iter())
+                .filter(|v| v.zone == zone)
+                .map(|v| {
+                    (
+                        v,
+                        (v.exited_s.min(exited) - v.entered_s.max(entered)).max(0.0),
+                    )
+                })
+                .filter(|(_, overlap)| *overlap > 0.0)
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            let Some((v, _)) = best else {
+                panic!(
+                    "no counted stay in {} at {entered:.2}–{exited:.2} s",
+                    zones[zone].name()
+                );
+            };
+            errors.push((v.entered_s - entered).abs());
+            errors.push((v.exited_s - exited).abs());
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    let median = errors[errors.len() / 2];
+    let worst = errors.last().copied().unwrap_or(0.0);
+    let p90 = errors[errors.len() * 9 / 10];
+    eprintln!(
+        "dwell ends: {} compared, median {median:.3} s, 90th percentile {p90:.3} s, max {worst:.3} s",
+        errors.len()
+    );
+    // Measured: median 0.025 s, 90th percentile 0.5 s, max 1.5 s; the tail is vehicles first
+    // tracked (or first given a 3D box) after they entered an arm near the image's far edge.
+    assert!(median <= 1.0 / fps, "median {median}");
+    assert!(p90 <= 0.6, "90th percentile {p90}");
+    assert!(worst <= 2.0, "max {worst}");
+    Ok(())
+}
