@@ -655,6 +655,9 @@ impl Counter {
 
     fn zone_frame(&mut self, time_s: f64) {
         let bin = (time_s / self.config.interval_s).floor().max(0.0) as usize;
+        if self.zones.is_empty() {
+            return;
+        }
         // One pass over the road users: a zone it is inside is one it was near last.
         for f in &mut self.zone_frames {
             f.occupancy = 0;
