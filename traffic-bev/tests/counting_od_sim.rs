@@ -14,23 +14,32 @@ type Error = Box<dyn std::error::Error>;
 /// Stays that end this early in the clip are left out of the script's matrix, seconds.
 const START_S: f64 = 0.5;
 
-/// The four arms of the preset's junction (roads along y = 50 and x = 50, 3.5 m lanes): the
-/// carriageway from 6 m to 16 m from the centre.
-fn arms() -> Result<Vec<Zone>, Error> {
-    let (c, near, far, half) = (50.0, 6.0, 16.0, 3.5);
-    let rect = |x0: f64, y0: f64, x1: f64, y1: f64| vec![[x0, y0], [x1, y0], [x1, y1], [x0, y1]];
-    Ok(vec![
-        Zone::new("west", rect(c - far, c - half, c - near, c + half))?,
-        Zone::new("east", rect(c + near, c - half, c + far, c + half))?,
-        Zone::new("north", rect(c - half, c - far, c + half, c - near))?,
-        Zone::new("south", rect(c - half, c + near, c + half, c + far))?,
-    ])
+/// The scene's junction arms (roads along y = 50 and x = 50, one 3.5 m lane each way): the
+/// carriageway from 2 m to 12 m beyond the crossing road's kerb.
+fn arms(sim: &Simulation) -> Result<Vec<Zone>, Error> {
+    let arms = sim.junction_arms();
+    assert_eq!(arms.len(), 4, "{arms:?}");
+    // West arm: x from 50 − 3.5 − 12 to 50 − 3.5 − 2, y within the carriageway.
+    let west = arms
+        .iter()
+        .find(|(n, _)| n == "west arm")
+        .ok_or("no west arm")?;
+    let xs: Vec<f64> = west.1.iter().map(|p| p[0]).collect();
+    assert!(
+        xs.iter()
+            .all(|x| (x - 34.5).abs() < 1e-9 || (x - 44.5).abs() < 1e-9),
+        "{west:?}"
+    );
+    Ok(arms
+        .into_iter()
+        .map(|(name, ring)| Zone::new(name, ring))
+        .collect::<Result<_, _>>()?)
 }
 
 #[test]
 fn junction_turning_movements_and_dwell_match_the_script() -> Result<(), Error> {
     let sim = Simulation::new(SceneConfig::intersection(), 11)?;
-    let zones = arms()?;
+    let zones = arms(&sim)?;
     // The script: every vehicle's zones in order of entry, and each stay.
     let mut truth_visits: BTreeMap<u64, Vec<(usize, f64, f64)>> = BTreeMap::new();
     let mut truth_class = BTreeMap::new();

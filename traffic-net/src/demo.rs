@@ -162,6 +162,12 @@ fn demo_counting_plan(
     use traffic_bev::counting::{CountingLine, LaneShape, Zone};
     let mut lines = Vec::new();
     let mut zones = Vec::new();
+    // A junction's arms give its turning movements; elsewhere the stretches either side of
+    // each cross-section.
+    let arms = sim.junction_arms();
+    for (name, ring) in &arms {
+        zones.push(Zone::new(name.clone(), ring.clone())?);
+    }
     for section in sim.cross_sections() {
         let mut line = CountingLine::new(section.name.clone(), section.points.to_vec())?
             .directions(section.directions[0].clone(), section.directions[1].clone());
@@ -169,8 +175,10 @@ fn demo_counting_plan(
             line = line.lane(id.clone(), LaneShape::Line(pts.to_vec()))?;
         }
         lines.push(line);
-        for (name, ring) in section.zones {
-            zones.push(Zone::new(name, ring)?);
+        if arms.is_empty() {
+            for (name, ring) in section.zones {
+                zones.push(Zone::new(name, ring)?);
+            }
         }
     }
     Ok(crate::counting::CountingPlan {

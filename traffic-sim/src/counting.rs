@@ -244,6 +244,59 @@ impl Simulation {
         out
     }
 
+    /// A zone on every arm of every junction (where two roads' centrelines cross): the
+    /// carriageway from 2 m to 12 m beyond the other road's kerb, named by where the arm leads
+    /// (`"west arm"`, …; `"road 1 west arm"` when a scene has several junctions). The zones of
+    /// turning-movement counts.
+    pub fn junction_arms(&self) -> Vec<(String, Vec<[f64; 2]>)> {
+        let cfg = self.config();
+        let side = if cfg.left_hand_traffic { -1.0 } else { 1.0 };
+        let lines: Vec<Polyline> = cfg
+            .roads
+            .iter()
+            .map(|r| Polyline::new(r.centreline_m.clone()))
+            .collect();
+        let mut arms = Vec::new();
+        for (a, road) in cfg.roads.iter().enumerate() {
+            for (b, other) in cfg.roads.iter().enumerate() {
+                if a == b {
+                    continue;
+                }
+                let kerb = other
+                    .half_width_forward_m()
+                    .max(other.half_width_backward_m());
+                for (s, _) in lines[a].crossings(&lines[b]) {
+                    for dir in [1.0, -1.0] {
+                        let (s0, s1) = (s + dir * (kerb + 2.0), s + dir * (kerb + 12.0));
+                        let t = lines[a].tangent(s);
+                        let name = compass([dir * t[0], dir * t[1]]).trim_end_matches("bound");
+                        let (back, fwd) =
+                            (road.half_width_backward_m(), road.half_width_forward_m());
+                        arms.push((
+                            format!("{name} arm"),
+                            vec![
+                                lines[a].point_offset(s0, -side * back),
+                                lines[a].point_offset(s1, -side * back),
+                                lines[a].point_offset(s1, side * fwd),
+                                lines[a].point_offset(s0, side * fwd),
+                            ],
+                        ));
+                    }
+                }
+            }
+        }
+        // Several junctions: say which road an arm is on.
+        let mut names: Vec<&str> = arms.iter().map(|(n, _)| n.as_str()).collect();
+        names.sort_unstable();
+        let repeated = names.windows(2).any(|w| w[0] == w[1]);
+        if repeated {
+            for (k, (name, _)) in arms.iter_mut().enumerate() {
+                *name = format!("arm {} {name}", k + 1);
+            }
+        }
+        arms
+    }
+
     fn trajectories(&self) -> Result<Vec<(f64, Vec<RoadUserState>)>, SimError> {
         (0..self.frame_count())
             .map(|f| Ok((f as f64 / self.fps(), self.road_users(f)?)))
