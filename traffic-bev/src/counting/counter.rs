@@ -887,8 +887,7 @@ fn observe(
             continue;
         }
         open.active_zones.push(k as u32);
-        let depth = zone.depth(p);
-        let raw_inside = depth > 0.0;
+        let raw_inside = zone.contains(p);
         let Some((t0, p0)) = prev else {
             state.inside = raw_inside;
             state.inside_when_first_seen = raw_inside;
@@ -907,7 +906,8 @@ fn observe(
             }
         };
         state.candidate = Some((raw_inside, when));
-        if depth.abs() >= h || t - when >= config.confirm_s {
+        // The distance to the border only when it changed side (a square root per edge).
+        if zone.depth(p).abs() >= h || t - when >= config.confirm_s {
             state.candidate = None;
             state.inside = raw_inside;
             if raw_inside {

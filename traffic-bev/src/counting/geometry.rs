@@ -13,6 +13,8 @@ use crate::BevError;
 pub struct CountingLine {
     pub(crate) name: String,
     pub(crate) points: Vec<[f64; 2]>,
+    /// 1 / length (of a one-segment line: its signed distance is a cross product times it).
+    inv_length: f64,
     pub(crate) lanes: Vec<Lane>,
     pub(crate) directions: [String; 2],
 }
@@ -196,9 +198,11 @@ impl CountingLine {
     pub fn new(name: impl Into<String>, points: Vec<[f64; 2]>) -> Result<Self, BevError> {
         let name = name.into();
         check_points(&name, "a counting line", &points, 2)?;
+        let inv_length = 1.0 / polyline_length(&points);
         Ok(Self {
             name,
             points,
+            inv_length,
             lanes: Vec::new(),
             directions: ["forward".into(), "reverse".into()],
         })
@@ -246,6 +250,16 @@ impl CountingLine {
     /// first point to the last with y down), and whether `p` lies alongside it (its nearest
     /// point is not an end of the line reached from beyond that end).
     pub(crate) fn side(&self, p: [f64; 2]) -> (f64, bool) {
+        // Most lines are one segment: its signed distance without a square root per call.
+        if let [a, b] = self.points[..] {
+            let d = [b[0] - a[0], b[1] - a[1]];
+            let len2 = d[0] * d[0] + d[1] * d[1];
+            let t = ((p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1]) / len2;
+            if (0.0..=1.0).contains(&t) {
+                let cross = d[0] * (p[1] - a[1]) - d[1] * (p[0] - a[0]);
+                return (-cross * self.inv_length, true);
+            }
+        }
         let mut best = (f64::INFINITY, 0.0, false);
         let n = self.points.len() - 1;
         for (i, w) in self.points.windows(2).enumerate() {
@@ -271,6 +285,15 @@ impl CountingLine {
 
     /// Where the step `p0 → p1` crosses the line: the fraction along the step and the point.
     pub(crate) fn crossing(&self, p0: [f64; 2], p1: [f64; 2]) -> Option<(f64, [f64; 2])> {
+        // One segment, both ends strictly on one side of it: no crossing (the common case).
+        if let [a, b] = self.points[..] {
+            let d = [b[0] - a[0], b[1] - a[1]];
+            let c0 = d[0] * (p0[1] - a[1]) - d[1] * (p0[0] - a[0]);
+            let c1 = d[0] * (p1[1] - a[1]) - d[1] * (p1[0] - a[0]);
+            if c0 * c1 > 0.0 {
+                return None;
+            }
+        }
         self.points
             .windows(2)
             .filter_map(|w| segment_intersection(p0, p1, w[0], w[1]))
@@ -348,6 +371,11 @@ impl Zone {
     /// Where its queue is measured from, if it has one.
     pub fn queue_start(&self) -> Option<[f64; 2]> {
         self.queue_from
+    }
+
+    /// Whether `p` is inside.
+    pub(crate) fn contains(&self, p: [f64; 2]) -> bool {
+        contains(&self.ring, p)
     }
 
     /// The signed distance from `p` to the border: positive inside.
