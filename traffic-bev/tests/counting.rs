@@ -642,7 +642,7 @@ fn the_queue_ends_at_the_last_car_within_the_gap() -> Result<(), Error> {
         assert_eq!(z.occupancy, 6);
         assert_eq!(z.queue_m, Some(22.0));
     }
-    let iv = c.zone_intervals()[0][0];
+    let iv = c.zone_intervals()[0][&0];
     assert_eq!(iv.frames, 2);
     assert_eq!(iv.occupancy_sum, 12);
     assert_eq!(iv.occupancy_max, 6);
@@ -942,4 +942,34 @@ proptest! {
             prop_assert!(crossings.is_empty());
         }
     }
+}
+
+/// Times a caller may pass by mistake: not finite, far in the future, or going back. None
+/// panics or allocates per interval skipped; a step back or a non-finite time is ignored.
+#[test]
+fn odd_times_are_ignored_or_cost_nothing() -> Result<(), Error> {
+    let zone = Zone::new(
+        "z",
+        vec![[0.0, -5.0], [20.0, -5.0], [20.0, 5.0], [0.0, 5.0]],
+    )?;
+    let mut c = Counter::new(vec![line_x10()?], vec![zone], CountingConfig::default())?;
+    let car = |x: f64| CountObservation {
+        id: 1,
+        class: RoadUserClass::Car,
+        position: [x, 0.0],
+        speed_mps: Some(10.0),
+        length_m: None,
+        predicted: false,
+    };
+    c.update(0.0, &[car(5.0)]);
+    c.update(f64::NAN, &[car(15.0)]);
+    c.update(-3.0, &[car(15.0)]);
+    c.update(f64::INFINITY, &[car(15.0)]);
+    // 1e15 s is 10^12 fifteen-minute intervals: one entry, not a vector of them.
+    c.update(1e15, &[car(6.0)]);
+    assert_eq!(c.zone_intervals()[0].len(), 2);
+    let journeys = c.finish();
+    // Only the frames at 0 s and 1e15 s were taken, both before the line: no crossing.
+    assert!(journeys.iter().all(|j| j.crossings.is_empty()));
+    Ok(())
 }

@@ -5,6 +5,7 @@ use super::geometry::{CountingLine, Grid, Zone, grown_bounds, step_near};
 use crate::error::{check_non_negative, check_positive};
 use crate::{BevError, RoadUserState, SizePriors};
 use rustc_hash::FxHashMap;
+use std::collections::BTreeMap;
 use traffic_detect::RoadUserClass;
 
 /// How the counter decides; distances are in the counter's units (metres on the BEV plane,
@@ -347,7 +348,7 @@ pub struct Counter {
     /// Track id → the passage it moves.
     track_journey: FxHashMap<u64, u64>,
     closed: Vec<Journey>,
-    zone_intervals: Vec<Vec<ZoneInterval>>,
+    zone_intervals: Vec<BTreeMap<usize, ZoneInterval>>,
     zone_frames: Vec<ZoneFrame>,
     now_s: f64,
     /// Frames given so far.
@@ -392,7 +393,7 @@ impl Counter {
             open: FxHashMap::default(),
             track_journey: FxHashMap::default(),
             closed: Vec::new(),
-            zone_intervals: vec![Vec::new(); n],
+            zone_intervals: vec![BTreeMap::new(); n],
             zone_frames: vec![
                 ZoneFrame {
                     occupancy: 0,
@@ -423,7 +424,13 @@ impl Counter {
 
     /// Takes one frame's road users (time in seconds, non-decreasing); returns per zone its
     /// occupancy and queue in this frame.
+    ///
+    /// A frame whose time is not finite or earlier than the last one is ignored (its zone
+    /// figures are the last frame's): positions cannot be compared across a time step back.
     pub fn update(&mut self, time_s: f64, observations: &[CountObservation]) -> &[ZoneFrame] {
+        if !time_s.is_finite() || self.start_s.is_some() && time_s < self.now_s {
+            return &self.zone_frames;
+        }
         self.now_s = time_s;
         self.start_s.get_or_insert(time_s);
         self.frame_no += 1;
@@ -474,9 +481,9 @@ impl Counter {
         std::mem::take(&mut self.closed)
     }
 
-    /// Per zone, its occupancy and queue figures per interval (index `k` covers
+    /// Per zone, its occupancy and queue figures per interval with frames (key `k` covers
     /// `[k·interval_s, (k+1)·interval_s)`).
-    pub fn zone_intervals(&self) -> &[Vec<ZoneInterval>] {
+    pub fn zone_intervals(&self) -> &[BTreeMap<usize, ZoneInterval>] {
         &self.zone_intervals
     }
 
@@ -706,11 +713,7 @@ impl Counter {
                 end
             });
             self.zone_frames[k] = ZoneFrame { occupancy, queue_m };
-            let bins = &mut self.zone_intervals[k];
-            if bins.len() <= bin {
-                bins.resize(bin + 1, ZoneInterval::default());
-            }
-            let b = &mut bins[bin];
+            let b = self.zone_intervals[k].entry(bin).or_default();
             b.frames += 1;
             b.occupancy_sum += u64::from(occupancy);
             b.occupancy_max = b.occupancy_max.max(occupancy);

@@ -258,7 +258,7 @@ pub fn od_rows(zones: &[Zone], journeys: &[Journey], interval_s: f64) -> Vec<OdR
 pub fn zone_rows(
     zones: &[Zone],
     journeys: &[Journey],
-    intervals_by_zone: &[Vec<ZoneInterval>],
+    intervals_by_zone: &[BTreeMap<usize, ZoneInterval>],
     interval_s: f64,
     end_s: f64,
 ) -> Vec<ZoneRow> {
@@ -277,7 +277,7 @@ pub fn zone_rows(
             let d = dwell.get(&(k, z)).map(Vec::as_slice).unwrap_or(&[]);
             let fig = intervals_by_zone
                 .get(z)
-                .and_then(|b| b.get(k))
+                .and_then(|b| b.get(&k))
                 .copied()
                 .unwrap_or_default();
             let frames = fig.frames.max(1) as f64;
