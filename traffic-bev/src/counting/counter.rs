@@ -439,33 +439,49 @@ impl Counter {
             if !obs.position[0].is_finite() || !obs.position[1].is_finite() {
                 continue;
             }
-            // A passage is keyed by its first track's id; later tracks are looked up.
-            let key = if self.open.contains_key(&obs.id) {
-                Some(obs.id)
-            } else {
-                match self.track_journey.get(&obs.id) {
-                    Some(&j) => Some(j),
-                    None => self.start(time_s, obs, observations),
+            // A passage is keyed by its first track's id: one probe in the common case.
+            if let Some(open) = self.open.get_mut(&obs.id) {
+                if open.current_track == obs.id {
+                    open.seen_frame = frame_no;
+                    if !obs.predicted {
+                        observe(
+                            open,
+                            time_s,
+                            obs,
+                            &self.lines,
+                            &self.zones,
+                            &self.bounds,
+                            &self.config,
+                        );
+                    }
                 }
-            };
-            let Some(open) = key.and_then(|j| self.open.get_mut(&j)) else {
-                continue;
-            };
-            if open.current_track != obs.id {
-                // A track this passage was handed on from: ignore what it still reports.
+                // Otherwise a track this passage was handed on from: what it still reports
+                // is ignored.
                 continue;
             }
-            open.seen_frame = frame_no;
-            if !obs.predicted {
-                observe(
-                    open,
-                    time_s,
-                    obs,
-                    &self.lines,
-                    &self.zones,
-                    &self.bounds,
-                    &self.config,
-                );
+            // A track a passage was handed on to, or a new one.
+            let key = match self.track_journey.get(&obs.id) {
+                Some(&j) => j,
+                None => match self.start(time_s, obs, observations) {
+                    Some(j) => j,
+                    None => continue,
+                },
+            };
+            if let Some(open) = self.open.get_mut(&key)
+                && open.current_track == obs.id
+            {
+                open.seen_frame = frame_no;
+                if !obs.predicted {
+                    observe(
+                        open,
+                        time_s,
+                        obs,
+                        &self.lines,
+                        &self.zones,
+                        &self.bounds,
+                        &self.config,
+                    );
+                }
             }
         }
         // Lost passages wait `stitch_gap_s` anyway; looking every few frames is enough.
