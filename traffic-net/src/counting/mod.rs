@@ -41,6 +41,9 @@ impl CountFiles {
     pub const CHART: &'static str = "counts_per_interval.svg";
 }
 
+/// Turning movements listed in the report's summary (all are in `od.csv`).
+const MAX_SUMMARY_MOVEMENTS: usize = 12;
+
 /// When the video's first frame was recorded, for the outputs' date-times.
 #[derive(Debug, Clone, Copy)]
 pub struct Clock {
@@ -423,6 +426,20 @@ impl Sink for CountsSink {
         }
         for ((line, direction), n) in &totals {
             out = out.summary_line(format!("counted over {line}, {direction}"), n.to_string());
+        }
+        // Turning movements over the whole run, most frequent first.
+        let mut movements: BTreeMap<(String, String), u64> = BTreeMap::new();
+        for r in od_rows(
+            &self.plan.zones,
+            &self.journeys,
+            self.counter.config().interval_s,
+        ) {
+            *movements.entry((r.origin, r.destination)).or_default() += r.count;
+        }
+        let mut movements: Vec<_> = movements.into_iter().collect();
+        movements.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+        for ((origin, destination), n) in movements.iter().take(MAX_SUMMARY_MOVEMENTS) {
+            out = out.summary_line(format!("from {origin} to {destination}"), n.to_string());
         }
         if !per_class.is_empty() {
             let interval = self.counter.config().interval_s;
