@@ -439,34 +439,20 @@ impl Counter {
             if !obs.position[0].is_finite() || !obs.position[1].is_finite() {
                 continue;
             }
-            // A passage is keyed by its first track's id: one probe in the common case.
-            if let Some(open) = self.open.get_mut(&obs.id) {
-                if open.current_track == obs.id {
-                    open.seen_frame = frame_no;
-                    if !obs.predicted {
-                        observe(
-                            open,
-                            time_s,
-                            obs,
-                            &self.lines,
-                            &self.zones,
-                            &self.bounds,
-                            &self.config,
-                        );
-                    }
+            // A passage is keyed by its first track's id; the tracks it was handed on to are
+            // looked up.
+            let key = if self.open.contains_key(&obs.id) {
+                obs.id
+            } else {
+                match self.track_journey.get(&obs.id) {
+                    Some(&j) => j,
+                    None => match self.start(time_s, obs, observations) {
+                        Some(j) => j,
+                        None => continue,
+                    },
                 }
-                // Otherwise a track this passage was handed on from: what it still reports
-                // is ignored.
-                continue;
-            }
-            // A track a passage was handed on to, or a new one.
-            let key = match self.track_journey.get(&obs.id) {
-                Some(&j) => j,
-                None => match self.start(time_s, obs, observations) {
-                    Some(j) => j,
-                    None => continue,
-                },
             };
+            // A track this passage was handed on from: what it still reports is ignored.
             if let Some(open) = self.open.get_mut(&key)
                 && open.current_track == obs.id
             {

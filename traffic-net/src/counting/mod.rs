@@ -245,6 +245,15 @@ impl CountsSink {
         Ok(())
     }
 
+    /// The four interval columns every table starts with: seconds and date-times.
+    fn interval_columns(&self, start_s: f64, end_s: f64) -> String {
+        format!(
+            "{start_s:.3},{end_s:.3},{},{}",
+            self.clock.at(start_s),
+            self.clock.at(end_s)
+        )
+    }
+
     fn write_tables(&self, end_s: f64) -> Result<(Vec<PathBuf>, Vec<CountRow>), OutputError> {
         let interval = self.counter.config().interval_s;
         let metric = self.plan.space == CountSpace::Metres;
@@ -260,11 +269,8 @@ impl CountsSink {
         );
         for r in &rows {
             csv.push_str(&format!(
-                "{:.3},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-                r.interval_start_s,
-                r.interval_end_s,
-                self.clock.at(r.interval_start_s),
-                self.clock.at(r.interval_end_s),
+                "{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                self.interval_columns(r.interval_start_s, r.interval_end_s),
                 csv_text(&r.line),
                 csv_text(r.lane.as_deref().unwrap_or("")),
                 csv_text(&r.direction),
@@ -290,11 +296,8 @@ impl CountsSink {
         );
         for r in od_rows(&self.plan.zones, &self.journeys, interval) {
             od.push_str(&format!(
-                "{:.3},{:.3},{},{},{},{},{},{}\n",
-                r.interval_start_s,
-                r.interval_end_s,
-                self.clock.at(r.interval_start_s),
-                self.clock.at(r.interval_end_s),
+                "{},{},{},{},{}\n",
+                self.interval_columns(r.interval_start_s, r.interval_end_s),
                 csv_text(&r.origin),
                 csv_text(&r.destination),
                 r.class.name(),
@@ -314,11 +317,8 @@ impl CountsSink {
             end_s,
         ) {
             zones.push_str(&format!(
-                "{:.3},{:.3},{},{},{},{},{},{},{:.3},{},{},{}\n",
-                r.interval_start_s,
-                r.interval_end_s,
-                self.clock.at(r.interval_start_s),
-                self.clock.at(r.interval_end_s),
+                "{},{},{},{},{},{:.3},{},{},{}\n",
+                self.interval_columns(r.interval_start_s, r.interval_end_s),
                 csv_text(&r.zone),
                 r.entries,
                 f2(r.mean_dwell_s),
