@@ -10,8 +10,14 @@
 //! as supervision checks since 0.20) and `corners∞` (an endless line, as earlier versions or a
 //! line drawn past the kerbs). Both are scored as the counter is: each truth crossing the camera
 //! saw matches the nearest unused count within 1 s and 3 m (the peer's time is the frame its box
-//! changed side, its point the box's ground point brought to the line); `COUNTING_PRESET=name`
-//! runs one preset, `COUNTING_NOTES=1` prints what went wrong.
+//! changed side, its point the box's ground point brought to the line). A third rule, `pixels`,
+//! is the same counter run in camera pixels as a user without a calibration would (traffic-net's
+//! camera-pixel counting: each confirmed track's box bottom centre, no speeds or lengths,
+//! [`CountingConfig::camera_pixels`]), over the line and lanes drawn in the camera image (the
+//! BEV lines densified and mapped through the exact calibration: a polyline, as the lens bends
+//! them); its crossing points are brought back to BEV metres through the exact calibration for
+//! the matching. `COUNTING_PRESET=name` runs one preset, `COUNTING_NOTES=1` prints what went
+//! wrong.
 
 use traffic_bev::BevMapper;
 use traffic_bev::counting::{
@@ -105,26 +111,38 @@ struct Clip {
     /// The peer rule's counts: with the line's limits (supervision since 0.20) and without
     /// (an endless line, as earlier versions and lines drawn past the kerbs).
     peer: [Vec<Counted>; 2],
+    /// The counter's journeys in camera pixels (the `pixels` rule), with their paths and
+    /// crossing points brought to BEV metres through the exact calibration.
+    pixel_journeys: Vec<Journey>,
+}
+
+/// The crossings of `journeys`, one count each.
+fn journey_counts(journeys: &[Journey]) -> Vec<Counted> {
+    journeys
+        .iter()
+        .enumerate()
+        .flat_map(|(k, j)| {
+            j.crossings.iter().map(move |c| Counted {
+                line: c.line,
+                time_s: c.time_s,
+                point: c.point,
+                forward: c.forward,
+                lane: c.lane,
+                class: j.class,
+                id: j.id,
+                journey: Some(k),
+            })
+        })
+        .collect()
 }
 
 impl Clip {
     fn counter_counts(&self) -> Vec<Counted> {
-        self.journeys
-            .iter()
-            .enumerate()
-            .flat_map(|(k, j)| {
-                j.crossings.iter().map(move |c| Counted {
-                    line: c.line,
-                    time_s: c.time_s,
-                    point: c.point,
-                    forward: c.forward,
-                    lane: c.lane,
-                    class: j.class,
-                    id: j.id,
-                    journey: Some(k),
-                })
-            })
-            .collect()
+        journey_counts(&self.journeys)
+    }
+
+    fn pixel_counts(&self) -> Vec<Counted> {
+        journey_counts(&self.pixel_journeys)
     }
 }
 
@@ -225,8 +243,71 @@ impl PeerLine {
     }
 }
 
+/// Points along the metric segment `a → b` (`n` of them, ends included), each through the exact
+/// calibration into observed camera pixels: the segment as drawn in the image (lens distortion
+/// bends it, hence a polyline).
+fn camera_polyline(
+    mapper: &BevMapper,
+    [a, b]: [[f64; 2]; 2],
+    n: usize,
+) -> Result<Vec<[f64; 2]>, Error> {
+    (0..n)
+        .map(|k| {
+            let t = k as f64 / (n - 1) as f64;
+            let q = mapper.metres_to_camera(Point2::new(
+                a[0] + t * (b[0] - a[0]),
+                a[1] + t * (b[1] - a[1]),
+            ))?;
+            Ok([q.x, q.y])
+        })
+        .collect()
+}
+
+/// Points per line (and per lane sub-line) drawn in the camera image.
+const CAMERA_LINE_POINTS: usize = 16;
+
+/// The counting line of `section` as a user without a calibration draws it in the camera image:
+/// the line and its lane sub-lines through the exact calibration, point by point; its points in
+/// the order that keeps the line's forward direction (right side → left side as displayed)
+/// the metric line's, whether or not the image mirrors the ground plane.
+fn camera_counting_line(mapper: &BevMapper, section: &CrossSection) -> Result<CountingLine, Error> {
+    let mut points = camera_polyline(mapper, section.points, CAMERA_LINE_POINTS)?;
+    // The image of a point 1 m to the metric line's displayed left at mid-line: on the pixel
+    // line's left (y down: cross < 0) unless the image mirrors the ground plane.
+    let [ma, mb] = section.points;
+    let d = [mb[0] - ma[0], mb[1] - ma[1]];
+    let n = d[0].hypot(d[1]);
+    let mid = [0.5 * (ma[0] + mb[0]), 0.5 * (ma[1] + mb[1])];
+    let cam = |p: [f64; 2]| -> Result<[f64; 2], Error> {
+        let q = mapper.metres_to_camera(Point2::new(p[0], p[1]))?;
+        Ok([q.x, q.y])
+    };
+    let step = 0.05 / n;
+    let before = cam([mid[0] - step * d[0], mid[1] - step * d[1]])?;
+    let after = cam([mid[0] + step * d[0], mid[1] + step * d[1]])?;
+    let left = cam([mid[0] + d[1] / n, mid[1] - d[0] / n])?;
+    if cross(before, after, left) > 0.0 {
+        points.reverse();
+    }
+    let mut line = CountingLine::new(section.name.clone(), points)?
+        .directions(section.directions[0].clone(), section.directions[1].clone());
+    for (id, pts) in &section.lanes {
+        let pts = camera_polyline(mapper, *pts, CAMERA_LINE_POINTS)?;
+        line = line.lane(id.clone(), LaneShape::Line(pts))?;
+    }
+    Ok(line)
+}
+
+/// An observed camera pixel → BEV metres through the exact calibration; `None` above the
+/// horizon.
+fn to_metres(mapper: &BevMapper, p: [f64; 2]) -> Option<[f64; 2]> {
+    let m = mapper.camera_to_metres(Point2::new(p[0], p[1])).ok()?;
+    Some([m.x, m.y])
+}
+
 /// Runs the chain over a clip: the counter on the BEV states and, with `peer`, the box-corner
-/// rule on the tracker's boxes (the detections its confirmed tracks took this frame).
+/// rule on the tracker's boxes (the detections its confirmed tracks took this frame) and the
+/// counter in camera pixels on the confirmed tracks' ground points.
 fn run_clip(
     scene: SceneConfig,
     seed: u64,
@@ -247,6 +328,7 @@ fn run_clip(
     let mapper = exact_mapper(&sim)?;
     // Per variant (limits, endless), per line.
     let mut peers: Vec<Vec<PeerLine>> = Vec::new();
+    let mut pixel_counter = None;
     if peer {
         for limits in [true, false] {
             peers.push(
@@ -256,6 +338,15 @@ fn run_clip(
                     .collect::<Result<_, _>>()?,
             );
         }
+        let pixel_lines: Vec<CountingLine> = sections
+            .iter()
+            .map(|s| camera_counting_line(&mapper, s))
+            .collect::<Result<_, _>>()?;
+        pixel_counter = Some(Counter::new(
+            pixel_lines,
+            vec![],
+            CountingConfig::camera_pixels(),
+        )?);
     }
     let mut builder = SimChain::builder(sim);
     if let Some(d) = detector {
@@ -268,6 +359,22 @@ fn run_clip(
         let t = f.frame as f64 / fps;
         let obs: Vec<CountObservation> = f.states.iter().map(CountObservation::from).collect();
         counter.update(t, &obs);
+        if let Some(pc) = pixel_counter.as_mut() {
+            // As traffic-net counts in camera pixels.
+            let obs: Vec<CountObservation> = f
+                .tracks
+                .iter()
+                .map(|track| CountObservation {
+                    id: track.id,
+                    class: track.class,
+                    position: track.ground_point(),
+                    speed_mps: None,
+                    length_m: None,
+                    predicted: track.detection.is_none(),
+                })
+                .collect();
+            pc.update(t, &obs);
+        }
         for track in &f.tracks {
             let bbox = track.detection.as_ref().map_or(track.bbox, |d| d.bbox);
             for (variant, lines_of) in peers.iter_mut().enumerate() {
@@ -292,19 +399,38 @@ fn run_clip(
             }
         }
     }
+    // The pixel counter's journeys in BEV metres (a crossing above the horizon, which the
+    // lines never reach, would stay unmatched).
+    let pixel_journeys = pixel_counter
+        .map(|mut pc| pc.finish())
+        .unwrap_or_default()
+        .into_iter()
+        .map(|mut j| {
+            j.path = j
+                .path
+                .iter()
+                .filter_map(|&(t, p)| Some((t, to_metres(&mapper, p)?)))
+                .collect();
+            for c in &mut j.crossings {
+                c.point = to_metres(&mapper, c.point).unwrap_or([f64::NAN; 2]);
+            }
+            j
+        })
+        .collect();
     Ok(Clip {
         lines,
         truth,
         journeys: counter.finish(),
         peer: peer_counts,
+        pixel_journeys,
     })
 }
 
 /// Scores `counts` against the truth crossings seen by the camera: each truth crossing matches
 /// the nearest unused count within 1 s and 3 m; unmatched truth is missed, unmatched counts are
-/// extra; matched ones are checked for direction, lane and class.
-fn score(clip: &Clip, counts: &[Counted]) -> (Score, Vec<String>) {
-    let journeys = &clip.journeys;
+/// extra; matched ones are checked for direction, lane and class. `journeys` (paths in BEV
+/// metres) are what the notes show and what [`Counted::journey`] indexes.
+fn score(clip: &Clip, journeys: &[Journey], counts: &[Counted]) -> (Score, Vec<String>) {
     let mut score = Score::default();
     let mut notes = Vec::new();
     for (li, line) in clip.lines.iter().enumerate() {
@@ -433,7 +559,7 @@ fn score_clip(
     detector: Option<SimulatedDetectorBuilder>,
 ) -> Result<(Score, Vec<String>), Error> {
     let clip = run_clip(scene, seed, detector, false)?;
-    Ok(score(&clip, &clip.counter_counts()))
+    Ok(score(&clip, &clip.journeys, &clip.counter_counts()))
 }
 
 /// Seed 11 only: a second seed doubles the run (about 40 s a seed in the test profile on two
@@ -497,12 +623,13 @@ fn counting_spread() -> Result<(), Error> {
             for seed in [11u64, 23, 37] {
                 let clip = run_clip(SceneConfig::preset(name)?, seed, detector.clone(), true)?;
                 let [limited, endless] = clip.peer.clone();
-                for (rule, counts) in [
-                    ("counter", clip.counter_counts()),
-                    ("corners", limited),
-                    ("corners∞", endless),
+                for (rule, journeys, counts) in [
+                    ("counter", &clip.journeys, clip.counter_counts()),
+                    ("corners", &clip.journeys, limited),
+                    ("corners∞", &clip.journeys, endless),
+                    ("pixels", &clip.pixel_journeys, clip.pixel_counts()),
                 ] {
-                    let (s, notes) = score(&clip, &counts);
+                    let (s, notes) = score(&clip, journeys, &counts);
                     eprintln!("{name:<15} {seed:>4} {noise:<5} {rule:<8} {}", s.row());
                     if std::env::var_os("COUNTING_NOTES").is_some() {
                         for n in notes.iter().take(8) {
