@@ -134,7 +134,9 @@ fn junction_turning_movements_and_dwell_match_the_script() -> Result<(), Error> 
         movements >= 20,
         "the scene has movements through the junction: {truth_od:?}"
     );
-    // Measured: 29 of the 30 scripted movements, none invented. The miss is a bus (west → east,
+    // Measured: 29 of the 30 scripted movements, none invented. Seeds 23, 37 and 5 (not
+    // asserted): 30 of 33, 26 of 28, 23 of 24, none invented; the misses start on the east arm,
+    // at the image's edge, where vehicles are first tracked after they have left it. The miss is a bus (west → east,
     // 29.6–32.8 s) whose BEV position, until its heading is known at 30.8 s, is its box's
     // ground point 1.2 m off the carriageway, and by then it has left the west arm's zone.
     let wrong: u32 = truth_od

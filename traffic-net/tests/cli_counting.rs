@@ -27,6 +27,25 @@ fn clip(dir: &Path) -> TestResult {
     Ok(())
 }
 
+/// `run` over the clip made by [`clip`] in `dir` with `zones` and further arguments.
+fn run_clip(dir: &Path, zones: &Path, more: &[&str]) -> std::io::Result<Output> {
+    let p = |x: &Path| x.to_string_lossy().to_string();
+    let (frames, det, zones) = (p(&dir.join("frames")), p(&dir.join("det.txt")), p(zones));
+    let mut args = vec![
+        "run",
+        "--video",
+        &frames,
+        "--fps",
+        "25",
+        "--detections",
+        &det,
+        "--zones",
+        &zones,
+    ];
+    args.extend_from_slice(more);
+    traffic_net(&args)
+}
+
 const LINE_AT_160: &str = r#"{"type": "FeatureCollection", "units": "camera_px", "features": [
   {"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[160, 0], [160, 120]]},
    "properties": {"name": "gate", "directions": ["eastbound", "westbound"]}},
@@ -41,25 +60,20 @@ fn camera_pixel_zones_count_a_car_once_eastbound() -> TestResult {
     std::fs::write(&zones, LINE_AT_160)?;
     let out = dir.path().join("out");
     let p = |x: &Path| x.to_string_lossy().to_string();
-    let result = traffic_net(&[
-        "run",
-        "--video",
-        &p(&dir.path().join("frames")),
-        "--fps",
-        "25",
-        "--detections",
-        &p(&dir.path().join("det.txt")),
-        "--zones",
-        &p(&zones),
-        "--interval",
-        "1s",
-        "--recorded-at",
-        "2026-05-04T07:30:00Z",
-        "--out",
-        &p(&out),
-        "--no-video",
-        "--quiet",
-    ])?;
+    let result = run_clip(
+        dir.path(),
+        &zones,
+        &[
+            "--interval",
+            "1s",
+            "--recorded-at",
+            "2026-05-04T07:30:00Z",
+            "--out",
+            &p(&out),
+            "--no-video",
+            "--quiet",
+        ],
+    )?;
     assert!(
         result.status.success(),
         "run failed: {}",
@@ -122,20 +136,7 @@ fn a_bad_zones_file_fails_before_the_output_folder_is_touched() -> TestResult {
     ] {
         let zones = dir.path().join("zones.geojson");
         std::fs::write(&zones, text_of_file)?;
-        let result = traffic_net(&[
-            "run",
-            "--video",
-            &p(&dir.path().join("frames")),
-            "--fps",
-            "25",
-            "--detections",
-            &p(&dir.path().join("det.txt")),
-            "--zones",
-            &p(&zones),
-            "--out",
-            &p(&out),
-            "--quiet",
-        ])?;
+        let result = run_clip(dir.path(), &zones, &["--out", &p(&out), "--quiet"])?;
         assert_eq!(result.status.code(), Some(1));
         let err = text(&result.stderr);
         assert!(err.contains(needle), "{err}");
@@ -143,21 +144,11 @@ fn a_bad_zones_file_fails_before_the_output_folder_is_touched() -> TestResult {
     }
     let zones = dir.path().join("zones.geojson");
     std::fs::write(&zones, LINE_AT_160)?;
-    let bad_interval = traffic_net(&[
-        "run",
-        "--video",
-        &p(&dir.path().join("frames")),
-        "--fps",
-        "25",
-        "--detections",
-        &p(&dir.path().join("det.txt")),
-        "--zones",
-        &p(&zones),
-        "--interval",
-        "15 fortnights",
-        "--out",
-        &p(&out),
-    ])?;
+    let bad_interval = run_clip(
+        dir.path(),
+        &zones,
+        &["--interval", "15 fortnights", "--out", &p(&out)],
+    )?;
     assert_eq!(bad_interval.status.code(), Some(1));
     assert!(text(&bad_interval.stderr).contains("--interval 15 fortnights"));
     assert!(!out.exists());

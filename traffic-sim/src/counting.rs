@@ -83,6 +83,8 @@ fn cross(a: [f64; 2], b: [f64; 2], p: [f64; 2]) -> f64 {
     (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])
 }
 
+// The truth's geometry is written apart from traffic-bev's counting geometry on purpose: the
+// truth must not share the code it checks.
 fn intersect(p0: [f64; 2], p1: [f64; 2], a: [f64; 2], b: [f64; 2]) -> Option<f64> {
     let r = [p1[0] - p0[0], p1[1] - p0[1]];
     let s = [b[0] - a[0], b[1] - a[1]];
@@ -192,32 +194,22 @@ impl Simulation {
             let t = line.tangent(s);
             let forward_name = compass(t);
             let backward_name = compass([-t[0], -t[1]]);
+            // Lane n of either direction spans offsets (n−1)·w … n·w from the centreline, on
+            // its side; each sub-line runs the way the section does (backward kerb → forward).
             let mut lanes = Vec::new();
-            for i in 0..road.lanes_forward {
-                let (d0, d1) = (
-                    f64::from(i) * road.lane_width_m,
-                    f64::from(i + 1) * road.lane_width_m,
-                );
-                lanes.push((
-                    format!("{forward_name} {}", i + 1),
-                    [
-                        line.point_offset(s, side * d0),
-                        line.point_offset(s, side * d1),
-                    ],
-                ));
-            }
-            for i in 0..road.lanes_backward {
-                let (d0, d1) = (
-                    f64::from(i) * road.lane_width_m,
-                    f64::from(i + 1) * road.lane_width_m,
-                );
-                lanes.push((
-                    format!("{backward_name} {}", i + 1),
-                    [
-                        line.point_offset(s, -side * d1),
-                        line.point_offset(s, -side * d0),
-                    ],
-                ));
+            for (count, sign, name, forward) in [
+                (road.lanes_forward, side, forward_name, true),
+                (road.lanes_backward, -side, backward_name, false),
+            ] {
+                for i in 0..count {
+                    let near = sign * f64::from(i) * road.lane_width_m;
+                    let far = sign * f64::from(i + 1) * road.lane_width_m;
+                    let (a, b) = if forward { (near, far) } else { (far, near) };
+                    lanes.push((
+                        format!("{name} {}", i + 1),
+                        [line.point_offset(s, a), line.point_offset(s, b)],
+                    ));
+                }
             }
             let zone = |s0: f64, s1: f64| {
                 vec![
