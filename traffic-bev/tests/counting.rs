@@ -973,3 +973,35 @@ fn odd_times_are_ignored_or_cost_nothing() -> Result<(), Error> {
     assert!(journeys.iter().all(|j| j.crossings.is_empty()));
     Ok(())
 }
+
+/// Two tracks on one car (a detector's double box, tracked twice: seen on a real street video)
+/// cross together and count once; two cars side by side in adjacent lanes, or one lane 1 s apart,
+/// count twice.
+#[test]
+fn a_car_tracked_twice_counts_once_but_neighbours_count_apart() -> Result<(), Error> {
+    let count = |second: (f64, f64)| -> Result<usize, Error> {
+        let (dy, dt_frames) = second;
+        let mut c = Counter::new(
+            vec![CountingLine::new("l", vec![[10.0, -8.0], [10.0, 8.0]])?],
+            vec![],
+            CountingConfig::default(),
+        )?;
+        for k in 0..80i32 {
+            let car = |id: u64, y: f64, lag: f64| CountObservation {
+                id,
+                class: RoadUserClass::Car,
+                position: [0.4 * (f64::from(k) - lag), y],
+                speed_mps: Some(10.0),
+                length_m: None,
+                predicted: false,
+            };
+            c.update(t(k), &[car(1, 0.0, 0.0), car(2, dy, dt_frames)]);
+        }
+        Ok(c.finish().iter().map(|j| j.crossings.len()).sum())
+    };
+    assert_eq!(count((0.2, 0.0))?, 1, "the same car twice");
+    assert_eq!(count((0.2, 2.0))?, 1, "two tracks 2 frames (0.08 s) apart");
+    assert_eq!(count((3.5, 0.0))?, 2, "side by side, lanes 3.5 m apart");
+    assert_eq!(count((0.0, 25.0))?, 2, "one lane, 1 s apart");
+    Ok(())
+}

@@ -317,6 +317,8 @@ struct Bounds {
 ///   often over its whole passage;
 /// - a track lost for at most `stitch_gap_s` and found again as a new track of the same class
 ///   group within `stitch_radius` of where its motion predicts continues the same passage;
+/// - two passages crossing a line the same way within 0.3 s and 3 × `hysteresis` of each
+///   other are one road user tracked twice (a detector's double box): the second is no count;
 /// - a zone is entered when the position is `hysteresis` inside it (or has stayed inside for
 ///   `confirm_s`), at the time it crossed the border, and left the same way.
 ///
@@ -355,6 +357,49 @@ pub struct Counter {
     frame_no: u64,
     /// Time of the first frame.
     start_s: Option<f64>,
+    recent: RecentCrossings,
+}
+
+/// Two tracks on one vehicle (a detector's double box the tracker follows twice) cross a line
+/// together: the crossings counted in the last seconds, to count such a second one not at all.
+#[derive(Debug, Clone)]
+struct RecentCrossings {
+    /// `(passage, line, forward, time_s, point)`.
+    crossings: std::collections::VecDeque<(u64, usize, bool, f64, [f64; 2])>,
+    radius: f64,
+}
+
+/// Crossings of one line, one way, this close in time and place are one road user: closer than
+/// any two vehicles in one lane can be (0.3 s is 3 m at 36 km/h).
+const DUPLICATE_WINDOW_S: f64 = 0.3;
+
+/// How long counted crossings are remembered for that check (a crossing confirmed when its
+/// passage ends is timed up to `stitch_gap_s` and more earlier), seconds.
+const RECENT_KEEP_S: f64 = 30.0;
+
+impl RecentCrossings {
+    /// Whether `c` of `passage` repeats a crossing of another passage; if not, remembers it.
+    fn is_duplicate(&mut self, passage: u64, c: &Crossing) -> bool {
+        while self
+            .crossings
+            .front()
+            .is_some_and(|e| e.3 < c.time_s - RECENT_KEEP_S)
+        {
+            self.crossings.pop_front();
+        }
+        let twin = self.crossings.iter().any(|&(j, line, forward, t, p)| {
+            j != passage
+                && line == c.line
+                && forward == c.forward
+                && (t - c.time_s).abs() <= DUPLICATE_WINDOW_S
+                && (p[0] - c.point[0]).hypot(p[1] - c.point[1]) <= self.radius
+        });
+        if !twin {
+            self.crossings
+                .push_back((passage, c.line, c.forward, c.time_s, c.point));
+        }
+        twin
+    }
 }
 
 impl Counter {
@@ -365,6 +410,8 @@ impl Counter {
         config: CountingConfig,
     ) -> Result<Self, BevError> {
         config.validate()?;
+        // Three hysteresis widths: 1.5 m, or 18 camera pixels.
+        let duplicate_radius = 3.0 * config.hysteresis;
         let n = zones.len();
         let longest = RoadUserClass::ALL
             .iter()
@@ -404,6 +451,10 @@ impl Counter {
             now_s: 0.0,
             frame_no: 0,
             start_s: None,
+            recent: RecentCrossings {
+                crossings: std::collections::VecDeque::new(),
+                radius: duplicate_radius,
+            },
         })
     }
 
@@ -458,6 +509,7 @@ impl Counter {
             {
                 open.seen_frame = frame_no;
                 if !obs.predicted {
+                    let before = open.journey.crossings.len();
                     observe(
                         open,
                         time_s,
@@ -467,6 +519,14 @@ impl Counter {
                         &self.bounds,
                         &self.config,
                     );
+                    let mut k = before;
+                    while k < open.journey.crossings.len() {
+                        if self.recent.is_duplicate(key, &open.journey.crossings[k]) {
+                            open.journey.crossings.remove(k);
+                        } else {
+                            k += 1;
+                        }
+                    }
                 }
             }
         }
@@ -617,7 +677,7 @@ impl Counter {
                 && state.last_left == p.forward
             {
                 state.counted = true;
-                journey.crossings.push(Crossing {
+                let crossing = Crossing {
                     line: k,
                     lane: self.lines[k].lane_at(p.point),
                     forward: p.forward,
@@ -625,7 +685,10 @@ impl Counter {
                     point: p.point,
                     speed_mps: p.speed_mps,
                     occupancy_s: 0.0,
-                });
+                };
+                if !self.recent.is_duplicate(id, &crossing) {
+                    journey.crossings.push(crossing);
+                }
             }
         }
         for c in &mut journey.crossings {
