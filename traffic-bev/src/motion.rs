@@ -106,6 +106,9 @@ impl MotionConfig {
     }
 }
 
+/// Factor on the acceleration per frame without an observation.
+const MISSED_ACCELERATION_DECAY: f64 = 0.8;
+
 /// Constant-acceleration Kalman filter on one road user's BEV position (paper eq.
 /// transition-materix): state `[x, y, vx, vy, ax, ay]` in metres, m/s and m/s², observation
 /// `[x, y]`.
@@ -235,13 +238,57 @@ impl MotionFilter {
     /// misses so far.
     pub fn predict_missed(&mut self) -> u32 {
         self.predict();
-        self.missed = self.missed.saturating_add(1);
+        self.count_miss();
         self.missed
     }
 
     /// Counts a miss after a [`MotionFilter::predict`] whose observation was then refused.
+    ///
+    /// Unobserved, the acceleration decays towards zero: extrapolated for a second, an
+    /// acceleration estimate from a few noisy frames sends a hidden road user off at
+    /// hundreds of km/h, while real traffic rarely keeps accelerating that long.
     pub(crate) fn count_miss(&mut self) {
         self.missed = self.missed.saturating_add(1);
+        self.state[4] *= MISSED_ACCELERATION_DECAY;
+        self.state[5] *= MISSED_ACCELERATION_DECAY;
+    }
+
+    /// Moves the (already predicted) position to an observed one and forgets the
+    /// acceleration, keeping the velocity: a re-synchronisation after the track lost its road
+    /// user, where absorbing the jump as a Kalman update would turn it into a burst of speed.
+    pub(crate) fn resync_position(
+        &mut self,
+        position_m: [f64; 2],
+        covariance_m2: [[f64; 2]; 2],
+    ) -> Result<(), BevError> {
+        if !(position_m[0].is_finite() && position_m[1].is_finite()) {
+            return Err(BevError::NonFinitePoint {
+                what: "BEV observation",
+                x: position_m[0],
+                y: position_m[1],
+            });
+        }
+        let p = &mut self.covariance;
+        for i in 0..6 {
+            for j in [0, 1, 4, 5] {
+                if i != j {
+                    p[(i, j)] = 0.0;
+                    p[(j, i)] = 0.0;
+                }
+            }
+        }
+        for i in 0..2 {
+            for j in 0..2 {
+                p[(i, j)] = covariance_m2[i][j];
+            }
+        }
+        self.state[0] = position_m[0];
+        self.state[1] = position_m[1];
+        self.state[4] = 0.0;
+        self.state[5] = 0.0;
+        self.updates = self.updates.saturating_add(1);
+        self.missed = 0;
+        Ok(())
     }
 
     /// Corrects the (already predicted) state with an observed position (metres) whose noise is
@@ -462,6 +509,59 @@ mod tests {
         f.predict();
         f.update([2.2 * 1.0 + 20.0, 0.0]).unwrap();
         assert_eq!(f.missed(), 0);
+    }
+
+    #[test]
+    fn an_acceleration_fades_while_unobserved() {
+        // 2 s at 3 m/s² from 10 m/s, observed exactly, then a second hidden: extrapolating
+        // the acceleration would add 3 m/s (11 km/h) to a speed nobody measured.
+        let config = MotionConfig::for_fps(25.0).unwrap();
+        let mut f = MotionFilter::new(&config, [0.0, 0.0]).unwrap();
+        for k in 1..=50 {
+            let t = k as f64 / 25.0;
+            f.predict();
+            f.update([10.0 * t + 1.5 * t * t, 0.0]).unwrap();
+        }
+        let seen = f.speed().mps;
+        assert!((seen - 16.0).abs() < 0.5, "{seen} m/s after 2 s at 3 m/s²");
+        for _ in 0..25 {
+            f.predict_missed();
+        }
+        let gained = f.speed().mps - seen;
+        assert!(gained < 0.8, "{gained} m/s gained unobserved");
+        assert!(f.acceleration_mps2()[0].abs() < 0.05);
+    }
+
+    #[test]
+    fn a_resync_moves_the_position_and_keeps_the_velocity() {
+        let config = MotionConfig::for_fps(25.0).unwrap();
+        let mut f = MotionFilter::new(&config, [0.0, 0.0]).unwrap();
+        for k in 1..=50 {
+            f.predict();
+            f.update([10.0 * k as f64 / 25.0, 0.0]).unwrap();
+        }
+        f.predict();
+        let v = f.velocity_mps();
+        f.resync_position([50.0, 3.0], [[0.04, 0.0], [0.0, 0.04]])
+            .unwrap();
+        assert_eq!(f.position_m(), [50.0, 3.0]);
+        assert!(
+            (f.velocity_mps()[0] - v[0]).abs() < 1e-9,
+            "{:?}",
+            f.velocity_mps()
+        );
+        assert_eq!(f.acceleration_mps2(), [0.0, 0.0]);
+        assert_eq!(f.position_covariance(), [[0.04, 0.0], [0.0, 0.04]]);
+        let eig = f.covariance.symmetric_eigenvalues();
+        assert!(eig.iter().all(|&e| e > 0.0), "{eig:?}");
+        // The next frames go on from there at the kept speed.
+        f.predict();
+        f.update([50.4, 3.0]).unwrap();
+        assert!((f.speed().mps - 10.0).abs() < 0.2, "{}", f.speed().mps);
+        assert!(
+            f.resync_position([f64::NAN, 0.0], [[1.0, 0.0], [0.0, 1.0]])
+                .is_err()
+        );
     }
 
     #[test]

@@ -2,7 +2,8 @@
 //! detector, tracker, traffic-bev — on the scene's truth without rendering (fast), with each
 //! difference to traffic-bev's own accuracy test switchable by environment variables:
 //!
-//! - `DIAG_W`, `DIAG_H` (480×270), `DIAG_FRAMES` (240), `DIAG_SEED` (7);
+//! - `DIAG_SCENE` (urban-straight, intersection, curved, motorway), `DIAG_W`, `DIAG_H`
+//!   (480×270), `DIAG_FRAMES` (240), `DIAG_SEED` (7);
 //! - `DIAG_CAL=hand|exact` (hand: the demo's clicked road points with 0.5 px error);
 //! - `DIAG_PRIORS=default|sim` (traffic-bev's size priors or the simulator's exact sizes);
 //! - `DIAG_TRACKS=tracker|truth` (truth: detections carry the true identity, no tracker);
@@ -73,7 +74,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let tracks_mode = env_s("DIAG_TRACKS", "tracker");
     let det_mode = env_s("DIAG_DET", "demo");
     let list = std::env::var("DIAG_LIST").is_ok();
-    let mut scene = SceneConfig::urban_straight();
+    let mut scene = match env_s("DIAG_SCENE", "urban-straight").as_str() {
+        "intersection" => SceneConfig::intersection(),
+        "curved" => SceneConfig::curved(),
+        "motorway" => SceneConfig::motorway(),
+        _ => SceneConfig::urban_straight(),
+    };
     scene.camera.image_size = [w, h];
     let sim = Simulation::new(scene, seed)?;
     let frames = env("DIAG_FRAMES", 240u64).min(sim.frame_count());

@@ -15,7 +15,7 @@ use std::sync::mpsc::{Receiver, Sender, channel};
 use traffic_bev::{StateConfig, TrafficEvent, TrafficState};
 use traffic_calib::auto::{PointMatch, calibration_overlay};
 use traffic_calib::{Calibration, ManualCalibration, Point2, Scale};
-use traffic_detect::BBox;
+use traffic_detect::{BBox, RoadUserClass};
 use traffic_sim::{FrameTruth, SceneConfig, SceneEvents, SimulatedDetector, Simulation};
 use traffic_track::MotAccumulator;
 
@@ -59,6 +59,10 @@ pub struct DemoOptions {
     pub out_dir: Option<PathBuf>,
     /// Write the two videos.
     pub videos: bool,
+    /// Render each camera frame. Off (and without videos), frames carry the empty scene and
+    /// only the truth is computed (visibility still ray-cast): the same tracks, speeds, states
+    /// and counts, several times faster; the report's camera background is the empty scene.
+    pub render: bool,
     /// Progress reporting.
     pub progress: Progress,
     /// Simulated detector: fraction of objects missed per frame.
@@ -86,6 +90,7 @@ impl Default for DemoOptions {
             image_size: None,
             out_dir: None,
             videos: true,
+            render: true,
             progress: Progress::Bar,
             miss_rate: 0.05,
             jitter_px: 1.0,
@@ -114,8 +119,14 @@ pub struct DemoReport {
     pub idf1: f64,
     /// Identity switches.
     pub id_switches: u64,
+    /// Identity switches per class of the ground-truth object (the tracker's switches scored
+    /// against the objects of one class at a time), for the classes the scene has.
+    pub id_switches_by_class: BTreeMap<String, u64>,
     /// Speed samples compared (vehicles moving > 10 km/h with a reported speed).
     pub speed_samples: usize,
+    /// Share of the frames of tracked vehicles moving > 10 km/h that had a speed (the rest
+    /// were too young or too far for the speed's uncertainty bar).
+    pub speed_coverage: f64,
     /// Mean absolute speed error, km/h.
     pub speed_mae_kmh: f64,
     /// 95th percentile of the absolute speed error, km/h.
@@ -137,6 +148,39 @@ pub struct DemoReport {
     /// Road users counted over each carriageway's cross-section per direction (from the run's
     /// `counts.csv`) against the scripted crossings in view; empty without an output folder.
     pub counts: Vec<LineCount>,
+    /// Every scored sample of a vehicle moving faster than 10 km/h, for diagnostics (which
+    /// vehicles, where); not in the JSON output.
+    #[serde(skip)]
+    pub samples: Vec<SpeedSample>,
+}
+
+/// One frame of one tracked vehicle against its ground-truth object.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SpeedSample {
+    /// The frame.
+    pub frame: u64,
+    /// Our track.
+    pub track_id: u64,
+    /// The ground-truth object the track's box shows (IoU ≥ 0.5).
+    pub truth_id: u64,
+    /// The object's true class.
+    pub class: RoadUserClass,
+    /// Its true speed, km/h.
+    pub truth_kmh: f64,
+    /// Our speed, km/h (`None` while the speed filter warms up).
+    pub estimate_kmh: Option<f64>,
+    /// Its one-sigma uncertainty, km/h.
+    pub sigma_kmh: Option<f64>,
+    /// Frames since the track's first state.
+    pub track_age_frames: u64,
+    /// Our heading minus the true one, degrees in (−180, 180] (`None` before a heading).
+    pub heading_error_deg: Option<f64>,
+    /// The object's true ground position, BEV metres.
+    pub truth_position_m: [f64; 2],
+    /// Distance of our position from the true one, metres.
+    pub position_error_m: f64,
+    /// Our state was predicted (no detection this frame).
+    pub predicted: bool,
 }
 
 /// One counting line and direction of the demo: what `counts.csv` says against the script.
@@ -238,6 +282,10 @@ pub struct EventScore {
     pub precision: f64,
     /// Scripted episodes matched by one of ours / scripted (1 when there are none).
     pub recall: f64,
+    /// Our episodes that match a scripted one.
+    pub ours_matched: usize,
+    /// Scripted episodes matched by one of ours.
+    pub truth_matched: usize,
 }
 
 /// Errors of the demo.
@@ -270,6 +318,8 @@ struct SimSource {
     info: VideoInfo,
     next: u64,
     end: u64,
+    /// The empty scene every frame carries when frames are not rendered.
+    unrendered: Option<Arc<image::RgbImage>>,
 }
 
 impl FrameSource for SimSource {
@@ -283,13 +333,19 @@ impl FrameSource for SimSource {
         }
         let i = self.next;
         self.next += 1;
-        let f = self.sim.frame(i).map_err(|e| VideoError::Unreadable {
+        let unreadable = |e: traffic_sim::SimError| VideoError::Unreadable {
             input: self.name(),
             reason: e.to_string(),
-        })?;
+        };
+        let (image, truth) = match &self.unrendered {
+            Some(empty) => (Arc::clone(empty), self.sim.truth(i).map_err(unreadable)?),
+            None => {
+                let f = self.sim.frame(i).map_err(unreadable)?;
+                (Arc::new(f.camera_image), f.truth)
+            }
+        };
         Ok(Some(
-            Frame::new(i, f.truth.time_s, Arc::new(f.camera_image))
-                .with_ground_truth(Arc::new(f.truth)),
+            Frame::new(i, truth.time_s, image).with_ground_truth(Arc::new(truth)),
         ))
     }
 
@@ -305,6 +361,9 @@ struct Errors {
     position_m: Vec<f64>,
     /// Track id → truth id → frames matched.
     votes: HashMap<u64, HashMap<u64, u32>>,
+    samples: Vec<SpeedSample>,
+    /// Track id → the frame of its first state.
+    first_frame: HashMap<u64, u64>,
     events: Vec<TrafficEvent>,
 }
 
@@ -312,6 +371,9 @@ struct Errors {
 /// frame carries; at the end the measurements go to the demo (and their lines to the report).
 struct Scoring {
     accumulator: MotAccumulator,
+    /// One accumulator per class of the truth objects (every track a hypothesis), for the
+    /// identity switches by class.
+    by_class: BTreeMap<RoadUserClass, MotAccumulator>,
     errors: Errors,
     scene_events: SceneEvents,
     frames: u64,
@@ -333,6 +395,7 @@ impl Scoring {
         let (measured, rx) = channel();
         let scoring = Self {
             accumulator: MotAccumulator::new(),
+            by_class: BTreeMap::new(),
             errors: Errors::default(),
             scene_events,
             frames,
@@ -358,9 +421,22 @@ impl Sink for Scoring {
             .collect();
         let hyps: Vec<(i64, BBox)> = a.tracks.iter().map(|t| (t.id as i64, t.bbox)).collect();
         self.accumulator.update(&objects, &hyps);
+        for o in &truth.objects {
+            self.by_class.entry(o.class).or_default();
+        }
+        for (class, acc) in &mut self.by_class {
+            let of_class: Vec<(i64, BBox)> = truth
+                .objects
+                .iter()
+                .filter(|o| o.class == *class && visible(o))
+                .map(|o| (o.id as i64, o.bbox))
+                .collect();
+            acc.update(&of_class, &hyps);
+        }
         let err = &mut self.errors;
         err.events.extend(a.events.iter().cloned());
         for s in &a.states {
+            let age = a.frame.index - *err.first_frame.entry(s.id).or_insert(a.frame.index);
             let Some(track) = a.tracks.iter().find(|t| t.id == s.id) else {
                 continue;
             };
@@ -379,13 +455,29 @@ impl Sink for Scoring {
             err.position_m.push((dx * dx + dy * dy).sqrt());
             let true_kmh = o.speed_mps * 3.6;
             if o.class.is_vehicle() && true_kmh > 10.0 {
+                let heading_error_deg = s
+                    .heading_deg
+                    .map(|hd| (hd - o.heading_deg + 540.0).rem_euclid(360.0) - 180.0);
                 if let Some(v) = s.speed {
                     err.speed_abs_kmh.push((v.kmh() - true_kmh).abs());
                 }
-                if let Some(hd) = s.heading_deg {
-                    let d = (hd - o.heading_deg + 540.0).rem_euclid(360.0) - 180.0;
+                if let Some(d) = heading_error_deg {
                     err.heading_abs_deg.push(d.abs());
                 }
+                err.samples.push(SpeedSample {
+                    frame: a.frame.index,
+                    track_id: s.id,
+                    truth_id: o.id,
+                    class: o.class,
+                    truth_kmh: true_kmh,
+                    estimate_kmh: s.speed.map(|v| v.kmh()),
+                    sigma_kmh: s.speed.map(|v| v.sigma_kmh()),
+                    track_age_frames: age,
+                    heading_error_deg,
+                    truth_position_m: o.position_m,
+                    position_error_m: (dx * dx + dy * dy).sqrt(),
+                    predicted: s.predicted,
+                });
             }
         }
         Ok(())
@@ -394,6 +486,7 @@ impl Sink for Scoring {
     fn finish(&mut self, _run: &RunArtifacts) -> Result<SinkOutput, PipelineError> {
         let m = measure(
             &self.accumulator,
+            &self.by_class,
             &self.errors,
             &self.scene_events,
             self.frames,
@@ -486,6 +579,8 @@ fn score_events(
     EventScore {
         ours: mine.len(),
         truth: truth.len(),
+        ours_matched: tp_ours,
+        truth_matched: tp_truth,
         precision: if mine.is_empty() {
             1.0
         } else {
@@ -765,6 +860,8 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         },
         next: 0,
         end: frames,
+        unrendered: (!options.render && !options.videos)
+            .then(|| Arc::new(sim.background_image().clone())),
     };
     let mut sim_detector = SimulatedDetector::builder()
         .miss_rate(options.miss_rate)
@@ -849,6 +946,9 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         mota: m.mota,
         idf1: m.idf1,
         id_switches: m.id_switches,
+        id_switches_by_class: m.id_switches_by_class,
+        speed_coverage: m.speed_samples as f64 / m.samples.len().max(1) as f64,
+        samples: m.samples,
         speed_samples: m.speed_samples,
         speed_mae_kmh: m.speed_mae_kmh,
         speed_p95_kmh: m.speed_p95_kmh,
@@ -913,6 +1013,8 @@ struct Measured {
     mota: f64,
     idf1: f64,
     id_switches: u64,
+    id_switches_by_class: BTreeMap<String, u64>,
+    samples: Vec<SpeedSample>,
     speed_samples: usize,
     speed_mae_kmh: f64,
     speed_p95_kmh: f64,
@@ -925,6 +1027,7 @@ struct Measured {
 
 fn measure(
     acc: &MotAccumulator,
+    by_class: &BTreeMap<RoadUserClass, MotAccumulator>,
     err: &Errors,
     scene_events: &SceneEvents,
     frames: u64,
@@ -972,6 +1075,11 @@ fn measure(
         mota: m.mota,
         idf1: m.idf1,
         id_switches: m.num_switches,
+        id_switches_by_class: by_class
+            .iter()
+            .map(|(c, a)| (c.name().to_owned(), a.metrics().num_switches))
+            .collect(),
+        samples: err.samples.clone(),
         speed_samples: err.speed_abs_kmh.len(),
         speed_mae_kmh: mean(&err.speed_abs_kmh),
         speed_p95_kmh: percentile(&mut err.speed_abs_kmh.clone(), 0.95),

@@ -47,3 +47,44 @@ fn demo_at_1280x720_meets_the_speed_metrology_bars() -> Result<(), Box<dyn std::
     assert_eq!((r.parked.truth, r.speeding.truth), (2, 1));
     Ok(())
 }
+
+/// The accuracy matrix runs the demo without rendering: the measurements must be those of the
+/// rendered demo (the simulated detector reads the truth, which rendering does not change).
+#[test]
+fn unrendered_demo_measures_what_the_rendered_one_does() -> Result<(), Box<dyn std::error::Error>> {
+    let run = |render: bool| {
+        let out = tempfile::tempdir()?;
+        let options = DemoOptions {
+            scene: traffic_net::demo::DemoScene::Intersection,
+            seed: 5,
+            frames: Some(150),
+            image_size: Some([480, 270]),
+            out_dir: Some(out.path().to_path_buf()),
+            videos: false,
+            render,
+            progress: Progress::Quiet,
+            ..DemoOptions::default()
+        };
+        let r = run_demo(&options, Arc::new(AtomicBool::new(false)))?;
+        Ok::<_, Box<dyn std::error::Error>>(r)
+    };
+    let (rendered, unrendered) = (run(true)?, run(false)?);
+    assert!(rendered.speed_samples > 50, "{}", rendered.speed_samples);
+    assert_eq!(rendered.samples, unrendered.samples);
+    assert_eq!(rendered.mota, unrendered.mota);
+    assert_eq!(rendered.idf1, unrendered.idf1);
+    assert_eq!(
+        rendered.id_switches_by_class,
+        unrendered.id_switches_by_class
+    );
+    assert_eq!(rendered.counts, unrendered.counts);
+    assert_eq!(
+        (rendered.parked, rendered.speeding, rendered.collision_risk),
+        (
+            unrendered.parked,
+            unrendered.speeding,
+            unrendered.collision_risk
+        )
+    );
+    Ok(())
+}

@@ -22,6 +22,7 @@ pub struct BevAnalyserBuilder {
     road: Option<RoadMask>,
     pixel_sigma: f64,
     speed_warmup_frames: u32,
+    max_speed_sigma_kmh: f64,
     min_heading_speed_mps: f64,
     tangent_radius_m: f64,
     max_road_seeds: usize,
@@ -50,6 +51,7 @@ pub(super) struct Settings {
     pub(super) cuboids: CuboidBuilder,
     pub(super) pixel_sigma: f64,
     pub(super) speed_warmup_frames: u32,
+    pub(super) max_speed_sigma_kmh: f64,
     pub(super) min_heading_speed_mps: f64,
     pub(super) tangent_radius_m: f64,
     pub(super) max_road_seeds: usize,
@@ -82,6 +84,7 @@ impl BevAnalyserBuilder {
             road: None,
             pixel_sigma: 1.5,
             speed_warmup_frames: 10,
+            max_speed_sigma_kmh: 3.0,
             min_heading_speed_mps: 1.0,
             tangent_radius_m: 1.5,
             max_road_seeds: 200_000,
@@ -158,6 +161,14 @@ impl BevAnalyserBuilder {
         self.speed_warmup_frames = frames;
         self
     }
+    /// Uncertainty (one sigma, km/h) a speed must be within before it is reported (default 3):
+    /// a road user far away, or just seen, has no speed until the motion filter has measured it
+    /// that well; `f64::INFINITY` reports every speed after the warm-up. Once reported, the speed
+    /// stays until its uncertainty is twice the bar (no flicker near it).
+    pub fn max_speed_sigma_kmh(mut self, sigma_kmh: f64) -> Self {
+        self.max_speed_sigma_kmh = sigma_kmh;
+        self
+    }
     /// Speed above which the heading follows the motion (default 1 m/s); slower road users keep
     /// their last heading, or take the road boundary's tangent when they have none.
     pub fn min_heading_speed_mps(mut self, speed_mps: f64) -> Self {
@@ -173,6 +184,13 @@ impl BevAnalyserBuilder {
     pub fn build(self) -> Result<BevAnalyser, BevError> {
         check_positive("fps", self.fps)?;
         check_positive("pixel_sigma", self.pixel_sigma)?;
+        if self.max_speed_sigma_kmh.is_nan() || self.max_speed_sigma_kmh <= 0.0 {
+            return Err(BevError::InvalidConfig {
+                name: "max_speed_sigma_kmh",
+                value: self.max_speed_sigma_kmh,
+                reason: "must be > 0 (infinite reports every speed)",
+            });
+        }
         check_non_negative("min_heading_speed_mps", self.min_heading_speed_mps)?;
         check_positive("tangent_radius_m", self.tangent_radius_m)?;
         check_non_negative("border_margin_px", self.border_margin_px)?;
@@ -196,6 +214,7 @@ impl BevAnalyserBuilder {
             cuboids: self.cuboids,
             pixel_sigma: self.pixel_sigma,
             speed_warmup_frames: self.speed_warmup_frames,
+            max_speed_sigma_kmh: self.max_speed_sigma_kmh,
             min_heading_speed_mps: self.min_heading_speed_mps,
             tangent_radius_m: self.tangent_radius_m,
             max_road_seeds: self.max_road_seeds,

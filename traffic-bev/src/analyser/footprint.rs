@@ -138,13 +138,18 @@ pub(super) fn absorb_centre(
         }) => {
             k.filter.predict();
             // Gate: a fit far outside the prediction (a wrong edge the fit could not tell) is a
-            // miss, unless the track has been missing for a while.
+            // miss, unless the track has been missing for a while: then the track moves to the
+            // fit (re-synchronises) without taking the jump as motion.
             let plausible = k
                 .filter
                 .innovation_distance2(centre, r)
-                .is_some_and(|d2| d2 <= GATE_DISTANCE2)
-                || k.filter.missed() >= GATE_MAX_MISSES;
-            if plausible && k.filter.update_with_covariance(centre, r).is_ok() {
+                .is_some_and(|d2| d2 <= GATE_DISTANCE2);
+            let taken = if plausible {
+                k.filter.update_with_covariance(centre, r).is_ok()
+            } else {
+                k.filter.missed() >= GATE_MAX_MISSES && k.filter.resync_position(centre, r).is_ok()
+            };
+            if taken {
                 k.observed = true;
                 fp.fit_heading_deg = Some(fitted_heading);
                 fp.checked = checked;

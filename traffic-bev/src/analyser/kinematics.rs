@@ -21,6 +21,8 @@ pub(super) struct Kinematics {
     pub(super) heading_source: Option<HeadingSource>,
     /// Footprint centre minus ground point of the latest bottom-centre cuboid fit, m.
     pub(super) centre_offset_m: Option<[f64; 2]>,
+    /// The speed has been within the reporting bar (see `max_speed_sigma_kmh`).
+    pub(super) speed_measured: bool,
     /// Position (m) and speed (m/s) last reported, for the events of a dropped track.
     pub(super) last: Option<([f64; 2], f64)>,
     /// The track had an observation this frame (usable or not).
@@ -43,6 +45,7 @@ impl Kinematics {
             abf: AngleBounceFilter::new(),
             heading_source: None,
             centre_offset_m: None,
+            speed_measured: false,
             last: None,
             seen: true,
             observed: true,
@@ -150,7 +153,11 @@ pub(super) fn report(
     let ground_m = t.filter.position_m();
     let velocity = t.filter.velocity_mps();
     let warm = t.filter.updates() >= warmup.max(1);
-    let speed = warm.then(|| t.filter.speed());
+    let speed = warm.then(|| t.filter.speed()).filter(|s| {
+        let bar = settings.max_speed_sigma_kmh * if t.speed_measured { 2.0 } else { 1.0 };
+        t.speed_measured = s.sigma_kmh() <= bar;
+        t.speed_measured
+    });
     let moving = speed.is_some_and(|s| s.mps >= min_heading_speed);
     // Heading: ABF on the filtered velocity's direction while moving.
     let mut heading = t.abf.heading_deg();

@@ -111,7 +111,8 @@ pub struct RoadUserState {
     pub satellite_px: [f64; 2],
     /// Filtered velocity, m/s (BEV axes).
     pub velocity_mps: [f64; 2],
-    /// Speed with its uncertainty; `None` until the filter has had `speed_warmup_frames` updates.
+    /// Speed with its uncertainty; `None` until the filter has had `speed_warmup_frames` updates
+    /// and measured the speed within `max_speed_sigma_kmh` (see the builder).
     pub speed: Option<Speed>,
     /// Heading in degrees (0° = +x, counter-clockwise on the satellite image), if known.
     pub heading_deg: Option<f64>,
@@ -449,6 +450,37 @@ mod tests {
         assert_eq!(
             (events[0].state, events[0].transition),
             (TrafficState::Speeding, Transition::Left)
+        );
+    }
+
+    #[test]
+    fn a_speed_is_reported_once_measured_within_the_bar() {
+        // Noisy ground points (20 px ≈ 1 m): just after the warm-up the filter knows the speed
+        // only to several km/h, which it must not report as a measurement.
+        let first_speed = |bar: f64| {
+            let mut bev = analyser(StateConfig::default())
+                .pixel_sigma(20.0)
+                .max_speed_sigma_kmh(bar)
+                .build()
+                .unwrap();
+            (0..200u64)
+                .find_map(|k| {
+                    let out = bev.update(&[car(1, 10.0 + 1.5 * k as f64, 20.0)]);
+                    out[0].speed.map(|v| (k, v.sigma_kmh(), v.kmh()))
+                })
+                .unwrap()
+        };
+        let (k_any, sigma_any, _) = first_speed(f64::INFINITY);
+        let (k, sigma, kmh) = first_speed(3.0);
+        assert_eq!(k_any, 9, "the warm-up is 10 updates");
+        assert!(sigma_any > 3.0, "σ {sigma_any} km/h after the warm-up");
+        assert!(k > k_any && sigma <= 3.0, "frame {k}, σ {sigma} km/h");
+        assert!((kmh - 54.0).abs() < 3.0, "{kmh} km/h");
+        assert!(
+            analyser(StateConfig::default())
+                .max_speed_sigma_kmh(0.0)
+                .build()
+                .is_err()
         );
     }
 

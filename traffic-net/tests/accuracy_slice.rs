@@ -1,0 +1,98 @@
+//! A slice of the accuracy matrix (`cargo run --release -p benches --bin accuracy`) for CI: one
+//! pinned seed per preset, 15 s clips at 1280×720 with the demo's detector noise, through the
+//! demo's whole pipeline (hand calibration, tracker, BEV, states, counting) without rendering.
+//!
+//! It asserts the issue's worst-seed speed bars (MAE ≤ 1.5 km/h, p95 ≤ 4.5 km/h) and the
+//! heading bar (median ≤ 2°) on every preset, and that counting stays near the script. The
+//! median-seed bars and the event precision/recall are judged on the full matrix (README).
+
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use traffic_net::demo::{DemoOptions, DemoReport, DemoScene, run_demo};
+use traffic_net::pipeline::Progress;
+
+fn run(scene: DemoScene, seed: u64, frames: u64) -> Result<DemoReport, Box<dyn std::error::Error>> {
+    let out = tempfile::tempdir()?;
+    let options = DemoOptions {
+        scene,
+        seed,
+        frames: Some(frames),
+        image_size: Some([1280, 720]),
+        out_dir: Some(out.path().to_path_buf()),
+        videos: false,
+        render: false,
+        progress: Progress::Quiet,
+        ..DemoOptions::default()
+    };
+    Ok(run_demo(&options, Arc::new(AtomicBool::new(false)))?)
+}
+
+#[test]
+fn every_preset_meets_the_speed_and_heading_bars() -> Result<(), Box<dyn std::error::Error>> {
+    // Seeds pinned before they were first measured (not tuned on).
+    let cases = [
+        (DemoScene::UrbanStraight, 101),
+        (DemoScene::Intersection, 202),
+        (DemoScene::Curved, 303),
+        (DemoScene::Motorway, 404),
+    ];
+    let mut failures = Vec::new();
+    for (scene, seed) in cases {
+        let r = run(scene, seed, 450)?;
+        let (counted, truth) = r
+            .counts
+            .iter()
+            .fold((0, 0), |(c, t), l| (c + l.counted, t + l.truth));
+        eprintln!(
+            "{scene:?} seed {seed}: {} speed samples (coverage {:.2}), MAE {:.2} p95 {:.2} km/h, \
+             heading {:.2}°, position {:.2} m, MOTA {:.3}, counted {counted} of {truth}",
+            r.speed_samples,
+            r.speed_coverage,
+            r.speed_mae_kmh,
+            r.speed_p95_kmh,
+            r.heading_median_deg,
+            r.position_median_m,
+            r.mota
+        );
+        if r.speed_samples < 300 {
+            failures.push(format!("{scene:?}: {} speed samples", r.speed_samples));
+        }
+        let speed_ok = r.speed_mae_kmh <= 1.5 && r.speed_p95_kmh <= 4.5;
+        if !speed_ok {
+            failures.push(format!(
+                "{scene:?}: speed MAE {:.2} p95 {:.2} km/h",
+                r.speed_mae_kmh, r.speed_p95_kmh
+            ));
+        }
+        if r.heading_median_deg.is_nan() || r.heading_median_deg > 2.0 {
+            failures.push(format!("{scene:?}: heading {:.2}°", r.heading_median_deg));
+        }
+        if counted.abs_diff(truth) > 2 {
+            failures.push(format!("{scene:?}: counted {counted} of {truth}"));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:?}");
+    Ok(())
+}
+
+/// An articulated truck entering from the top of the image (box cut by the top edge) had its
+/// cuboid fits refused by the motion gate; when the gate reopened, one bad fit was absorbed as
+/// motion and the truck was reported at up to 233 km/h for a second (true 46 km/h), the urban
+/// scene's worst seed in the matrix (MAE 3.39 km/h). Now the track re-synchronises its position
+/// without taking the jump as speed, and an acceleration no longer runs on through misses.
+#[test]
+fn a_truck_cut_by_the_top_edge_is_not_reported_racing() -> Result<(), Box<dyn std::error::Error>> {
+    let r = run(DemoScene::UrbanStraight, 23616, 700)?;
+    let worst = r
+        .samples
+        .iter()
+        .filter_map(|s| s.estimate_kmh.map(|v| (v - s.truth_kmh).abs()))
+        .fold(0.0, f64::max);
+    eprintln!(
+        "urban seed 23616: MAE {:.2}, p95 {:.2}, worst {worst:.1} km/h",
+        r.speed_mae_kmh, r.speed_p95_kmh
+    );
+    assert!(r.speed_mae_kmh <= 1.0, "MAE {}", r.speed_mae_kmh);
+    assert!(worst < 30.0, "a speed {worst:.1} km/h off");
+    Ok(())
+}
