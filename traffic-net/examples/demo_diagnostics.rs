@@ -462,7 +462,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "  scripted risk: {:?}",
         ev.close_encounters
             .iter()
-            .map(|c| (c.pedestrian_id, c.start_frame, c.end_frame))
+            .map(|c| (
+                c.pedestrian_id,
+                c.vehicle_id,
+                c.start_frame,
+                c.end_frame,
+                (c.min_gap_m * 100.0).round() / 100.0
+            ))
             .collect::<Vec<_>>()
     );
     for (st, id, a, z) in &eps {

@@ -270,8 +270,8 @@ fn score_counts(sim: &Simulation, counts_csv: &std::path::Path, frames: u64) -> 
 }
 
 /// Precision and recall of one traffic state's episodes against the scene's scripted ones: an
-/// episode matches when its track's majority ground-truth identity is the scripted road user and
-/// the two overlap in time (±1 s).
+/// episode matches when the ground-truth road user its track showed during it (the majority of
+/// the episode's frames) is the scripted one and the two overlap in time (±1 s).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct EventScore {
     /// Our episodes (entered … left, or still open at the end).
@@ -361,6 +361,8 @@ struct Errors {
     position_m: Vec<f64>,
     /// Track id → truth id → frames matched.
     votes: HashMap<u64, HashMap<u64, u32>>,
+    /// Track id → (frame, truth id) of every frame it matched a truth object, in order.
+    matched: HashMap<u64, Vec<(u64, u64)>>,
     samples: Vec<SpeedSample>,
     /// Track id → the frame of its first state.
     first_frame: HashMap<u64, u64>,
@@ -450,6 +452,10 @@ impl Sink for Scoring {
                 .max_by(|a, b| a.1.total_cmp(&b.1));
             let Some((o, _)) = best else { continue };
             *err.votes.entry(s.id).or_default().entry(o.id).or_default() += 1;
+            err.matched
+                .entry(s.id)
+                .or_default()
+                .push((a.frame.index, o.id));
             let dx = s.position_m[0] - o.position_m[0];
             let dy = s.position_m[1] - o.position_m[1];
             err.position_m.push((dx * dx + dy * dy).sqrt());
@@ -554,19 +560,24 @@ fn episodes(events: &[TrafficEvent], last_frame: u64) -> Vec<(TrafficState, u64,
         .collect()
 }
 
+/// `identity(track, first, last)`: the truth object a track showed over those frames.
 fn score_events(
     ours: &[(TrafficState, u64, u64, u64)],
     truth: &[(u64, u64, u64)],
     state: TrafficState,
-    identity: &HashMap<u64, u64>,
+    identity: &dyn Fn(u64, u64, u64) -> Option<u64>,
     tolerance_frames: u64,
 ) -> EventScore {
-    let mine: Vec<_> = ours.iter().filter(|e| e.0 == state).collect();
+    let mine: Vec<(TrafficState, u64, u64, u64, Option<u64>)> = ours
+        .iter()
+        .filter(|e| e.0 == state)
+        .map(|&(st, id, a, z)| (st, id, a, z, identity(id, a, z)))
+        .collect();
     let overlaps = |a: (u64, u64), b: (u64, u64)| {
         a.0 <= b.1 + tolerance_frames && b.0 <= a.1 + tolerance_frames
     };
-    let matches = |m: &(TrafficState, u64, u64, u64), t: &(u64, u64, u64)| {
-        identity.get(&m.1) == Some(&t.0) && overlaps((m.2, m.3), (t.1, t.2))
+    let matches = |m: &(TrafficState, u64, u64, u64, Option<u64>), t: &(u64, u64, u64)| {
+        m.4 == Some(t.0) && overlaps((m.2, m.3), (t.1, t.2))
     };
     let tp_ours = mine
         .iter()
@@ -1069,8 +1080,24 @@ fn measure(
         .filter(|e| e.start_frame <= last_frame)
         .map(|e| (e.pedestrian_id, e.start_frame, e.end_frame))
         .collect();
+    // An episode is about the truth object its track showed during it (a track that switched
+    // pedestrians is an identity switch, scored as one; the episode is still about the one it
+    // showed then); the track's overall identity when none of its frames there matched.
+    let during = |id: u64, first: u64, last: u64| {
+        let mut votes: HashMap<u64, u32> = HashMap::new();
+        for &(f, t) in err.matched.get(&id).into_iter().flatten() {
+            if (first..=last).contains(&f) {
+                *votes.entry(t).or_default() += 1;
+            }
+        }
+        votes
+            .into_iter()
+            .max_by_key(|&(t, n)| (n, std::cmp::Reverse(t)))
+            .map(|(t, _)| t)
+            .or_else(|| identity.get(&id).copied())
+    };
     let score =
-        |truth: &[(u64, u64, u64)], state| score_events(&ours, truth, state, &identity, tolerance);
+        |truth: &[(u64, u64, u64)], state| score_events(&ours, truth, state, &during, tolerance);
     Measured {
         mota: m.mota,
         idf1: m.idf1,
