@@ -982,3 +982,120 @@ fn measure(
         collision_risk: score(&risk_truth, TrafficState::CollisionRisk),
     }
 }
+
+/// A demo scene as a live camera, for `traffic-net serve --demo-scene`: the clip replayed
+/// without end (frame numbers and times go on across the repeats, so the tracker and the
+/// counters see time move forward), the simulated detector, the hand-picked calibration, the
+/// satellite image, the scene's states, class sizes and counting lines.
+pub struct LiveDemo {
+    /// The endless simulated camera.
+    pub source: Box<dyn FrameSource>,
+    /// The simulated detector.
+    pub detector: Box<dyn crate::pipeline::FrameDetector>,
+    /// The hand-picked calibration.
+    pub calibration: Calibration,
+    /// The satellite image of the calibration.
+    pub satellite: image::RgbImage,
+    /// The scene's speed limit and encounter distance; parked after `parked_after_s`.
+    pub states: StateConfig,
+    /// The scene's class sizes.
+    pub size_priors: traffic_bev::SizePriors,
+    /// A counting line over each carriageway's cross-section, with zones either side.
+    pub counting_plan: crate::counting::CountingPlan,
+    /// The scene's name.
+    pub name: String,
+}
+
+/// Builds the [`LiveDemo`] of `scene` (seed, camera size and detector settings from `options`;
+/// its frames, output folder and progress are not used).
+///
+/// # Errors
+/// [`DemoError`] when the scene, its calibration or its counting lines cannot be made.
+pub fn live_demo(options: &DemoOptions) -> Result<LiveDemo, DemoError> {
+    let mut config = options.scene.config();
+    if let Some(size) = options.image_size {
+        config.camera.image_size = size;
+    }
+    let sim = Arc::new(Simulation::new(config, options.seed)?);
+    let [w, h] = sim.camera_size();
+    let (calibration, _) =
+        hand_calibration(&sim, options.calibration_point_noise_px, options.seed)?;
+    let scene_events = sim.events().clone();
+    let states = StateConfig {
+        speed_limit_mps: scene_events.speed_limit_mps,
+        collision_distance_m: scene_events.close_encounter_m,
+        collision_exit_distance_m: scene_events.close_encounter_m + 0.5,
+        parked_after_s: options.parked_after_s,
+        ..StateConfig::default()
+    };
+    let mut sim_detector = SimulatedDetector::builder()
+        .miss_rate(options.miss_rate)
+        .jitter_px(options.jitter_px)
+        .class_confusion(options.class_confusion)
+        .false_positives_per_frame(options.false_positives_per_frame)
+        .image_size(w, h)
+        .seed(options.seed)
+        .build();
+    let detector = FnDetector::new("simulated detector", move |frame: &Frame| {
+        let truth = frame.ground_truth_as::<FrameTruth>().ok_or_else(|| {
+            DetectorError::other(format!("frame {} has no ground truth", frame.index))
+        })?;
+        Ok(sim_detector.detect(truth))
+    });
+    let source = LoopingSimSource {
+        info: VideoInfo {
+            width: w,
+            height: h,
+            fps: sim.fps(),
+            frame_count: None,
+            duration_s: None,
+        },
+        clip_frames: sim.frame_count().max(1),
+        sim: Arc::clone(&sim),
+        next: 0,
+    };
+    Ok(LiveDemo {
+        source: Box::new(source),
+        detector: Box::new(detector),
+        calibration,
+        satellite: sim.satellite_image().clone(),
+        states,
+        size_priors: scene_size_priors()?,
+        counting_plan: demo_counting_plan(&sim)?,
+        name: sim.config().name.clone(),
+    })
+}
+
+/// The simulated camera of [`live_demo`]: the clip over and over.
+struct LoopingSimSource {
+    sim: Arc<Simulation>,
+    info: VideoInfo,
+    clip_frames: u64,
+    next: u64,
+}
+
+impl FrameSource for LoopingSimSource {
+    fn info(&self) -> &VideoInfo {
+        &self.info
+    }
+
+    fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
+        let i = self.next;
+        self.next += 1;
+        let f = self
+            .sim
+            .frame(i % self.clip_frames)
+            .map_err(|e| VideoError::Unreadable {
+                input: self.name(),
+                reason: e.to_string(),
+            })?;
+        Ok(Some(
+            Frame::new(i, i as f64 / self.info.fps, Arc::new(f.camera_image))
+                .with_ground_truth(Arc::new(f.truth)),
+        ))
+    }
+
+    fn name(&self) -> String {
+        format!("simulated scene {} (looped)", self.sim.config().name)
+    }
+}

@@ -66,6 +66,8 @@ pub mod output;
 pub mod pipeline;
 pub mod render;
 pub mod report;
+#[cfg(feature = "serve")]
+pub mod serve;
 pub mod video;
 
 pub use pipeline::{Pipeline, PipelineBuilder, PipelineError, RunOutcome, RunSummary};

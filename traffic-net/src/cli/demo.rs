@@ -8,7 +8,7 @@ use traffic_net::demo::{DemoOptions, DemoScene, run_demo};
 use traffic_net::pipeline::Progress;
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
-enum SceneArg {
+pub(crate) enum SceneArg {
     /// Straight two-lane urban road with a zebra crossing.
     UrbanStraight,
     /// Four-way intersection.
@@ -53,14 +53,20 @@ pub struct DemoArgs {
     json: bool,
 }
 
-pub fn run(args: DemoArgs) -> Result<()> {
-    let options = DemoOptions {
-        scene: match args.scene {
+impl SceneArg {
+    pub(crate) fn scene(self) -> DemoScene {
+        match self {
             SceneArg::UrbanStraight => DemoScene::UrbanStraight,
             SceneArg::Intersection => DemoScene::Intersection,
             SceneArg::Curved => DemoScene::Curved,
             SceneArg::Motorway => DemoScene::Motorway,
-        },
+        }
+    }
+}
+
+pub fn run(args: DemoArgs) -> Result<()> {
+    let options = DemoOptions {
+        scene: args.scene.scene(),
         seed: args.seed,
         frames: args.frames,
         image_size: args.width.zip(args.height).map(|(w, h)| [w, h]),

@@ -12,6 +12,8 @@ mod demo;
 mod detect;
 mod eval;
 mod run;
+#[cfg(feature = "serve")]
+mod serve;
 mod track;
 
 /// Traffic-Net: video from a fixed traffic camera in, metric traffic information out.
@@ -36,6 +38,10 @@ enum Command {
     Demo(demo::DemoArgs),
     /// Video + calibration (+ model) → annotated video, BEV video, tracks, events, heat maps, report.
     Run(run::RunArgs),
+    /// The pipeline live: a control-room page, MJPEG streams, server-sent events, counts,
+    /// heat maps and metrics over HTTP (files optional).
+    #[cfg(feature = "serve")]
+    Serve(serve::ServeArgs),
     /// Calibrate a camera against a satellite image (automatic SG-IPM, or hand-picked points).
     Calibrate(calibrate::CalibrateArgs),
     /// MOTChallenge det.txt → MOTChallenge tracks (MOMCT, or --sort for the SORT configuration).
@@ -62,6 +68,8 @@ pub fn main() -> ExitCode {
         #[cfg(feature = "demo")]
         Command::Demo(args) => demo::run(args),
         Command::Run(args) => run::run(args),
+        #[cfg(feature = "serve")]
+        Command::Serve(args) => serve::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::Track(args) => track::run(args),
         Command::Eval(args) => eval::run(args),

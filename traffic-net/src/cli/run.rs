@@ -238,17 +238,12 @@ pub fn run(args: RunArgs) -> Result<()> {
         None => None,
     };
     let counting = match &args.zones {
-        Some(path) => {
-            let plan =
-                traffic_net::counting::ZonesFile::load(path)?.resolve(calibration.as_ref())?;
-            let interval = parse_interval(&args.interval)?;
-            let config = match plan.space {
-                traffic_net::counting::CountSpace::Metres => CountingConfig::default(),
-                traffic_net::counting::CountSpace::CameraPixels => CountingConfig::camera_pixels(),
-            }
-            .with_interval_s(interval);
-            Some((plan, config, parse_clock(args.recorded_at.as_deref())?))
-        }
+        Some(path) => Some(load_counting(
+            path,
+            &args.interval,
+            args.recorded_at.as_deref(),
+            calibration.as_ref(),
+        )?),
         None => None,
     };
     let detector: Box<dyn FrameDetector> = match &args.detections {
@@ -316,6 +311,28 @@ pub fn run(args: RunArgs) -> Result<()> {
     Ok(())
 }
 
+/// `--zones`, `--interval` and `--recorded-at`: the counting plan with the counter's settings
+/// and clock.
+pub fn load_counting(
+    zones: &Path,
+    interval: &str,
+    recorded_at: Option<&str>,
+    calibration: Option<&Calibration>,
+) -> Result<(
+    traffic_net::counting::CountingPlan,
+    CountingConfig,
+    traffic_net::counting::Clock,
+)> {
+    let plan = traffic_net::counting::ZonesFile::load(zones)?.resolve(calibration)?;
+    let interval = parse_interval(interval)?;
+    let config = match plan.space {
+        traffic_net::counting::CountSpace::Metres => CountingConfig::default(),
+        traffic_net::counting::CountSpace::CameraPixels => CountingConfig::camera_pixels(),
+    }
+    .with_interval_s(interval);
+    Ok((plan, config, parse_clock(recorded_at)?))
+}
+
 /// `--interval`: `900`, `900s`, `15min`, `1h`.
 pub fn parse_interval(text: &str) -> Result<f64> {
     let t = text.trim();
@@ -339,7 +356,7 @@ pub fn parse_interval(text: &str) -> Result<f64> {
 }
 
 /// `--recorded-at`: the camera's clock at the first frame, or the run's start.
-fn parse_clock(text: Option<&str>) -> Result<traffic_net::counting::Clock> {
+pub fn parse_clock(text: Option<&str>) -> Result<traffic_net::counting::Clock> {
     Ok(match text {
         Some(t) => traffic_net::counting::Clock::recorded_at(t.parse().map_err(|e| {
             anyhow::anyhow!(
@@ -382,12 +399,21 @@ fn parse_size_priors(text: &str, path: &Path) -> Result<traffic_bev::SizePriors>
     Ok(priors)
 }
 
-#[cfg(feature = "onnx")]
 fn model_detector(
     model: Option<PathBuf>,
     score_threshold: f32,
     batch: usize,
 ) -> Result<Box<dyn FrameDetector>> {
+    Ok(model_detector_on_device(model, score_threshold, batch)?.0)
+}
+
+/// The ONNX detector of `--model` (or $TRAFFIC_NET_MODEL) and the device it runs on.
+#[cfg(feature = "onnx")]
+pub fn model_detector_on_device(
+    model: Option<PathBuf>,
+    score_threshold: f32,
+    batch: usize,
+) -> Result<(Box<dyn FrameDetector>, String)> {
     let Some(model) = model.or_else(|| std::env::var_os(MODEL_ENV).map(PathBuf::from)) else {
         bail!("no detector model: {MODEL_HINT}");
     };
@@ -403,17 +429,22 @@ fn model_detector(
         .file_name()
         .map(|n| n.to_string_lossy().to_string())
         .unwrap_or_default();
-    Ok(Box::new(traffic_net::pipeline::OnnxFrameDetector::new(
-        detector, &name, batch,
-    )))
+    let device = format!("{:?}", detector.device()).to_lowercase();
+    Ok((
+        Box::new(traffic_net::pipeline::OnnxFrameDetector::new(
+            detector, &name, batch,
+        )),
+        device,
+    ))
 }
 
+/// Without the `onnx` feature there is no model detector.
 #[cfg(not(feature = "onnx"))]
-fn model_detector(
+pub fn model_detector_on_device(
     _model: Option<PathBuf>,
     _score_threshold: f32,
     _batch: usize,
-) -> Result<Box<dyn FrameDetector>> {
+) -> Result<(Box<dyn FrameDetector>, String)> {
     bail!(
         "this build has no ONNX detector (built without the `onnx` feature); use --detections det.txt"
     )

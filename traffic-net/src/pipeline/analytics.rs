@@ -356,7 +356,7 @@ fn moving_vehicle_kmh(s: &RoadUserState) -> Option<f64> {
 }
 
 /// One heat-map sample per layer a road user's state calls for.
-fn heat_samples(states: &[RoadUserState]) -> Vec<HeatSample> {
+pub(crate) fn heat_samples(states: &[RoadUserState]) -> Vec<HeatSample> {
     let mut samples = Vec::with_capacity(states.len() * 2);
     for s in states {
         let [x, y] = s.satellite_px;

@@ -10,6 +10,8 @@ mod sink;
 mod sinks;
 
 pub use analytics::FrameAnalysis;
+#[cfg(feature = "serve")]
+pub(crate) use analytics::heat_samples;
 #[cfg(feature = "onnx")]
 pub use detector::OnnxFrameDetector;
 pub use detector::{FnDetector, FrameDetector, PrecomputedDetector};
@@ -17,6 +19,8 @@ pub use error::{DetectorError, PipelineError};
 pub use sink::{Figure, RunArtifacts, Sink, SinkOutput};
 pub use sinks::OutputFiles;
 pub(crate) use sinks::figure_png;
+#[cfg(feature = "serve")]
+pub(crate) use sinks::{RenderJob, Tails, bev_background, draw_bev, draw_camera};
 
 use crate::video::{Frame, FrameSource, VideoError};
 use std::path::PathBuf;

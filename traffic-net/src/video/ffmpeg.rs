@@ -168,6 +168,8 @@ pub struct FfmpegSource {
     first_index: u64,
     pending: Option<Frame>,
     reconnects: u32,
+    /// Reconnects over the whole run (`reconnects` starts again after each good frame).
+    reconnects_total: u64,
     /// Set at the end of a file that ended before its stated length or with a decoder error.
     ended_early: Option<String>,
 }
@@ -206,6 +208,7 @@ impl FfmpegSource {
             first_index,
             pending: None,
             reconnects: 0,
+            reconnects_total: 0,
             ended_early: None,
         };
         source.decoder = Some(source.spawn()?);
@@ -421,6 +424,7 @@ impl FfmpegSource {
                 .saturating_mul(factor)
                 .min(self.options.max_backoff);
             self.reconnects += 1;
+            self.reconnects_total += 1;
             log::warn!(
                 "stream {} dropped ({reason}); reconnect {} of {} in {:.1} s",
                 self.input,
@@ -464,6 +468,10 @@ impl FrameSource for FfmpegSource {
 
     fn ended_early(&self) -> Option<String> {
         self.ended_early.clone()
+    }
+
+    fn reconnects(&self) -> u64 {
+        self.reconnects_total
     }
 }
 

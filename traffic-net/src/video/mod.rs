@@ -272,6 +272,11 @@ pub trait FrameSource: Send {
     fn ended_early(&self) -> Option<String> {
         None
     }
+    /// How often a stream was reconnected after it dropped, over the whole run (0 for files
+    /// and sources that never reconnect).
+    fn reconnects(&self) -> u64 {
+        0
+    }
 }
 
 /// Whether `input` is a network stream URL (RTSP, RTMP, HTTP(S), UDP, TCP, SRT) rather than a path.

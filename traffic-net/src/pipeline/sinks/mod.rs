@@ -8,6 +8,8 @@ mod report;
 mod video;
 
 pub(crate) use report::ReportSink;
+#[cfg(feature = "serve")]
+pub(crate) use video::{RenderJob, Tails, bev_background, draw_bev, draw_camera};
 
 use super::{PipelineError, Sink};
 use crate::output::{self, OutputError};

@@ -30,6 +30,11 @@ struct Tail {
     satellite: VecDeque<[f64; 2]>,
 }
 
+/// The tails of the live tracks, and what a frame's drawing needs from them: shared by the
+/// video files and the live view, so both draw the same picture.
+#[derive(Default)]
+pub(crate) struct Tails(HashMap<u64, Tail>);
+
 struct RenderItem {
     label: String,
     colour: Rgb<u8>,
@@ -41,7 +46,8 @@ struct RenderItem {
     tail_satellite: Vec<[f64; 2]>,
 }
 
-struct RenderJob {
+/// One frame's drawing: the camera image and what goes on it and on the BEV.
+pub(crate) struct RenderJob {
     image: Arc<RgbImage>,
     caption: String,
     items: Vec<RenderItem>,
@@ -58,7 +64,7 @@ type RenderResult = Result<Videos, VideoError>;
 /// twin on the satellite image (or a neutral canvas of its size).
 pub(super) struct VideoSink {
     dir: PathBuf,
-    tails: HashMap<u64, Tail>,
+    tails: Tails,
     metres_per_pixel: f64,
     render_tx: Option<SyncSender<RenderJob>>,
     render_thread: Option<JoinHandle<RenderResult>>,
@@ -82,22 +88,7 @@ impl VideoSink {
         )?;
         let bev = match &satellite {
             Some(sat) => {
-                let scale =
-                    (f64::from(MAX_BEV_SIDE) / f64::from(sat.width().max(sat.height()))).min(1.0);
-                let mut background = if scale < 1.0 {
-                    image::imageops::resize(
-                        sat.as_ref(),
-                        ((f64::from(sat.width()) * scale).round() as u32).max(1),
-                        ((f64::from(sat.height()) * scale).round() as u32).max(1),
-                        image::imageops::FilterType::Triangle,
-                    )
-                } else {
-                    (**sat).clone()
-                };
-                // Drawn once into the background: every BEV frame shows them at no cost.
-                if let Some(z) = &zones {
-                    z.draw_satellite(&mut background, scale);
-                }
+                let (background, _) = bev_background(sat, zones.as_ref());
                 let writer = VideoWriter::create(
                     &dir.join(OutputFiles::BEV),
                     background.width(),
@@ -144,7 +135,7 @@ impl VideoSink {
             })?;
         Ok(Self {
             dir: dir.into(),
-            tails: HashMap::new(),
+            tails: Tails::default(),
             metres_per_pixel: metres_per_pixel.unwrap_or(1.0),
             render_tx: Some(tx),
             render_thread: Some(thread),
@@ -152,37 +143,58 @@ impl VideoSink {
         })
     }
 
+}
+
+/// The satellite image at the size the BEV is drawn (longest side at most 1280 px) with the
+/// counting lines and zones drawn in, and its scale from the satellite image.
+pub(crate) fn bev_background(
+    satellite: &RgbImage,
+    zones: Option<&crate::counting::ZoneOverlay>,
+) -> (RgbImage, f64) {
+    let sat = satellite;
+    let scale = (f64::from(MAX_BEV_SIDE) / f64::from(sat.width().max(sat.height()))).min(1.0);
+    let mut background = if scale < 1.0 {
+        image::imageops::resize(
+            sat,
+            ((f64::from(sat.width()) * scale).round() as u32).max(1),
+            ((f64::from(sat.height()) * scale).round() as u32).max(1),
+            image::imageops::FilterType::Triangle,
+        )
+    } else {
+        sat.clone()
+    };
+    // Drawn once into the background: every BEV frame shows them at no cost.
+    if let Some(z) = zones {
+        z.draw_satellite(&mut background, scale);
+    }
+    (background, scale)
+}
+
+impl Tails {
     /// Keeps the tails of the live tracks, with this frame's points.
-    fn update_tails(&mut self, a: &FrameAnalysis) {
+    pub(crate) fn update(&mut self, a: &FrameAnalysis) {
         let live: BTreeSet<u64> = a.tracks.iter().map(|t| t.id).collect();
-        self.tails.retain(|id, _| live.contains(id));
+        self.0.retain(|id, _| live.contains(id));
         for t in &a.tracks {
-            push_bounded(
-                &mut self.tails.entry(t.id).or_default().camera,
-                t.ground_point(),
-            );
+            push_bounded(&mut self.0.entry(t.id).or_default().camera, t.ground_point());
         }
         for s in &a.states {
-            if let Some(tail) = self.tails.get_mut(&s.id) {
+            if let Some(tail) = self.0.get_mut(&s.id) {
                 push_bounded(&mut tail.satellite, s.satellite_px);
             }
         }
     }
-}
 
-impl Sink for VideoSink {
-    fn frame(&mut self, a: &FrameAnalysis) -> Result<(), PipelineError> {
-        self.update_tails(a);
-        let Some(tx) = &self.render_tx else {
-            return Ok(());
-        };
-        let mpp = self.metres_per_pixel;
+    /// What to draw for frame `a` (after [`Tails::update`] with it); `metres_per_pixel` of the
+    /// satellite image places the footprints on it.
+    pub(crate) fn render_job(&self, a: &FrameAnalysis, metres_per_pixel: f64) -> RenderJob {
+        let mpp = metres_per_pixel;
         let items = a
             .tracks
             .iter()
             .map(|t| {
                 let s = a.state_of(t.id);
-                let tail = self.tails.get(&t.id);
+                let tail = self.0.get(&t.id);
                 let mut label = format!("{} {}", t.id, t.class.name());
                 if let Some(v) = s.and_then(|s| s.speed) {
                     label.push_str(&format!(" {:.0}km/h", v.kmh()));
@@ -205,11 +217,21 @@ impl Sink for VideoSink {
                 }
             })
             .collect();
-        let job = RenderJob {
+        RenderJob {
             image: Arc::clone(&a.frame.image),
             caption: format!("frame {} t={:.2}s", a.frame.index, a.frame.time_s),
             items,
+        }
+    }
+}
+
+impl Sink for VideoSink {
+    fn frame(&mut self, a: &FrameAnalysis) -> Result<(), PipelineError> {
+        self.tails.update(a);
+        let Some(tx) = &self.render_tx else {
+            return Ok(());
         };
+        let job = self.tails.render_job(a, self.metres_per_pixel);
         if tx.send(job).is_err() {
             // The render thread stopped: its error comes out in `finish`.
             self.render_tx = None;
@@ -264,7 +286,8 @@ fn state_colour(f: &StateFlags) -> Rgb<u8> {
     }
 }
 
-fn draw_camera(job: &RenderJob) -> RgbImage {
+/// The camera frame with boxes, 3D boxes, labels and tails.
+pub(crate) fn draw_camera(job: &RenderJob) -> RgbImage {
     let mut img = (*job.image).clone();
     for it in &job.items {
         for pair in it.tail_camera.windows(2) {
@@ -296,7 +319,9 @@ fn draw_camera(job: &RenderJob) -> RgbImage {
     img
 }
 
-fn draw_bev(background: &RgbImage, job: &RenderJob, scale: f64) -> RgbImage {
+/// The BEV digital twin: footprints, labels and tails on `background` (the satellite image
+/// scaled by `scale`).
+pub(crate) fn draw_bev(background: &RgbImage, job: &RenderJob, scale: f64) -> RgbImage {
     let mut img = background.clone();
     let s = |p: [f64; 2]| [p[0] * scale, p[1] * scale];
     for it in &job.items {

@@ -1,0 +1,357 @@
+//! `traffic-net serve`: the pipeline running continuously behind a live view (HTTP), with the
+//! files of `run` when `--out` is given.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use traffic_bev::counting::CountingConfig;
+use traffic_calib::Calibration;
+use traffic_detect::RoadUserClass;
+use traffic_net::counting::{Clock, CountingPlan};
+use traffic_net::pipeline::{FrameDetector, Pipeline, PrecomputedDetector, Progress};
+use traffic_net::serve::{LiveInfo, LiveView, ServerOptions};
+use traffic_net::video::{self, FrameSource, VideoOptions};
+
+#[derive(Debug, Args)]
+#[command(
+    after_help = "Examples:\n  traffic-net serve --video rtsp://user:pass@10.0.0.5/stream --calibration calib.json --satellite sat.png --model yolox_nano.onnx --zones zones.geojson\n  traffic-net serve --demo-scene urban-straight --listen 127.0.0.1:8080\n  traffic-net serve --video street.mp4 --calibration calib.json --model m.onnx --listen 0.0.0.0:8080 --token-file token.txt --out live/\n\nEndpoints: / (page), /stream.mjpg, /bev.mjpg, /api/events (server-sent events), /api/status, /api/counts, /api/heatmap/<layer>.png, /metrics"
+)]
+pub struct ServeArgs {
+    /// Video file, folder of numbered images, or RTSP/HTTP stream URL.
+    #[arg(long, value_name = "VIDEO")]
+    video: Option<String>,
+    /// A simulated scene instead of a camera (simulated detector and calibration, no model),
+    /// replayed without end.
+    #[cfg(feature = "demo")]
+    #[arg(long, value_enum, value_name = "SCENE", conflicts_with_all = ["video", "model", "detections", "calibration", "satellite", "zones"])]
+    demo_scene: Option<super::demo::SceneArg>,
+    /// Camera image width and height of the simulated scene, e.g. 640x360 (default the
+    /// scene's).
+    #[cfg(feature = "demo")]
+    #[arg(long, value_name = "WxH", requires = "demo_scene")]
+    demo_size: Option<String>,
+    /// Camera calibration (from `traffic-net calibrate`): metres, speeds, the map.
+    #[arg(long, value_name = "CALIB_JSON")]
+    calibration: Option<PathBuf>,
+    /// The satellite image the calibration refers to (the map's background).
+    #[arg(long, value_name = "IMAGE")]
+    satellite: Option<PathBuf>,
+    /// ONNX detector model; default: $TRAFFIC_NET_MODEL.
+    #[arg(long, value_name = "MODEL")]
+    model: Option<PathBuf>,
+    /// MOTChallenge detections instead of a model.
+    #[arg(long, value_name = "DET_TXT", conflicts_with = "model")]
+    detections: Option<PathBuf>,
+    /// Counting lines and zones (GeoJSON, as for `run`); without it the page counts road users
+    /// per class.
+    #[arg(long, value_name = "GEOJSON")]
+    zones: Option<PathBuf>,
+    /// Also write the files of `run` into this folder (finished on Ctrl-C / SIGTERM).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Address to listen on (port 0: any free port, printed on standard error). Anything but
+    /// a loopback address needs --token or --token-file.
+    #[arg(long, default_value = "127.0.0.1:8080", value_name = "ADDR:PORT")]
+    listen: SocketAddr,
+    /// Access token every request must carry (`Authorization: Bearer TOKEN` or `?token=TOKEN`);
+    /// at least 16 letters, digits or `-._~`. Prefer --token-file: a command line is visible
+    /// to other users of the machine.
+    #[arg(long, value_name = "TOKEN", conflicts_with = "token_file")]
+    token: Option<String>,
+    /// File holding the access token (surrounding whitespace ignored).
+    #[arg(long, value_name = "FILE")]
+    token_file: Option<PathBuf>,
+    /// Deliver frames as fast as the machine allows instead of at the video's rate (files and
+    /// simulated scenes; a camera stream comes at its own rate anyway).
+    #[arg(long)]
+    no_pace: bool,
+    /// Stop after this many frames.
+    #[arg(long, value_name = "N")]
+    max_frames: Option<u64>,
+    /// Start this many seconds into the video.
+    #[arg(long, default_value_t = 0.0, value_name = "SECONDS")]
+    start: f64,
+    /// Process every n-th frame.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    step: u64,
+    /// Frame rate to use instead of the container's.
+    #[arg(long, value_name = "FPS")]
+    fps: Option<f64>,
+    /// Reconnect attempts when a stream drops.
+    #[arg(long, default_value_t = 10, value_name = "N")]
+    reconnects: u32,
+    /// Frames per inference call.
+    #[arg(long, default_value_t = 4, value_name = "N")]
+    batch: usize,
+    /// Detector score threshold.
+    #[arg(long, default_value_t = 0.3, value_name = "SCORE")]
+    score_threshold: f32,
+    /// Speed limit for the speeding state, km/h (default 30 mph).
+    #[arg(long, value_name = "KMH")]
+    speed_limit_kmh: Option<f64>,
+    /// Length of the counting intervals in the files (`15min`, `1h`, `30s`).
+    #[arg(long, default_value = "15min", value_name = "DURATION")]
+    interval: String,
+    /// When the first frame was recorded (RFC 3339), for the date-times of the counts.
+    #[arg(long, value_name = "TIME")]
+    recorded_at: Option<String>,
+    /// With --out: skip annotated.mp4 and bev.mp4.
+    #[arg(long)]
+    no_video: bool,
+}
+
+/// Everything a run needs, from a camera or from a simulated scene.
+struct Inputs {
+    source: Box<dyn FrameSource>,
+    detector: Box<dyn FrameDetector>,
+    device: String,
+    video_name: String,
+    calibration: Option<Calibration>,
+    satellite: Option<image::RgbImage>,
+    states: traffic_bev::StateConfig,
+    size_priors: Option<traffic_bev::SizePriors>,
+    counting: Option<(CountingPlan, CountingConfig, Clock)>,
+    /// Whether frames come faster than real time unless paced (files, simulations).
+    pace: bool,
+}
+
+pub fn run(args: ServeArgs) -> Result<()> {
+    let token = match (&args.token, &args.token_file) {
+        (Some(t), _) => Some(t.clone()),
+        (None, Some(path)) => Some(
+            std::fs::read_to_string(path)
+                .with_context(|| format!("--token-file {}", path.display()))?
+                .trim()
+                .to_string(),
+        ),
+        (None, None) => None,
+    };
+    let options = ServerOptions {
+        listen: args.listen,
+        token,
+    };
+    let inputs = inputs(&args)?;
+    let stop = super::run::stop_on_ctrl_c(args.out.clone());
+    let info = LiveInfo {
+        video: inputs.video_name.clone(),
+        detector: inputs.detector.name(),
+        device: inputs.device.clone(),
+        camera_size: [inputs.source.info().width, inputs.source.info().height],
+        fps: inputs.source.info().fps / args.step.max(1) as f64,
+        calibration: inputs.calibration.clone(),
+        satellite: inputs.satellite.clone(),
+        counting: inputs
+            .counting
+            .as_ref()
+            .map(|(plan, config, _)| (plan.clone(), config.clone())),
+    };
+    let (view, sink) = LiveView::new(info)?;
+    let source = view.watch_source(inputs.source, inputs.pace && !args.no_pace);
+    let detector = view.watch_detector(inputs.detector);
+    let mut builder = Pipeline::builder(source, detector)
+        .progress(Progress::Quiet)
+        .frame_step(args.step)
+        .states(inputs.states)
+        .stop_flag(std::sync::Arc::clone(&stop))
+        .sink(sink);
+    if let Some(c) = inputs.calibration {
+        builder = builder.calibration(c);
+    }
+    if let Some(s) = inputs.satellite {
+        builder = builder.satellite(s);
+    }
+    if let Some(p) = inputs.size_priors {
+        builder = builder.size_priors(p);
+    }
+    if let Some(l) = args.speed_limit_kmh {
+        builder = builder.speed_limit_kmh(l);
+    }
+    if let Some(out) = &args.out {
+        builder = builder
+            .output_dir(out)
+            .videos(!args.no_video)
+            .title(&format!("Traffic-Net report: {}", inputs.video_name))
+            .report_line("video", &inputs.video_name);
+        // The counting files need the folder; the live counts are the view's own.
+        if let Some((plan, config, clock)) = inputs.counting {
+            builder = builder.counting(plan, config, clock);
+        }
+    }
+    // Every input is checked before the server listens.
+    let pipeline = builder.build()?;
+    let server = view.serve(&options)?;
+    eprintln!(
+        "traffic-net serve: listening on http://{}/",
+        server.local_addr()
+    );
+    let result = pipeline.run();
+    if matches!(&result, Ok(s) if !s.interrupted) && !stop.load(Ordering::SeqCst) {
+        eprintln!(
+            "traffic-net serve: the video ended; its last state stays on view until Ctrl-C"
+        );
+        while !stop.load(Ordering::SeqCst) {
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+    server.shutdown();
+    drop(view);
+    let summary = result?;
+    if args.out.is_some() {
+        super::run::print_summary(&summary, false)?;
+    }
+    if let Some(e) = &summary.stream_lost {
+        bail!("{e}");
+    }
+    if summary.interrupted || stop.load(Ordering::SeqCst) {
+        return Err(super::Interrupted {
+            frames: summary.frames,
+        }
+        .into());
+    }
+    Ok(())
+}
+
+fn inputs(args: &ServeArgs) -> Result<Inputs> {
+    #[cfg(feature = "demo")]
+    if let Some(scene) = args.demo_scene {
+        return demo_inputs(args, scene);
+    }
+    let Some(video_arg) = &args.video else {
+        bail!("give --video (or --demo-scene for a simulated scene)");
+    };
+    let options = VideoOptions {
+        start_s: args.start,
+        max_frames: args.max_frames,
+        step: args.step,
+        fps_override: args.fps,
+        max_reconnects: args.reconnects,
+        ..Default::default()
+    };
+    let source = video::open(video_arg, &options)?;
+    // The page, the API and the logs name the camera without its password.
+    let video_name = video::redact_credentials(video_arg);
+    let calibration = match &args.calibration {
+        Some(p) => {
+            Some(Calibration::load(p).with_context(|| format!("calibration {}", p.display()))?)
+        }
+        None => None,
+    };
+    let satellite = match &args.satellite {
+        Some(p) => Some(super::open_image(p, "satellite image")?),
+        None => None,
+    };
+    let counting = match &args.zones {
+        Some(path) => Some(super::run::load_counting(
+            path,
+            &args.interval,
+            args.recorded_at.as_deref(),
+            calibration.as_ref(),
+        )?),
+        None => None,
+    };
+    let (detector, device): (Box<dyn FrameDetector>, String) = match &args.detections {
+        Some(det) => (
+            Box::new(
+                PrecomputedDetector::from_mot_file(det, RoadUserClass::Car)
+                    .map_err(anyhow::Error::msg)?,
+            ),
+            "precomputed".into(),
+        ),
+        None => super::run::model_detector_on_device(
+            args.model.clone(),
+            args.score_threshold,
+            args.batch,
+        )?,
+    };
+    Ok(Inputs {
+        source,
+        detector,
+        device,
+        pace: !video::is_stream_url(video_arg),
+        video_name,
+        calibration,
+        satellite,
+        states: traffic_bev::StateConfig::default(),
+        size_priors: None,
+        counting,
+    })
+}
+
+#[cfg(feature = "demo")]
+fn demo_inputs(args: &ServeArgs, scene: super::demo::SceneArg) -> Result<Inputs> {
+    use traffic_net::demo::{DemoOptions, live_demo};
+    let image_size = match &args.demo_size {
+        Some(text) => {
+            let parsed = text
+                .split_once(['x', 'X'])
+                .and_then(|(w, h)| Some([w.trim().parse().ok()?, h.trim().parse().ok()?]));
+            match parsed {
+                Some([w, h]) if (16..=4096).contains(&w) && (16..=4096).contains(&h) => {
+                    Some([w, h])
+                }
+                _ => bail!("--demo-size {text}: give WIDTHxHEIGHT, e.g. 640x360 (16 to 4096 px)"),
+            }
+        }
+        None => None,
+    };
+    let demo = live_demo(&DemoOptions {
+        scene: scene.scene(),
+        image_size,
+        ..DemoOptions::default()
+    })?;
+    let mut source = demo.source;
+    if let Some(n) = args.max_frames {
+        source = Box::new(FirstFrames {
+            inner: source,
+            left: n,
+        });
+    }
+    let interval = super::run::parse_interval(&args.interval)?;
+    let clock = super::run::parse_clock(args.recorded_at.as_deref())?;
+    Ok(Inputs {
+        source,
+        detector: demo.detector,
+        device: "simulated".into(),
+        video_name: format!("simulated scene {}", demo.name),
+        calibration: Some(demo.calibration),
+        satellite: Some(demo.satellite),
+        states: demo.states,
+        size_priors: Some(demo.size_priors),
+        counting: Some((
+            demo.counting_plan,
+            CountingConfig::default().with_interval_s(interval),
+            clock,
+        )),
+        pace: true,
+    })
+}
+
+/// `--max-frames` for the endless simulated scene.
+#[cfg(feature = "demo")]
+struct FirstFrames {
+    inner: Box<dyn FrameSource>,
+    left: u64,
+}
+
+#[cfg(feature = "demo")]
+impl FrameSource for FirstFrames {
+    fn info(&self) -> &video::VideoInfo {
+        self.inner.info()
+    }
+
+    fn next_frame(&mut self) -> Result<Option<video::Frame>, video::VideoError> {
+        if self.left == 0 {
+            return Ok(None);
+        }
+        self.left -= 1;
+        self.inner.next_frame()
+    }
+
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+}

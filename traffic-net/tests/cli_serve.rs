@@ -1,0 +1,663 @@
+//! `traffic-net serve` on a simulated scene (no model): the API and its message schema, the
+//! MJPEG streams, the token rule, a stalled client, a graceful stop, and the page in a real
+//! browser (headless Chromium, skipped with a message only where it is not installed).
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{Receiver, channel};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_traffic-net");
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+/// Camera size of the scene in these tests: small, so a loaded CI machine keeps up.
+const WIDTH: u32 = 320;
+const HEIGHT: u32 = 180;
+
+/// A running `serve` on a free loopback port; killed when dropped.
+struct Serve {
+    child: Option<Child>,
+    addr: SocketAddr,
+    /// Standard error after the address line.
+    stderr: Receiver<String>,
+}
+
+impl Serve {
+    fn start(extra: &[&str]) -> Result<Self, Box<dyn std::error::Error>> {
+        let size = format!("{WIDTH}x{HEIGHT}");
+        let mut args = vec![
+            "serve",
+            "--demo-scene",
+            "urban-straight",
+            "--demo-size",
+            &size,
+        ];
+        if !extra.contains(&"--listen") {
+            args.extend(["--listen", "127.0.0.1:0"]);
+        }
+        args.extend(extra);
+        let mut child = Command::new(BIN)
+            .args(&args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()?;
+        let stderr = child.stderr.take().ok_or("no stderr")?;
+        let (tx, rx) = channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        let deadline = Instant::now() + Duration::from_secs(120);
+        let mut seen = String::new();
+        while Instant::now() < deadline {
+            match rx.recv_timeout(Duration::from_millis(200)) {
+                Ok(line) => {
+                    if let Some(rest) = line.split("listening on http://").nth(1) {
+                        let addr: SocketAddr = rest.trim_end_matches('/').parse()?;
+                        return Ok(Self {
+                            child: Some(child),
+                            addr,
+                            stderr: rx,
+                        });
+                    }
+                    seen.push_str(&line);
+                    seen.push('\n');
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                    if let Some(status) = child.try_wait()? {
+                        return Err(format!("serve exited with {status}: {seen}").into());
+                    }
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        let _ = child.kill();
+        Err(format!("serve printed no address: {seen}").into())
+    }
+
+    fn pid(&self) -> u32 {
+        self.child.as_ref().map_or(0, Child::id)
+    }
+
+    fn status(&self) -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+        json(self.addr, "/api/status", &[])
+    }
+}
+
+impl Drop for Serve {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// A plain HTTP/1.1 GET: (status, headers, body).
+fn get(
+    addr: SocketAddr,
+    path: &str,
+    headers: &[&str],
+) -> Result<(u16, String, Vec<u8>), Box<dyn std::error::Error>> {
+    let mut s = TcpStream::connect(addr)?;
+    s.set_read_timeout(Some(Duration::from_secs(30)))?;
+    let mut request = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
+    for h in headers {
+        request.push_str(h);
+        request.push_str("\r\n");
+    }
+    request.push_str("\r\n");
+    s.write_all(request.as_bytes())?;
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw)?;
+    let split = find(&raw, b"\r\n\r\n").ok_or("no end of headers")?;
+    let head = String::from_utf8_lossy(&raw[..split]).to_string();
+    let status: u16 = head.split_whitespace().nth(1).ok_or("no status")?.parse()?;
+    let mut body = raw[split + 4..].to_vec();
+    if head.to_ascii_lowercase().contains("transfer-encoding: chunked") {
+        body = dechunk(&body)?;
+    }
+    Ok((status, head, body))
+}
+
+fn json(
+    addr: SocketAddr,
+    path: &str,
+    headers: &[&str],
+) -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+    let (status, _, body) = get(addr, path, headers)?;
+    assert_eq!(status, 200, "{path}: {}", String::from_utf8_lossy(&body));
+    Ok(serde_json::from_slice(&body)?)
+}
+
+fn find(haystack: &[u8], needle: &[u8]) -> Option<usize> {
+    haystack.windows(needle.len()).position(|w| w == needle)
+}
+
+fn dechunk(mut body: &[u8]) -> Result<Vec<u8>, Box<dyn std::error::Error>> {
+    let mut out = Vec::new();
+    loop {
+        let line_end = find(body, b"\r\n").ok_or("bad chunk")?;
+        let size = usize::from_str_radix(std::str::from_utf8(&body[..line_end])?.trim(), 16)?;
+        if size == 0 {
+            return Ok(out);
+        }
+        let start = line_end + 2;
+        out.extend_from_slice(&body[start..start + size]);
+        body = &body[start + size + 2..];
+    }
+}
+
+/// Opens a stream and returns the socket after the response headers, with what came after
+/// them (raw: chunked transfer encoding, so the caller looks for its own markers).
+fn open_stream(
+    addr: SocketAddr,
+    path: &str,
+) -> Result<(TcpStream, Vec<u8>, String), Box<dyn std::error::Error>> {
+    let mut s = TcpStream::connect(addr)?;
+    s.set_read_timeout(Some(Duration::from_secs(30)))?;
+    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\n\r\n").as_bytes())?;
+    let mut raw = Vec::new();
+    let mut buf = [0u8; 8192];
+    while find(&raw, b"\r\n\r\n").is_none() {
+        let n = s.read(&mut buf)?;
+        if n == 0 {
+            return Err("stream closed before its headers".into());
+        }
+        raw.extend_from_slice(&buf[..n]);
+    }
+    let split = find(&raw, b"\r\n\r\n").ok_or("no headers")?;
+    let head = String::from_utf8_lossy(&raw[..split]).to_string();
+    Ok((s, raw[split + 4..].to_vec(), head))
+}
+
+/// Reads from a chunked stream until `done` says the de-chunked bytes are enough.
+fn read_until(
+    s: &mut TcpStream,
+    mut raw: Vec<u8>,
+    limit: Duration,
+    done: impl Fn(&[u8]) -> bool,
+) -> Result<Vec<u8>, Box<dyn std::error::Error>> {
+    let deadline = Instant::now() + limit;
+    let mut buf = vec![0u8; 64 * 1024];
+    loop {
+        let data = dechunk_partial(&raw);
+        if done(&data) {
+            return Ok(data);
+        }
+        if Instant::now() > deadline {
+            return Err(format!("stream: not enough after {limit:?}").into());
+        }
+        let n = s.read(&mut buf)?;
+        if n == 0 {
+            return Err("stream closed".into());
+        }
+        raw.extend_from_slice(&buf[..n]);
+    }
+}
+
+/// The complete chunks of a chunked body so far.
+fn dechunk_partial(mut body: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    while let Some(line_end) = find(body, b"\r\n") {
+        let Some(size) = std::str::from_utf8(&body[..line_end])
+            .ok()
+            .and_then(|t| usize::from_str_radix(t.trim(), 16).ok())
+        else {
+            break;
+        };
+        let start = line_end + 2;
+        if size == 0 || body.len() < start + size + 2 {
+            break;
+        }
+        out.extend_from_slice(&body[start..start + size]);
+        body = &body[start + size + 2..];
+    }
+    out
+}
+
+/// The JPEG parts of a multipart body: each `Content-Length` and the bytes after its headers.
+fn jpeg_parts(data: &[u8]) -> Vec<&[u8]> {
+    let mut parts = Vec::new();
+    let mut rest = data;
+    while let Some(at) = find(rest, b"Content-Length: ") {
+        let after = &rest[at + 16..];
+        let Some(eol) = find(after, b"\r\n") else {
+            break;
+        };
+        let Some(len) = std::str::from_utf8(&after[..eol])
+            .ok()
+            .and_then(|t| t.trim().parse::<usize>().ok())
+        else {
+            break;
+        };
+        let Some(start) = find(after, b"\r\n\r\n").map(|p| p + 4) else {
+            break;
+        };
+        if after.len() < start + len {
+            break;
+        }
+        parts.push(&after[start..start + len]);
+        rest = &after[start + len..];
+    }
+    parts
+}
+
+/// The server-sent events in `data`: (event name, JSON).
+fn sse_messages(data: &[u8]) -> Vec<(String, serde_json::Value)> {
+    let text = String::from_utf8_lossy(data);
+    text.split("\n\n")
+        .filter_map(|block| {
+            let name = block.lines().find_map(|l| l.strip_prefix("event: "))?;
+            let body = block.lines().find_map(|l| l.strip_prefix("data: "))?;
+            Some((name.to_string(), serde_json::from_str(body).ok()?))
+        })
+        .collect()
+}
+
+fn wait_for(
+    what: &str,
+    limit: Duration,
+    mut check: impl FnMut() -> Result<bool, Box<dyn std::error::Error>>,
+) -> TestResult {
+    let deadline = Instant::now() + limit;
+    while Instant::now() < deadline {
+        if check()? {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    Err(format!("{what}: not within {limit:?}").into())
+}
+
+#[test]
+fn the_api_describes_the_scene_as_it_moves() -> TestResult {
+    let serve = Serve::start(&[])?;
+    let first = serve.status()?;
+    assert_eq!(first["version"], 1);
+    assert_eq!(first["device"], "simulated");
+    assert_eq!(first["state"], "running");
+    assert_eq!(first["camera_size"], serde_json::json!([WIDTH, HEIGHT]));
+    assert_eq!(first["counting"], "lines");
+    assert!(first["metres_per_pixel"].as_f64().is_some_and(|m| m > 0.0));
+    let frames0 = first["frames"].as_u64().ok_or("frames")?;
+    wait_for("frames advancing", Duration::from_secs(30), || {
+        Ok(serve.status()?["frames"].as_u64().unwrap_or(0) > frames0 + 10)
+    })?;
+
+    // Server-sent events: frame messages of the documented schema, frame numbers rising,
+    // road users in metres.
+    let (mut s, rest, head) = open_stream(serve.addr, "/api/events")?;
+    assert!(head.contains("text/event-stream"), "{head}");
+    let data = read_until(&mut s, rest, Duration::from_secs(60), |d| {
+        sse_messages(d)
+            .iter()
+            .filter(|(name, m)| {
+                name == "frame"
+                    && m["road_users"]
+                        .as_array()
+                        .is_some_and(|r| r.iter().any(|u| u["position_m"].is_array()))
+            })
+            .count()
+            >= 5
+    })?;
+    let frames: Vec<serde_json::Value> = sse_messages(&data)
+        .into_iter()
+        .filter(|(name, _)| name == "frame")
+        .map(|(_, m)| m)
+        .collect();
+    let numbers: Vec<u64> = frames.iter().filter_map(|m| m["frame"].as_u64()).collect();
+    assert_eq!(numbers.len(), frames.len());
+    assert!(numbers.windows(2).all(|w| w[1] > w[0]), "{numbers:?}");
+    for m in &frames {
+        assert_eq!(m["version"], 1, "{m}");
+        assert_eq!(m["type"], "frame", "{m}");
+        assert!(m["time_s"].is_number(), "{m}");
+    }
+    let user = frames
+        .iter()
+        .flat_map(|m| m["road_users"].as_array().cloned().unwrap_or_default())
+        .find(|u| u["position_m"].is_array())
+        .ok_or("no road user with a position")?;
+    assert!(user["id"].is_u64(), "{user}");
+    assert!(user["class"].is_string(), "{user}");
+    assert_eq!(user["camera_px"].as_array().map(Vec::len), Some(2), "{user}");
+    assert_eq!(user["bbox_px"].as_array().map(Vec::len), Some(4), "{user}");
+    assert!(user["states"].is_array(), "{user}");
+    assert!(user["wgs84"].is_null(), "not georeferenced: {user}");
+    drop(s);
+
+    // Counts: the scene's lines are counted as road users pass them.
+    wait_for("a crossing counted", Duration::from_secs(90), || {
+        let c = json(serve.addr, "/api/counts", &[])?;
+        assert_eq!(c["version"], 1);
+        assert_eq!(c["counting"], "lines");
+        Ok(c["lines"].as_array().is_some_and(|l| !l.is_empty()))
+    })?;
+    let counts = json(serve.addr, "/api/counts", &[])?;
+    let row = &counts["lines"][0];
+    assert!(row["line"].is_string() && row["direction"].is_string(), "{row}");
+    assert!(row["count"].as_u64().is_some_and(|n| n > 0), "{row}");
+    assert!(counts["classes"].as_object().is_some_and(|c| !c.is_empty()));
+
+    // Metrics in the Prometheus text format.
+    let (status, head, body) = get(serve.addr, "/metrics", &[])?;
+    assert_eq!(status, 200);
+    assert!(head.contains("text/plain; version=0.0.4"), "{head}");
+    let text = String::from_utf8(body)?;
+    let frames_total: f64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix("traffic_net_frames_total "))
+        .ok_or("no frames_total")?
+        .parse()?;
+    assert!(frames_total > 10.0, "{text}");
+    for name in [
+        "traffic_net_fps ",
+        "traffic_net_detector_seconds_total ",
+        "traffic_net_queue_depth{queue=\"events\"}",
+        "traffic_net_reconnects_total ",
+        "traffic_net_crossings_total ",
+        "traffic_net_dropped_frames_total ",
+    ] {
+        assert!(text.contains(name), "{name} missing: {text}");
+    }
+
+    // A heat map of the run so far, on the satellite image; an unknown layer is 404.
+    let (status, _, png) = get(serve.addr, "/api/heatmap/moving_vehicles.png", &[])?;
+    assert_eq!(status, 200);
+    let heat = image::load_from_memory(&png)?;
+    let sat = &first["satellite_size"];
+    assert_eq!(
+        [u64::from(heat.width()), u64::from(heat.height())],
+        [sat[0].as_u64().ok_or("w")?, sat[1].as_u64().ok_or("h")?]
+    );
+    assert_eq!(get(serve.addr, "/api/heatmap/nothing.png", &[])?.0, 404);
+    assert_eq!(get(serve.addr, "/../../etc/passwd", &[])?.0, 404);
+
+    // The page and its script and style come from the binary and load nothing from elsewhere.
+    for path in ["/", "/app.js", "/style.css"] {
+        let (status, head, body) = get(serve.addr, path, &[])?;
+        assert_eq!(status, 200, "{path}");
+        assert!(head.contains("content-security-policy"), "{head}");
+        let text = String::from_utf8(body)?;
+        assert!(!text.contains("http://") && !text.contains("https://"), "{path}");
+    }
+    Ok(())
+}
+
+#[test]
+fn the_streams_are_jpegs_of_the_right_size() -> TestResult {
+    let serve = Serve::start(&[])?;
+    let status = serve.status()?;
+    for (path, size) in [
+        ("/stream.mjpg", [WIDTH, HEIGHT]),
+        (
+            "/bev.mjpg",
+            [0, 1].map(|k| {
+                (status["satellite_size"][k].as_f64().unwrap_or(0.0)
+                    * status["map_scale"].as_f64().unwrap_or(0.0))
+                .round() as u32
+            }),
+        ),
+    ] {
+        let (mut s, rest, head) = open_stream(serve.addr, path)?;
+        assert!(
+            head.contains("multipart/x-mixed-replace; boundary=frame"),
+            "{head}"
+        );
+        let data = read_until(&mut s, rest, Duration::from_secs(60), |d| {
+            jpeg_parts(d).len() >= 2
+        })?;
+        let parts = jpeg_parts(&data);
+        assert!(data.starts_with(b"--frame\r\nContent-Type: image/jpeg\r\n"));
+        for part in parts {
+            let jpeg = image::load_from_memory_with_format(part, image::ImageFormat::Jpeg)?;
+            assert_eq!([jpeg.width(), jpeg.height()], size, "{path}");
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn a_network_address_needs_the_token_on_every_request() -> TestResult {
+    // Without a token it does not start.
+    let r = Command::new(BIN)
+        .args([
+            "serve",
+            "--demo-scene",
+            "urban-straight",
+            "--listen",
+            "0.0.0.0:0",
+        ])
+        .output()?;
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("--token"), "{err}");
+
+    let token = "s3cret-token-0123456789";
+    let serve = Serve::start(&["--listen", "0.0.0.0:0", "--token", token])?;
+    let addr = SocketAddr::from(([127, 0, 0, 1], serve.addr.port()));
+    for path in ["/", "/api/status", "/stream.mjpg", "/api/events", "/metrics"] {
+        assert_eq!(get(addr, path, &[])?.0, 401, "{path} without a token");
+        assert_eq!(
+            get(addr, path, &["Authorization: Bearer s3cret-token-0123456780"])?.0,
+            401,
+            "{path} with a wrong token"
+        );
+        let wrong = format!("{path}?token=s3cret-token-012345678");
+        assert_eq!(get(addr, &wrong, &[])?.0, 401, "{wrong}");
+    }
+    let bearer = format!("Authorization: Bearer {token}");
+    let status = json(addr, "/api/status", &[&bearer])?;
+    assert_eq!(status["version"], 1);
+    let (code, _, _) = get(addr, &format!("/api/counts?token={token}"), &[])?;
+    assert_eq!(code, 200);
+    // The browser's form for <img> and EventSource.
+    let (mut s, rest, head) = open_stream(addr, &format!("/stream.mjpg?token={token}"))?;
+    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+    let data = read_until(&mut s, rest, Duration::from_secs(60), |d| {
+        !jpeg_parts(d).is_empty()
+    })?;
+    assert!(!jpeg_parts(&data).is_empty());
+    // Nothing the server says names the token.
+    let page = get(addr, &format!("/?token={token}"), &[])?.2;
+    assert!(!String::from_utf8(page)?.contains(token));
+    Ok(())
+}
+
+/// Resident memory of a process, kB.
+fn rss_kb(pid: u32) -> Option<u64> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    text.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next()?.parse().ok())
+}
+
+#[test]
+fn a_stalled_client_neither_slows_the_pipeline_nor_grows_memory() -> TestResult {
+    let serve = Serve::start(&["--no-pace"])?;
+    // Opens the camera stream and never reads it again.
+    let (_stalled, _, head) = open_stream(serve.addr, "/stream.mjpg")?;
+    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+    let (_stalled_events, _, _) = open_stream(serve.addr, "/api/events")?;
+    // Let the socket buffers fill.
+    std::thread::sleep(Duration::from_secs(3));
+    let before = serve.status()?;
+    let rss_before = rss_kb(serve.pid());
+    std::thread::sleep(Duration::from_secs(6));
+    let after = serve.status()?;
+    let rss_after = rss_kb(serve.pid());
+    let (f0, f1) = (
+        before["frames"].as_u64().ok_or("frames")?,
+        after["frames"].as_u64().ok_or("frames")?,
+    );
+    // Hundreds of frames pass while the client reads nothing (no pacing: as fast as it goes).
+    assert!(f1 > f0 + 50, "the pipeline stalled with the client: {f0} → {f1}");
+    assert!(after["fps"].as_f64().is_some_and(|fps| fps > 0.0), "{after}");
+    // The stalled clients are still counted as connected.
+    assert_eq!(after["clients"]["camera"], 1, "{after}");
+    assert_eq!(after["clients"]["events"], 1, "{after}");
+    // A client that does read gets current frames meanwhile.
+    let (mut s, rest, _) = open_stream(serve.addr, "/stream.mjpg")?;
+    let data = read_until(&mut s, rest, Duration::from_secs(60), |d| {
+        jpeg_parts(d).len() >= 2
+    })?;
+    assert_eq!(jpeg_parts(&data).len() >= 2, true);
+    if let (Some(a), Some(b)) = (rss_before, rss_after) {
+        // Frames are ~170 kB raw here and hundreds went by: a queue per client would show.
+        assert!(
+            b < a + 40_000,
+            "memory grew from {a} kB to {b} kB with a stalled client"
+        );
+        eprintln!("resident memory with a stalled client: {a} kB → {b} kB over {} frames", f1 - f0);
+    }
+    Ok(())
+}
+
+#[cfg(unix)]
+#[test]
+fn sigterm_finishes_the_files_and_closes_the_streams() -> TestResult {
+    use std::os::unix::process::ExitStatusExt;
+    let dir = tempfile::tempdir()?;
+    let out = dir.path().join("out");
+    let out_arg = out.to_string_lossy().to_string();
+    let mut serve = Serve::start(&["--out", &out_arg, "--no-video"])?;
+    wait_for("frames", Duration::from_secs(60), || {
+        Ok(serve.status()?["frames"].as_u64().unwrap_or(0) > 20)
+    })?;
+    let (mut events, rest, _) = open_stream(serve.addr, "/api/events")?;
+    let status = Command::new("kill")
+        .args(["-TERM", &serve.pid().to_string()])
+        .status()?;
+    assert!(status.success());
+    // The event stream ends (the server closes it) instead of hanging.
+    let mut raw = rest;
+    let mut buf = [0u8; 8192];
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        match events.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => raw.extend_from_slice(&buf[..n]),
+            Err(e) => return Err(format!("event stream not closed: {e}").into()),
+        }
+        assert!(Instant::now() < deadline, "event stream still open");
+    }
+    let mut child = serve.child.take().ok_or("no child")?;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let exit = loop {
+        if let Some(s) = child.try_wait()? {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            return Err("serve did not stop after SIGTERM".into());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let rest: Vec<String> = serve.stderr.try_iter().collect();
+    assert_eq!(exit.signal(), None, "{rest:?}");
+    assert_eq!(exit.code(), Some(130), "{rest:?}");
+    for name in ["tracks.csv", "events.jsonl", "report.html", "counts.csv"] {
+        assert!(out.join(name).is_file(), "{name} not written: {rest:?}");
+    }
+    Ok(())
+}
+
+fn chromium() -> Option<&'static str> {
+    ["chromium", "chromium-browser", "google-chrome"]
+        .into_iter()
+        .find(|name| {
+            Command::new(name)
+                .arg("--version")
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        })
+}
+
+/// The page in headless Chromium after `wait_ms` of its own time: the DOM, and a screenshot.
+fn browse(
+    browser: &str,
+    url: &str,
+    wait_ms: u32,
+    screenshot: Option<&Path>,
+) -> Result<String, Box<dyn std::error::Error>> {
+    let profile = tempfile::tempdir()?;
+    let mut cmd = Command::new(browser);
+    cmd.args([
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-dev-shm-usage",
+        "--no-first-run",
+        "--window-size=1600,1000",
+        "--hide-scrollbars",
+        &format!("--user-data-dir={}", profile.path().display()),
+        &format!("--virtual-time-budget={wait_ms}"),
+    ]);
+    match screenshot {
+        Some(path) => cmd.arg(format!("--screenshot={}", path.display())),
+        None => cmd.arg("--dump-dom"),
+    };
+    let r = cmd.arg(url).stderr(Stdio::null()).output()?;
+    assert!(r.status.success(), "{browser} failed");
+    Ok(String::from_utf8_lossy(&r.stdout).to_string())
+}
+
+/// The text of the element with `id` in a dumped DOM.
+fn element_text(dom: &str, id: &str) -> Option<String> {
+    let at = dom.find(&format!("id=\"{id}\""))?;
+    let start = at + dom[at..].find('>')? + 1;
+    let end = start + dom[start..].find('<')?;
+    Some(dom[start..end].to_string())
+}
+
+#[test]
+fn the_page_shows_road_users_and_counts_in_a_browser() -> TestResult {
+    let Some(browser) = chromium() else {
+        eprintln!("skipped: no chromium (or chromium-browser) installed; .ci/install installs it");
+        return Ok(());
+    };
+    let serve = Serve::start(&[])?;
+    let url = format!("http://{}/", serve.addr);
+    let dom = browse(browser, &url, 6000, None)?;
+    let shown: u64 = element_text(&dom, "map-count")
+        .ok_or("no map-count")?
+        .parse()?;
+    assert!(shown > 0, "no road users on the map: {dom}");
+    let ids = element_text(&dom, "map-ids").ok_or("no map-ids")?;
+    assert!(!ids.is_empty(), "{dom}");
+    assert!(element_text(&dom, "state").is_some_and(|s| s.starts_with("running")));
+    let frames_seen: u64 = element_text(&dom, "frames").ok_or("frames")?.parse()?;
+    assert!(frames_seen > 0, "{dom}");
+    let total = |dom: &str| -> Result<u64, Box<dyn std::error::Error>> {
+        Ok(element_text(dom, "counts-total")
+            .ok_or("no counts-total")?
+            .parse()?)
+    };
+    let first = total(&dom)?;
+    // The counts go up as the scene's traffic crosses its lines.
+    let mut later = first;
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while later <= first && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_secs(3));
+        later = total(&browse(browser, &url, 3000, None)?)?;
+    }
+    assert!(later > first, "the counts did not change: {first} → {later}");
+    let dir = tempfile::tempdir()?;
+    let shot = dir.path().join("serve.png");
+    browse(browser, &url, 5000, Some(&shot))?;
+    let png = image::open(&shot)?;
+    assert_eq!([png.width(), png.height()], [1600, 1000]);
+    if let Ok(keep) = std::env::var("TRAFFIC_NET_SCREENSHOT") {
+        std::fs::copy(&shot, keep)?;
+    }
+    Ok(())
+}
