@@ -582,82 +582,196 @@ fn chromium() -> Option<&'static str> {
         })
 }
 
-/// The page in headless Chromium after `wait_ms` of its own time: the DOM, and a screenshot.
-fn browse(
-    browser: &str,
-    url: &str,
-    wait_ms: u32,
-    screenshot: Option<&Path>,
-) -> Result<String, Box<dyn std::error::Error>> {
-    let profile = tempfile::tempdir()?;
-    let mut cmd = Command::new(browser);
-    cmd.args([
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-dev-shm-usage",
-        "--no-first-run",
-        "--window-size=1600,1000",
-        "--hide-scrollbars",
-        &format!("--user-data-dir={}", profile.path().display()),
-        &format!("--virtual-time-budget={wait_ms}"),
-    ]);
-    match screenshot {
-        Some(path) => cmd.arg(format!("--screenshot={}", path.display())),
-        None => cmd.arg("--dump-dom"),
-    };
-    let r = cmd.arg(url).stderr(Stdio::null()).output()?;
-    assert!(r.status.success(), "{browser} failed");
-    Ok(String::from_utf8_lossy(&r.stdout).to_string())
+/// Headless Chromium driven over the DevTools protocol on a pipe (`--remote-debugging-pipe`:
+/// JSON messages ended by a NUL byte on file descriptors 3 and 4, wired here through two named
+/// pipes by the shell). The command-line `--dump-dom` cannot be used: it dumps at the load
+/// event, before the live page has anything to show, and `--virtual-time-budget` never ends
+/// while a stream is open.
+struct Browser {
+    child: Child,
+    to_browser: std::fs::File,
+    from_browser: Receiver<serde_json::Value>,
+    next_id: u64,
+    session: String,
+    _dir: tempfile::TempDir,
 }
 
-/// The text of the element with `id` in a dumped DOM.
-fn element_text(dom: &str, id: &str) -> Option<String> {
-    let at = dom.find(&format!("id=\"{id}\""))?;
-    let start = at + dom[at..].find('>')? + 1;
-    let end = start + dom[start..].find('<')?;
-    Some(dom[start..end].to_string())
+impl Browser {
+    fn open(program: &str, url: &str) -> Result<Self, Box<dyn std::error::Error>> {
+        let dir = tempfile::tempdir()?;
+        let (input, output) = (dir.path().join("in"), dir.path().join("out"));
+        for fifo in [&input, &output] {
+            assert!(Command::new("mkfifo").arg(fifo).status()?.success());
+        }
+        let profile = dir.path().join("profile");
+        let child = Command::new("sh")
+            .arg("-c")
+            .arg(format!(
+                "exec \"$0\" --headless --no-sandbox --disable-gpu --disable-dev-shm-usage \
+                 --no-first-run --hide-scrollbars --window-size=1600,1000 \
+                 --user-data-dir=\"$1\" --remote-debugging-pipe about:blank 3<\"$2\" 4>\"$3\""
+            ))
+            .args([
+                Path::new(program),
+                &profile,
+                &input,
+                &output,
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()?;
+        // The shell opens fd 3 (our writing end) first, then fd 4.
+        let to_browser = std::fs::OpenOptions::new().write(true).open(&input)?;
+        let from = std::fs::File::open(&output)?;
+        let (tx, rx) = channel();
+        std::thread::spawn(move || {
+            let mut reader = BufReader::new(from);
+            let mut message = Vec::new();
+            while reader.read_until(0, &mut message).is_ok_and(|n| n > 0) {
+                message.pop();
+                if let Ok(v) = serde_json::from_slice(&message)
+                    && tx.send(v).is_err()
+                {
+                    break;
+                }
+                message.clear();
+            }
+        });
+        let mut browser = Self {
+            child,
+            to_browser,
+            from_browser: rx,
+            next_id: 0,
+            session: String::new(),
+            _dir: dir,
+        };
+        let target = browser.call("Target.createTarget", serde_json::json!({"url": url}))?;
+        let id = target["targetId"].as_str().ok_or("no target id")?.to_string();
+        let attached = browser.call(
+            "Target.attachToTarget",
+            serde_json::json!({"targetId": id, "flatten": true}),
+        )?;
+        browser.session = attached["sessionId"]
+            .as_str()
+            .ok_or("no session")?
+            .to_string();
+        Ok(browser)
+    }
+
+    /// Sends a command (to the page once attached) and waits for its result.
+    fn call(
+        &mut self,
+        method: &str,
+        params: serde_json::Value,
+    ) -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+        self.next_id += 1;
+        let mut message = serde_json::json!({"id": self.next_id, "method": method, "params": params});
+        if !self.session.is_empty() {
+            message["sessionId"] = self.session.clone().into();
+        }
+        let mut bytes = serde_json::to_vec(&message)?;
+        bytes.push(0);
+        self.to_browser.write_all(&bytes)?;
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let reply = self.from_browser.recv_timeout(left)?;
+            if reply["id"] == self.next_id {
+                if let Some(e) = reply.get("error") {
+                    return Err(format!("{method}: {e}").into());
+                }
+                return Ok(reply["result"].clone());
+            }
+        }
+    }
+
+    /// The value of a JavaScript expression in the page.
+    fn eval(&mut self, expression: &str) -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+        let r = self.call(
+            "Runtime.evaluate",
+            serde_json::json!({"expression": expression, "returnByValue": true}),
+        )?;
+        Ok(r["result"]["value"].clone())
+    }
 }
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Decodes standard base64 (the screenshot's encoding).
+fn base64(text: &str) -> Vec<u8> {
+    let value = |c: u8| match c {
+        b'A'..=b'Z' => Some(c - b'A'),
+        b'a'..=b'z' => Some(c - b'a' + 26),
+        b'0'..=b'9' => Some(c - b'0' + 52),
+        b'+' => Some(62),
+        b'/' => Some(63),
+        _ => None,
+    };
+    let sextets: Vec<u8> = text.bytes().filter_map(value).collect();
+    let mut out = Vec::with_capacity(sextets.len() * 3 / 4);
+    for group in sextets.chunks(4) {
+        let mut n = 0u32;
+        for (k, s) in group.iter().enumerate() {
+            n |= u32::from(*s) << (18 - 6 * k);
+        }
+        out.extend(n.to_be_bytes()[1..group.len()].iter().copied());
+    }
+    out
+}
+
+/// What the page shows, read from its elements.
+const PAGE_STATE: &str = r#"JSON.stringify({
+  shown: Number(document.getElementById("map-count").textContent),
+  ids: document.getElementById("map-ids").textContent,
+  total: Number(document.getElementById("counts-total").textContent),
+  rows: document.getElementById("counts").children.length,
+  state: document.getElementById("state").textContent,
+  frames: Number(document.getElementById("frames").textContent),
+  camera: document.getElementById("camera").naturalWidth,
+})"#;
 
 #[test]
 fn the_page_shows_road_users_and_counts_in_a_browser() -> TestResult {
-    let Some(browser) = chromium() else {
+    let Some(program) = chromium() else {
         eprintln!("skipped: no chromium (or chromium-browser) installed; .ci/install installs it");
         return Ok(());
     };
     let serve = Serve::start(&[])?;
-    let url = format!("http://{}/", serve.addr);
-    let dom = browse(browser, &url, 6000, None)?;
-    let shown: u64 = element_text(&dom, "map-count")
-        .ok_or("no map-count")?
-        .parse()?;
-    assert!(shown > 0, "no road users on the map: {dom}");
-    let ids = element_text(&dom, "map-ids").ok_or("no map-ids")?;
-    assert!(!ids.is_empty(), "{dom}");
-    assert!(element_text(&dom, "state").is_some_and(|s| s.starts_with("running")));
-    let frames_seen: u64 = element_text(&dom, "frames").ok_or("frames")?.parse()?;
-    assert!(frames_seen > 0, "{dom}");
-    let total = |dom: &str| -> Result<u64, Box<dyn std::error::Error>> {
-        Ok(element_text(dom, "counts-total")
-            .ok_or("no counts-total")?
-            .parse()?)
+    let mut browser = Browser::open(program, &format!("http://{}/", serve.addr))?;
+    let mut page = serde_json::Value::Null;
+    let read = |browser: &mut Browser| -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+        let text = browser.eval(PAGE_STATE)?;
+        Ok(serde_json::from_str(text.as_str().unwrap_or("null"))?)
     };
-    let first = total(&dom)?;
+    wait_for("road users on the map and the camera", Duration::from_secs(60), || {
+        page = read(&mut browser)?;
+        Ok(page["shown"].as_u64().is_some_and(|n| n > 0) && page["camera"] == WIDTH)
+    })
+    .map_err(|e| format!("{e}: {page}"))?;
+    assert!(!page["ids"].as_str().unwrap_or("").is_empty(), "{page}");
+    assert!(page["state"].as_str().is_some_and(|s| s.starts_with("running")), "{page}");
+    assert!(page["frames"].as_u64().is_some_and(|n| n > 0), "{page}");
+    let first = page["total"].as_u64().ok_or("total")?;
     // The counts go up as the scene's traffic crosses its lines.
-    let mut later = first;
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while later <= first && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_secs(3));
-        later = total(&browse(browser, &url, 3000, None)?)?;
-    }
-    assert!(later > first, "the counts did not change: {first} → {later}");
+    wait_for("the counts changing", Duration::from_secs(120), || {
+        page = read(&mut browser)?;
+        Ok(page["total"].as_u64().is_some_and(|n| n > first))
+    })
+    .map_err(|e| format!("{e}: {page}"))?;
+    assert!(page["rows"].as_u64().is_some_and(|n| n > 0), "{page}");
+    let shot = browser.call("Page.captureScreenshot", serde_json::json!({"format": "png"}))?;
+    let png = base64(shot["data"].as_str().ok_or("no screenshot")?);
+    let image = image::load_from_memory_with_format(&png, image::ImageFormat::Png)?;
+    assert!(image.width() >= 800 && image.height() >= 500, "{}×{}", image.width(), image.height());
     let dir = tempfile::tempdir()?;
-    let shot = dir.path().join("serve.png");
-    browse(browser, &url, 5000, Some(&shot))?;
-    let png = image::open(&shot)?;
-    assert_eq!([png.width(), png.height()], [1600, 1000]);
+    std::fs::write(dir.path().join("serve.png"), &png)?;
     if let Ok(keep) = std::env::var("TRAFFIC_NET_SCREENSHOT") {
-        std::fs::copy(&shot, keep)?;
+        std::fs::write(keep, &png)?;
     }
     Ok(())
 }

@@ -187,8 +187,6 @@ async function start() {
   } else {
     $("map-note").hidden = false;
   }
-  // Started after the page has loaded: an endless MJPEG response would otherwise keep the
-  // page "loading" for ever.
   $("camera").src = "/stream.mjpg" + q;
   const events = new EventSource("/api/events" + q);
   events.addEventListener("frame", (e) => onFrame(JSON.parse(e.data)));
@@ -197,4 +195,5 @@ async function start() {
   setInterval(poll, 1000);
 }
 
-window.addEventListener("load", () => { start().catch((e) => { $("state").textContent = String(e); }); });
+// The script is the last element of the body: the page is there to fill in.
+start().catch((e) => { $("state").textContent = String(e); });
