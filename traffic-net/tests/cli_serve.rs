@@ -120,7 +120,10 @@ fn get(
     let head = String::from_utf8_lossy(&raw[..split]).to_string();
     let status: u16 = head.split_whitespace().nth(1).ok_or("no status")?.parse()?;
     let mut body = raw[split + 4..].to_vec();
-    if head.to_ascii_lowercase().contains("transfer-encoding: chunked") {
+    if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
         body = dechunk(&body)?;
     }
     Ok((status, head, body))
@@ -327,7 +330,11 @@ fn the_api_describes_the_scene_as_it_moves() -> TestResult {
         .ok_or("no road user with a position")?;
     assert!(user["id"].is_u64(), "{user}");
     assert!(user["class"].is_string(), "{user}");
-    assert_eq!(user["camera_px"].as_array().map(Vec::len), Some(2), "{user}");
+    assert_eq!(
+        user["camera_px"].as_array().map(Vec::len),
+        Some(2),
+        "{user}"
+    );
     assert_eq!(user["bbox_px"].as_array().map(Vec::len), Some(4), "{user}");
     assert!(user["states"].is_array(), "{user}");
     assert!(user["wgs84"].is_null(), "not georeferenced: {user}");
@@ -342,7 +349,10 @@ fn the_api_describes_the_scene_as_it_moves() -> TestResult {
     })?;
     let counts = json(serve.addr, "/api/counts", &[])?;
     let row = &counts["lines"][0];
-    assert!(row["line"].is_string() && row["direction"].is_string(), "{row}");
+    assert!(
+        row["line"].is_string() && row["direction"].is_string(),
+        "{row}"
+    );
     assert!(row["count"].as_u64().is_some_and(|n| n > 0), "{row}");
     assert!(counts["classes"].as_object().is_some_and(|c| !c.is_empty()));
 
@@ -386,7 +396,10 @@ fn the_api_describes_the_scene_as_it_moves() -> TestResult {
         assert_eq!(status, 200, "{path}");
         assert!(head.contains("content-security-policy"), "{head}");
         let text = String::from_utf8(body)?;
-        assert!(!text.contains("http://") && !text.contains("https://"), "{path}");
+        assert!(
+            !text.contains("http://") && !text.contains("https://"),
+            "{path}"
+        );
     }
     Ok(())
 }
@@ -443,10 +456,21 @@ fn a_network_address_needs_the_token_on_every_request() -> TestResult {
     let token = "s3cret-token-0123456789";
     let serve = Serve::start(&["--listen", "0.0.0.0:0", "--token", token])?;
     let addr = SocketAddr::from(([127, 0, 0, 1], serve.addr.port()));
-    for path in ["/", "/api/status", "/stream.mjpg", "/api/events", "/metrics"] {
+    for path in [
+        "/",
+        "/api/status",
+        "/stream.mjpg",
+        "/api/events",
+        "/metrics",
+    ] {
         assert_eq!(get(addr, path, &[])?.0, 401, "{path} without a token");
         assert_eq!(
-            get(addr, path, &["Authorization: Bearer s3cret-token-0123456780"])?.0,
+            get(
+                addr,
+                path,
+                &["Authorization: Bearer s3cret-token-0123456780"]
+            )?
+            .0,
             401,
             "{path} with a wrong token"
         );
@@ -498,8 +522,14 @@ fn a_stalled_client_neither_slows_the_pipeline_nor_grows_memory() -> TestResult 
         after["frames"].as_u64().ok_or("frames")?,
     );
     // Hundreds of frames pass while the client reads nothing (no pacing: as fast as it goes).
-    assert!(f1 > f0 + 50, "the pipeline stalled with the client: {f0} → {f1}");
-    assert!(after["fps"].as_f64().is_some_and(|fps| fps > 0.0), "{after}");
+    assert!(
+        f1 > f0 + 50,
+        "the pipeline stalled with the client: {f0} → {f1}"
+    );
+    assert!(
+        after["fps"].as_f64().is_some_and(|fps| fps > 0.0),
+        "{after}"
+    );
     // The stalled clients are still counted as connected.
     assert_eq!(after["clients"]["camera"], 1, "{after}");
     assert_eq!(after["clients"]["events"], 1, "{after}");
@@ -508,14 +538,17 @@ fn a_stalled_client_neither_slows_the_pipeline_nor_grows_memory() -> TestResult 
     let data = read_until(&mut s, rest, Duration::from_secs(60), |d| {
         jpeg_parts(d).len() >= 2
     })?;
-    assert_eq!(jpeg_parts(&data).len() >= 2, true);
+    assert!(jpeg_parts(&data).len() >= 2);
     if let (Some(a), Some(b)) = (rss_before, rss_after) {
         // Frames are ~170 kB raw here and hundreds went by: a queue per client would show.
         assert!(
             b < a + 40_000,
             "memory grew from {a} kB to {b} kB with a stalled client"
         );
-        eprintln!("resident memory with a stalled client: {a} kB → {b} kB over {} frames", f1 - f0);
+        eprintln!(
+            "resident memory with a stalled client: {a} kB → {b} kB over {} frames",
+            f1 - f0
+        );
     }
     Ok(())
 }
@@ -606,17 +639,12 @@ impl Browser {
         let profile = dir.path().join("profile");
         let child = Command::new("sh")
             .arg("-c")
-            .arg(format!(
+            .arg(
                 "exec \"$0\" --headless --no-sandbox --disable-gpu --disable-dev-shm-usage \
                  --no-first-run --hide-scrollbars --window-size=1600,1000 \
-                 --user-data-dir=\"$1\" --remote-debugging-pipe about:blank 3<\"$2\" 4>\"$3\""
-            ))
-            .args([
-                Path::new(program),
-                &profile,
-                &input,
-                &output,
-            ])
+                 --user-data-dir=\"$1\" --remote-debugging-pipe about:blank 3<\"$2\" 4>\"$3\"",
+            )
+            .args([Path::new(program), &profile, &input, &output])
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()?;
@@ -646,7 +674,10 @@ impl Browser {
             _dir: dir,
         };
         let target = browser.call("Target.createTarget", serde_json::json!({"url": url}))?;
-        let id = target["targetId"].as_str().ok_or("no target id")?.to_string();
+        let id = target["targetId"]
+            .as_str()
+            .ok_or("no target id")?
+            .to_string();
         let attached = browser.call(
             "Target.attachToTarget",
             serde_json::json!({"targetId": id, "flatten": true}),
@@ -665,7 +696,8 @@ impl Browser {
         params: serde_json::Value,
     ) -> Result<serde_json::Value, Box<dyn std::error::Error>> {
         self.next_id += 1;
-        let mut message = serde_json::json!({"id": self.next_id, "method": method, "params": params});
+        let mut message =
+            serde_json::json!({"id": self.next_id, "method": method, "params": params});
         if !self.session.is_empty() {
             message["sessionId"] = self.session.clone().into();
         }
@@ -748,13 +780,22 @@ fn the_page_shows_road_users_and_counts_in_a_browser() -> TestResult {
         let text = browser.eval(PAGE_STATE)?;
         Ok(serde_json::from_str(text.as_str().unwrap_or("null"))?)
     };
-    wait_for("road users on the map and the camera", Duration::from_secs(60), || {
-        page = read(&mut browser)?;
-        Ok(page["shown"].as_u64().is_some_and(|n| n > 0) && page["camera"] == WIDTH)
-    })
+    wait_for(
+        "road users on the map and the camera",
+        Duration::from_secs(60),
+        || {
+            page = read(&mut browser)?;
+            Ok(page["shown"].as_u64().is_some_and(|n| n > 0) && page["camera"] == WIDTH)
+        },
+    )
     .map_err(|e| format!("{e}: {page}"))?;
     assert!(!page["ids"].as_str().unwrap_or("").is_empty(), "{page}");
-    assert!(page["state"].as_str().is_some_and(|s| s.starts_with("running")), "{page}");
+    assert!(
+        page["state"]
+            .as_str()
+            .is_some_and(|s| s.starts_with("running")),
+        "{page}"
+    );
     assert!(page["frames"].as_u64().is_some_and(|n| n > 0), "{page}");
     let first = page["total"].as_u64().ok_or("total")?;
     // The counts go up as the scene's traffic crosses its lines.
@@ -764,10 +805,18 @@ fn the_page_shows_road_users_and_counts_in_a_browser() -> TestResult {
     })
     .map_err(|e| format!("{e}: {page}"))?;
     assert!(page["rows"].as_u64().is_some_and(|n| n > 0), "{page}");
-    let shot = browser.call("Page.captureScreenshot", serde_json::json!({"format": "png"}))?;
+    let shot = browser.call(
+        "Page.captureScreenshot",
+        serde_json::json!({"format": "png"}),
+    )?;
     let png = base64(shot["data"].as_str().ok_or("no screenshot")?);
     let image = image::load_from_memory_with_format(&png, image::ImageFormat::Png)?;
-    assert!(image.width() >= 800 && image.height() >= 500, "{}×{}", image.width(), image.height());
+    assert!(
+        image.width() >= 800 && image.height() >= 500,
+        "{}×{}",
+        image.width(),
+        image.height()
+    );
     let dir = tempfile::tempdir()?;
     std::fs::write(dir.path().join("serve.png"), &png)?;
     if let Ok(keep) = std::env::var("TRAFFIC_NET_SCREENSHOT") {

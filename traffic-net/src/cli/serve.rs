@@ -190,9 +190,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
     );
     let result = pipeline.run();
     if matches!(&result, Ok(s) if !s.interrupted) && !stop.load(Ordering::SeqCst) {
-        eprintln!(
-            "traffic-net serve: the video ended; its last state stays on view until Ctrl-C"
-        );
+        eprintln!("traffic-net serve: the video ended; its last state stays on view until Ctrl-C");
         while !stop.load(Ordering::SeqCst) {
             std::thread::sleep(Duration::from_millis(200));
         }

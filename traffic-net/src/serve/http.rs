@@ -151,10 +151,9 @@ async fn guard(State(app): State<App>, request: Request, next: Next) -> Response
             StatusCode::UNAUTHORIZED,
             "a token is needed: `Authorization: Bearer TOKEN` or `?token=TOKEN`\n",
         );
-        response.headers_mut().insert(
-            header::WWW_AUTHENTICATE,
-            HeaderValue::from_static("Bearer"),
-        );
+        response
+            .headers_mut()
+            .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
         return response;
     }
     let Ok(permit) = Arc::clone(&app.permits).try_acquire_owned() else {
@@ -183,10 +182,10 @@ fn authorised(request: &Request, token: &str) -> bool {
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.strip_prefix("Bearer "));
-    let query = request.uri().query().and_then(|q| {
-        q.split('&')
-            .find_map(|pair| pair.strip_prefix("token="))
-    });
+    let query = request
+        .uri()
+        .query()
+        .and_then(|q| q.split('&').find_map(|pair| pair.strip_prefix("token=")));
     [header, query]
         .into_iter()
         .flatten()
@@ -516,11 +515,7 @@ async fn heatmap(State(app): State<App>, Path(file): Path<String>) -> Response {
 /// Prometheus text format, version 0.0.4.
 async fn metrics(State(app): State<App>) -> Response {
     let text = metrics_text(&app.shared);
-    (
-        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
-        text,
-    )
-        .into_response()
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text).into_response()
 }
 
 fn metrics_text(s: &Shared) -> String {
@@ -640,14 +635,12 @@ fn metrics_text(s: &Shared) -> String {
         "clients",
         "gauge",
         "Connected clients per stream.",
-        &["camera", "bev", "events"]
-            .map(|name| {
-                (
-                    format!("{{stream=\"{name}\"}}"),
-                    clients.iter().filter(|c| c.1 == name).count() as f64,
-                )
-            })
-            .to_vec(),
+        &["camera", "bev", "events"].map(|name| {
+            (
+                format!("{{stream=\"{name}\"}}"),
+                clients.iter().filter(|c| c.1 == name).count() as f64,
+            )
+        }),
     );
     metric(
         "client_sent_frames_total",

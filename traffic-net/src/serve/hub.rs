@@ -125,9 +125,10 @@ pub(crate) struct ClientGuard {
 impl Drop for ClientGuard {
     fn drop(&mut self) {
         lock(&self.clients.live).remove(&self.id);
-        self.clients
-            .dropped_closed
-            .fetch_add(self.stats.dropped.load(Ordering::Relaxed), Ordering::Relaxed);
+        self.clients.dropped_closed.fetch_add(
+            self.stats.dropped.load(Ordering::Relaxed),
+            Ordering::Relaxed,
+        );
     }
 }
 
@@ -497,13 +498,21 @@ impl Sink for LiveSink {
         let events: Vec<Envelope> = a
             .events
             .iter()
-            .map(|e| Envelope::new(Message::Event(EventMessage::new(e, self.wgs84(e.position_m)))))
+            .map(|e| {
+                Envelope::new(Message::Event(EventMessage::new(
+                    e,
+                    self.wgs84(e.position_m),
+                )))
+            })
             .collect();
         {
             let mut counts = lock(&shared.counts);
             self.count_classes(a, &mut counts);
             for e in &a.events {
-                let key = (e.state.name().to_string(), crate::pipeline::transition_name(e).into());
+                let key = (
+                    e.state.name().to_string(),
+                    crate::pipeline::transition_name(e).into(),
+                );
                 *counts.events.entry(key).or_default() += 1;
             }
             for c in &crossings {

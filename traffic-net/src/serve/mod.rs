@@ -56,7 +56,9 @@ use std::time::{Duration, Instant};
 #[non_exhaustive]
 pub enum ServeError {
     /// The address could not be bound.
-    #[error("--listen {addr}: cannot listen there ({source}); choose a free port or another address")]
+    #[error(
+        "--listen {addr}: cannot listen there ({source}); choose a free port or another address"
+    )]
     Bind {
         /// The address.
         addr: SocketAddr,
@@ -170,7 +172,7 @@ impl LiveView {
         Box::new(WatchedSource {
             inner: source,
             shared: Arc::clone(&self.shared),
-            pace: pace.then(|| None),
+            pace: pace.then_some(None),
         })
     }
 

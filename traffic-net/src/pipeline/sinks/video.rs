@@ -142,7 +142,6 @@ impl VideoSink {
             render_nanos,
         })
     }
-
 }
 
 /// The satellite image at the size the BEV is drawn (longest side at most 1280 px) with the
@@ -176,7 +175,10 @@ impl Tails {
         let live: BTreeSet<u64> = a.tracks.iter().map(|t| t.id).collect();
         self.0.retain(|id, _| live.contains(id));
         for t in &a.tracks {
-            push_bounded(&mut self.0.entry(t.id).or_default().camera, t.ground_point());
+            push_bounded(
+                &mut self.0.entry(t.id).or_default().camera,
+                t.ground_point(),
+            );
         }
         for s in &a.states {
             if let Some(tail) = self.0.get_mut(&s.id) {
