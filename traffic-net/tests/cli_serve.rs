@@ -602,6 +602,51 @@ fn sigterm_finishes_the_files_and_closes_the_streams() -> TestResult {
     Ok(())
 }
 
+#[cfg(unix)]
+#[test]
+fn an_ended_video_stays_on_view_until_sigterm_then_exits_0() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let out = dir.path().join("out");
+    let out_arg = out.to_string_lossy().to_string();
+    let mut serve = Serve::start(&[
+        "--out",
+        &out_arg,
+        "--no-video",
+        "--no-pace",
+        "--max-frames",
+        "40",
+    ])?;
+    wait_for("the run ending", Duration::from_secs(60), || {
+        Ok(serve.status()?["state"] == "ended")
+    })?;
+    // Still served after the end, with the files already finished.
+    std::thread::sleep(Duration::from_millis(500));
+    let status = serve.status()?;
+    assert_eq!(status["frames"], 40, "{status}");
+    assert!(out.join("report.html").is_file());
+    let term = Command::new("kill")
+        .args(["-TERM", &serve.pid().to_string()])
+        .status()?;
+    assert!(term.success());
+    let mut child = serve.child.take().ok_or("no child")?;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let exit = loop {
+        if let Some(s) = child.try_wait()? {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            return Err("serve did not stop after SIGTERM".into());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let rest: Vec<String> = serve.stderr.try_iter().collect();
+    // The video was processed to its end: a complete run, not an interrupted or aborted one.
+    assert_eq!(exit.code(), Some(0), "{rest:?}");
+    assert!(!rest.iter().any(|l| l.contains("aborted")), "{rest:?}");
+    Ok(())
+}
+
 fn chromium() -> Option<&'static str> {
     ["chromium", "chromium-browser", "google-chrome"]
         .into_iter()

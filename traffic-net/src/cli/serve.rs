@@ -3,7 +3,8 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
@@ -135,7 +136,20 @@ pub fn run(args: ServeArgs) -> Result<()> {
         token,
     };
     let inputs = inputs(&args)?;
-    let stop = super::run::stop_on_ctrl_c(args.out.clone());
+    let signal = super::run::stop_on_ctrl_c(args.out.clone());
+    // The pipeline raises its own flag when it ends (to stop its threads), so it gets a flag of
+    // its own, raised from the signal's: the signal's flag stays the signal's, and the first
+    // Ctrl-C after a video ended is a stop, not the abort of a second one.
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let (signal, stop) = (Arc::clone(&signal), Arc::clone(&stop));
+        std::thread::spawn(move || {
+            while !signal.load(Ordering::SeqCst) {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            stop.store(true, Ordering::SeqCst);
+        });
+    }
     let info = LiveInfo {
         video: inputs.video_name.clone(),
         detector: inputs.detector.name(),
@@ -156,7 +170,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
         .progress(Progress::Quiet)
         .frame_step(args.step)
         .states(inputs.states)
-        .stop_flag(std::sync::Arc::clone(&stop))
+        .stop_flag(Arc::clone(&stop))
         .sink(sink);
     if let Some(c) = inputs.calibration {
         builder = builder.calibration(c);
@@ -189,9 +203,9 @@ pub fn run(args: ServeArgs) -> Result<()> {
         server.local_addr()
     );
     let result = pipeline.run();
-    if matches!(&result, Ok(s) if !s.interrupted) && !stop.load(Ordering::SeqCst) {
+    if matches!(&result, Ok(s) if !s.interrupted) {
         eprintln!("traffic-net serve: the video ended; its last state stays on view until Ctrl-C");
-        while !stop.load(Ordering::SeqCst) {
+        while !signal.load(Ordering::SeqCst) {
             std::thread::sleep(Duration::from_millis(200));
         }
     }
@@ -204,7 +218,8 @@ pub fn run(args: ServeArgs) -> Result<()> {
     if let Some(e) = &summary.stream_lost {
         bail!("{e}");
     }
-    if summary.interrupted || stop.load(Ordering::SeqCst) {
+    // A video that ran to its end is a complete run, however long it stayed on view after.
+    if summary.interrupted {
         return Err(super::Interrupted {
             frames: summary.frames,
         }

@@ -45,8 +45,10 @@ function drawMap() {
   else { ctx.fillStyle = "#333"; ctx.fillRect(0, 0, canvas.width, canvas.height); }
   let shown = 0;
   const ids = [];
-  ctx.lineWidth = 2;
-  ctx.font = "12px system-ui, sans-serif";
+  // Canvas pixels per screen pixel: labels and lines keep their size however the map is scaled.
+  const px = canvas.clientWidth ? canvas.width / canvas.clientWidth : 1;
+  ctx.lineWidth = 2 * px;
+  ctx.font = Math.round(12 * px) + "px system-ui, sans-serif";
   for (const ru of roadUsers) {
     if (!ru.position_m) continue;
     shown++;
@@ -68,13 +70,13 @@ function drawMap() {
       ctx.strokeStyle = "#fff"; ctx.beginPath(); ctx.moveTo(pts[0][0], pts[0][1]);
       ctx.lineTo(pts[1][0], pts[1][1]); ctx.stroke();
     } else {
-      ctx.fillStyle = c; ctx.fillRect(at[0] - 3, at[1] - 3, 6, 6);
+      ctx.fillStyle = c; ctx.fillRect(at[0] - 3 * px, at[1] - 3 * px, 6 * px, 6 * px);
     }
     const speed = ru.speed_kmh == null ? "" : " " + Math.round(ru.speed_kmh) + " km/h";
     const label = ru.id + " " + ru.class + speed;
     ctx.fillStyle = "rgba(0,0,0,0.6)";
-    ctx.fillRect(at[0] + 6, at[1] - 18, ctx.measureText(label).width + 6, 15);
-    ctx.fillStyle = c; ctx.fillText(label, at[0] + 9, at[1] - 6);
+    ctx.fillRect(at[0] + 6 * px, at[1] - 18 * px, ctx.measureText(label).width + 6 * px, 15 * px);
+    ctx.fillStyle = c; ctx.fillText(label, at[0] + 9 * px, at[1] - 6 * px);
   }
   $("map-count").textContent = shown;
   $("map-ids").textContent = ids.join(",");
