@@ -322,6 +322,7 @@ impl Shared {
 /// the video's frame rate (a run faster than real time would otherwise spend a core on frames
 /// nobody can see). Frames that come while it works are replaced, never queued.
 pub(crate) fn encode_loop(shared: &Shared) {
+    lower_priority();
     let period = Duration::from_secs_f64(1.0 / shared.video_fps.clamp(1.0, 120.0));
     let mut last = Instant::now() - period;
     loop {
@@ -369,6 +370,19 @@ pub(crate) fn encode_loop(shared: &Shared) {
             std::thread::sleep(next - now);
         }
         last = Instant::now();
+    }
+}
+
+/// The stream pictures give way to the analytics when the cores are busy: the counts and
+/// events are the product, the pictures a view of it (a busy machine then streams fewer frames
+/// instead of analysing fewer).
+fn lower_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: `setpriority` with who = 0 changes the nice value of the calling thread only (on
+    // Linux a thread is its own scheduling entity); it touches no memory. Failing (no
+    // permission) leaves the priority as it was, which is fine.
+    unsafe {
+        libc::setpriority(libc::PRIO_PROCESS, 0, 10);
     }
 }
 
