@@ -225,3 +225,19 @@ fn runs_longer_than_an_hour_are_charted_per_minute() -> TestResult {
     }
     Ok(())
 }
+
+/// A run that ends by itself leaves the caller's stop flag alone: `serve` reuses its Ctrl-C flag
+/// after the run (the next signal must be a stop, not the "second Ctrl-C" abort).
+#[test]
+fn a_finished_run_does_not_set_the_callers_stop_flag() -> TestResult {
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let summary = Pipeline::builder(Box::new(CarClip::new(5)), truth_detector())
+        .progress(Progress::Quiet)
+        .stop_flag(Arc::clone(&stop))
+        .build()?
+        .run()?;
+    assert_eq!(summary.frames, 5);
+    assert!(!summary.interrupted);
+    assert!(!stop.load(std::sync::atomic::Ordering::SeqCst));
+    Ok(())
+}

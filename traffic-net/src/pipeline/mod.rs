@@ -450,10 +450,20 @@ impl Pipeline {
 
         let (frame_tx, frame_rx) = sync_channel::<Decoded>(CHANNEL_FRAMES);
         let (det_tx, det_rx) = sync_channel::<Detected>(2);
-        let decode_stop = Arc::clone(&stop);
+        // The caller's flag asks the run to stop; the run's own end stops the decoder through a
+        // flag of its own, so a caller that reuses its flag (e.g. a Ctrl-C handler that counts
+        // signals) does not find it set by a run that ended by itself.
+        let finished = Arc::new(AtomicBool::new(false));
+        let (decode_stop, decode_finished) = (Arc::clone(&stop), Arc::clone(&finished));
         let decoder = std::thread::Builder::new()
             .name("decode".into())
-            .spawn(move || decode_loop(source.as_mut(), &frame_tx, &decode_stop))
+            .spawn(move || {
+                decode_loop(
+                    source.as_mut(),
+                    &frame_tx,
+                    &[&decode_stop, &decode_finished],
+                )
+            })
             .map_err(|e| PipelineError::Stage {
                 stage: "decode thread",
                 reason: e.to_string(),
@@ -511,7 +521,7 @@ impl Pipeline {
         }
         // Stop the producers (they see the closed channel or the flag) and wait for them.
         let interrupted = stop.load(Ordering::SeqCst);
-        stop.store(true, Ordering::SeqCst);
+        finished.store(true, Ordering::SeqCst);
         drop(det_rx);
         let decode_result = decoder.join();
         let _ = detect_thread.join();
@@ -602,9 +612,9 @@ fn info_name(info: &crate::video::VideoInfo) -> String {
 fn decode_loop(
     source: &mut dyn FrameSource,
     tx: &SyncSender<Decoded>,
-    stop: &AtomicBool,
+    stop: &[&AtomicBool],
 ) -> Result<Option<String>, VideoError> {
-    while !stop.load(Ordering::SeqCst) {
+    while !stop.iter().any(|s| s.load(Ordering::SeqCst)) {
         match source.next_frame() {
             Ok(Some(frame)) => {
                 if tx.send(Decoded::Frame(frame)).is_err() {
