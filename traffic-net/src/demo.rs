@@ -830,6 +830,42 @@ fn scene_size_priors() -> Result<traffic_bev::SizePriors, DemoError> {
         .map_err(DemoError::SizePriors)
 }
 
+/// The BEV states of a scene's script: its speed limit and close-encounter distance.
+fn scene_state_config(events: &SceneEvents, parked_after_s: f64) -> StateConfig {
+    StateConfig {
+        speed_limit_mps: events.speed_limit_mps,
+        collision_distance_m: events.close_encounter_m,
+        collision_exit_distance_m: events.close_encounter_m + 0.5,
+        parked_after_s,
+        ..StateConfig::default()
+    }
+}
+
+/// The demo's detector: the simulator's truth of each frame, with the options' noise.
+fn simulated_detector(
+    options: &DemoOptions,
+    w: u32,
+    h: u32,
+) -> Box<dyn crate::pipeline::FrameDetector> {
+    let mut sim_detector = SimulatedDetector::builder()
+        .miss_rate(options.miss_rate)
+        .jitter_px(options.jitter_px)
+        .class_confusion(options.class_confusion)
+        .false_positives_per_frame(options.false_positives_per_frame)
+        .image_size(w, h)
+        .seed(options.seed)
+        .build();
+    Box::new(FnDetector::new(
+        "simulated detector",
+        move |frame: &Frame| {
+            let truth = frame.ground_truth_as::<FrameTruth>().ok_or_else(|| {
+                DetectorError::other(format!("frame {} has no ground truth", frame.index))
+            })?;
+            Ok(sim_detector.detect(truth))
+        },
+    ))
+}
+
 /// Runs the demo and measures it against the ground truth.
 pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoReport, DemoError> {
     let mut config = options.scene.config();
@@ -851,13 +887,7 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         &pairs,
     );
     let scene_events = sim.events().clone();
-    let states = StateConfig {
-        speed_limit_mps: scene_events.speed_limit_mps,
-        collision_distance_m: scene_events.close_encounter_m,
-        collision_exit_distance_m: scene_events.close_encounter_m + 0.5,
-        parked_after_s: options.parked_after_s,
-        ..StateConfig::default()
-    };
+    let states = scene_state_config(&scene_events, options.parked_after_s);
     let (cal_median, cal_max) = calibration_error_m(&sim, &calibration);
 
     let source = SimSource {
@@ -874,20 +904,7 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         unrendered: (!options.render && !options.videos)
             .then(|| Arc::new(sim.background_image().clone())),
     };
-    let mut sim_detector = SimulatedDetector::builder()
-        .miss_rate(options.miss_rate)
-        .jitter_px(options.jitter_px)
-        .class_confusion(options.class_confusion)
-        .false_positives_per_frame(options.false_positives_per_frame)
-        .image_size(w, h)
-        .seed(options.seed)
-        .build();
-    let detector = FnDetector::new("simulated detector", move |frame: &Frame| {
-        let truth = frame.ground_truth_as::<FrameTruth>().ok_or_else(|| {
-            DetectorError::other(format!("frame {} has no ground truth", frame.index))
-        })?;
-        Ok(sim_detector.detect(truth))
-    });
+    let detector = simulated_detector(options, w, h);
 
     let (fps, parked_after_s) = (sim.fps(), options.parked_after_s);
     let (scoring, measured) = Scoring::new(
@@ -912,7 +929,7 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
             ),
         ],
     );
-    let mut builder = Pipeline::builder(Box::new(source), Box::new(detector))
+    let mut builder = Pipeline::builder(Box::new(source), detector)
         .calibration(calibration.clone())
         .satellite(sim.satellite_image().clone())
         .states(states)
@@ -1156,27 +1173,8 @@ pub fn live_demo(options: &DemoOptions) -> Result<LiveDemo, DemoError> {
     let (calibration, _) =
         hand_calibration(&sim, options.calibration_point_noise_px, options.seed)?;
     let scene_events = sim.events().clone();
-    let states = StateConfig {
-        speed_limit_mps: scene_events.speed_limit_mps,
-        collision_distance_m: scene_events.close_encounter_m,
-        collision_exit_distance_m: scene_events.close_encounter_m + 0.5,
-        parked_after_s: options.parked_after_s,
-        ..StateConfig::default()
-    };
-    let mut sim_detector = SimulatedDetector::builder()
-        .miss_rate(options.miss_rate)
-        .jitter_px(options.jitter_px)
-        .class_confusion(options.class_confusion)
-        .false_positives_per_frame(options.false_positives_per_frame)
-        .image_size(w, h)
-        .seed(options.seed)
-        .build();
-    let detector = FnDetector::new("simulated detector", move |frame: &Frame| {
-        let truth = frame.ground_truth_as::<FrameTruth>().ok_or_else(|| {
-            DetectorError::other(format!("frame {} has no ground truth", frame.index))
-        })?;
-        Ok(sim_detector.detect(truth))
-    });
+    let states = scene_state_config(&scene_events, options.parked_after_s);
+    let detector = simulated_detector(options, w, h);
     let source = LoopingSimSource {
         info: VideoInfo {
             width: w,
@@ -1191,7 +1189,7 @@ pub fn live_demo(options: &DemoOptions) -> Result<LiveDemo, DemoError> {
     };
     Ok(LiveDemo {
         source: Box::new(source),
-        detector: Box::new(detector),
+        detector,
         calibration,
         satellite: sim.satellite_image().clone(),
         states,
