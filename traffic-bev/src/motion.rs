@@ -106,6 +106,19 @@ impl MotionConfig {
     }
 }
 
+/// An observed position must be finite.
+fn check_observation(position_m: [f64; 2]) -> Result<(), BevError> {
+    if position_m[0].is_finite() && position_m[1].is_finite() {
+        Ok(())
+    } else {
+        Err(BevError::NonFinitePoint {
+            what: "BEV observation",
+            x: position_m[0],
+            y: position_m[1],
+        })
+    }
+}
+
 /// Factor on the acceleration per frame without an observation.
 const MISSED_ACCELERATION_DECAY: f64 = 0.8;
 
@@ -261,13 +274,7 @@ impl MotionFilter {
         position_m: [f64; 2],
         covariance_m2: [[f64; 2]; 2],
     ) -> Result<(), BevError> {
-        if !(position_m[0].is_finite() && position_m[1].is_finite()) {
-            return Err(BevError::NonFinitePoint {
-                what: "BEV observation",
-                x: position_m[0],
-                y: position_m[1],
-            });
-        }
+        check_observation(position_m)?;
         let p = &mut self.covariance;
         for i in 0..6 {
             for j in [0, 1, 4, 5] {
@@ -304,13 +311,7 @@ impl MotionFilter {
         position_m: [f64; 2],
         covariance_m2: [[f64; 2]; 2],
     ) -> Result<(), BevError> {
-        if !(position_m[0].is_finite() && position_m[1].is_finite()) {
-            return Err(BevError::NonFinitePoint {
-                what: "BEV observation",
-                x: position_m[0],
-                y: position_m[1],
-            });
-        }
+        check_observation(position_m)?;
         let p = &self.covariance;
         let s = Matrix2::new(
             p[(0, 0)] + covariance_m2[0][0],

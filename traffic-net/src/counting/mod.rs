@@ -17,7 +17,7 @@ use image::RgbImage;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use traffic_bev::counting::{
-    CountObservation, CountRow, Counter, CountingConfig, Journey, count_rows, od_rows, zone_rows,
+    CountRow, Counter, CountingConfig, Journey, count_rows, od_rows, zone_rows,
 };
 use traffic_calib::{GeoReference, Point2};
 
@@ -130,24 +130,6 @@ impl CountsSink {
             last_time_s: 0.0,
             map,
         })
-    }
-
-    fn observations(&self, a: &FrameAnalysis) -> Vec<CountObservation> {
-        match self.plan.space {
-            CountSpace::Metres => a.states.iter().map(CountObservation::from).collect(),
-            CountSpace::CameraPixels => a
-                .tracks
-                .iter()
-                .map(|t| CountObservation {
-                    id: t.id,
-                    class: t.class,
-                    position: t.ground_point(),
-                    speed_mps: None,
-                    length_m: None,
-                    predicted: t.detection.is_none(),
-                })
-                .collect(),
-        }
     }
 
     /// A position in the output units: WGS84 `[lon, lat]` when georeferenced, else as counted.
@@ -380,7 +362,7 @@ pub(crate) fn wgs84(g: &GeoReference, p: [f64; 2], metres_per_pixel: f64) -> [f6
 
 impl Sink for CountsSink {
     fn frame(&mut self, a: &FrameAnalysis) -> Result<(), PipelineError> {
-        let obs = self.observations(a);
+        let obs = self.plan.observations(a);
         self.counter.update(a.frame.time_s, &obs);
         self.last_time_s = a.frame.time_s;
         let finished = self.counter.drain_finished();

@@ -77,6 +77,32 @@ pub struct CountingPlan {
     pub metres_per_pixel: f64,
 }
 
+impl CountingPlan {
+    /// A frame's road users as the counter takes them in this plan's space: BEV states in
+    /// metres, or each track's box bottom centre in camera pixels.
+    pub fn observations(
+        &self,
+        a: &crate::pipeline::FrameAnalysis,
+    ) -> Vec<traffic_bev::counting::CountObservation> {
+        use traffic_bev::counting::CountObservation;
+        match self.space {
+            CountSpace::Metres => a.states.iter().map(CountObservation::from).collect(),
+            CountSpace::CameraPixels => a
+                .tracks
+                .iter()
+                .map(|t| CountObservation {
+                    id: t.id,
+                    class: t.class,
+                    position: t.ground_point(),
+                    speed_mps: None,
+                    length_m: None,
+                    predicted: t.detection.is_none(),
+                })
+                .collect(),
+        }
+    }
+}
+
 /// A parsed zones file, before it is resolved against a calibration.
 #[derive(Debug, Clone)]
 pub struct ZonesFile {

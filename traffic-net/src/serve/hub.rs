@@ -4,7 +4,7 @@
 //! free, and messages go into a bounded broadcast ring that slow clients fall behind on.
 
 use super::messages::{CrossingMessage, Envelope, EventMessage, FrameMessage, Message, RoadUser};
-use crate::counting::{CountSpace, CountingPlan, ZoneOverlay};
+use crate::counting::{CountingPlan, ZoneOverlay};
 use crate::pipeline::{
     FrameAnalysis, PipelineError, RenderJob, RunArtifacts, Sink, SinkOutput, Tails,
 };
@@ -14,7 +14,7 @@ use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
-use traffic_bev::counting::{CountObservation, Counter, CountingConfig, Journey};
+use traffic_bev::counting::{Counter, CountingConfig, Journey};
 use traffic_calib::Calibration;
 use traffic_heatmap::HeatMap;
 
@@ -441,21 +441,7 @@ impl LiveSink {
         let Some((counter, plan)) = self.counter.as_mut() else {
             return Vec::new();
         };
-        let observations: Vec<CountObservation> = match plan.space {
-            CountSpace::Metres => a.states.iter().map(CountObservation::from).collect(),
-            CountSpace::CameraPixels => a
-                .tracks
-                .iter()
-                .map(|t| CountObservation {
-                    id: t.id,
-                    class: t.class,
-                    position: t.ground_point(),
-                    speed_mps: None,
-                    length_m: None,
-                    predicted: t.detection.is_none(),
-                })
-                .collect(),
-        };
+        let observations = plan.observations(a);
         counter.update(a.frame.time_s, &observations);
         let finished: Vec<Journey> = counter.drain_finished();
         let lines = counter.lines();
