@@ -1,10 +1,11 @@
 //! The counter: per road user, line crossings with hysteresis, zone entries and exits, and per
 //! zone its occupancy and queue, frame by frame.
 
-use super::geometry::{CountingLine, Grid, Zone, grown_bounds, step_near};
+use super::geometry::{CountingLine, Grid, Zone, boxes_meet, grown_bounds, step_near};
 use crate::error::{check_non_negative, check_positive};
 use crate::{BevError, RoadUserState, SizePriors};
-use rustc_hash::FxHashMap;
+use rustc_hash::{FxHashMap, FxHashSet};
+use slab::Slab;
 use std::collections::BTreeMap;
 use traffic_detect::RoadUserClass;
 
@@ -267,6 +268,20 @@ struct Open {
     zones: Vec<ZoneState>,
     /// The counter's frame number when it was last reported (observed or predicted).
     seen_frame: u64,
+    /// How far it was from every line and zone when it last looked.
+    clearance: Clearance,
+}
+
+/// A road user far from every line and zone need not look for them again until it has
+/// moved that far: most road users, most frames, skip the grids.
+#[derive(Debug, Clone, Copy, Default)]
+struct Clearance {
+    /// The L∞ distance from where it looked to the nearest line or zone it could reach.
+    distance: f64,
+    /// The half length that distance was measured with (a longer road user reaches further).
+    half_length: f64,
+    /// The L∞ length of its steps since.
+    travelled: f64,
 }
 
 impl Open {
@@ -290,10 +305,28 @@ fn class_group(c: RoadUserClass) -> u8 {
     }
 }
 
+impl Bounds {
+    /// How far (L∞) a road user of `half_length` at `p` may move before a line or zone box
+    /// could matter to it; negative when one already may.
+    fn clearance(&self, p: [f64; 2], half_length: f64) -> f64 {
+        // Outside a box, the largest of these is its L∞ distance; inside, all are ≤ 0.
+        let away = |b: &[f64; 4]| {
+            (b[0] - p[0])
+                .max(p[0] - b[2])
+                .max(b[1] - p[1])
+                .max(p[1] - b[3])
+        };
+        let lines = self.lines.iter().map(|b| away(b) - half_length);
+        let zones = self.zones.iter().map(away);
+        lines.chain(zones).fold(f64::INFINITY, f64::min)
+    }
+}
+
 /// Where the counter looks at all: a road user outside a box is skipped for that line or zone.
 #[derive(Debug, Clone)]
 struct Bounds {
-    /// Each line's bounding box grown by how far from it anything can still happen.
+    /// Each line's bounding box grown by how far from it anything can still happen, but for
+    /// half the road user's length.
     lines: Vec<[f64; 4]>,
     /// Each zone's bounding box grown by the hysteresis.
     zones: Vec<[f64; 4]>,
@@ -346,9 +379,11 @@ pub struct Counter {
     zones: Vec<Zone>,
     bounds: Bounds,
     config: CountingConfig,
-    open: FxHashMap<u64, Open>,
-    /// Track id → the passage it moves.
-    track_journey: FxHashMap<u64, u64>,
+    /// The passages under way, in slots reused as they end (compact: the per-frame lookups
+    /// stay in cache).
+    open: Slab<Open>,
+    /// Track id → the slot of the passage it moves (its own, or one it was handed on to).
+    track_slot: FxHashMap<u64, usize>,
     closed: Vec<Journey>,
     zone_intervals: Vec<BTreeMap<usize, ZoneInterval>>,
     zone_frames: Vec<ZoneFrame>,
@@ -358,14 +393,21 @@ pub struct Counter {
     /// Time of the first frame.
     start_s: Option<f64>,
     recent: RecentCrossings,
+    /// The observed track ids of frame `frame_observed_no`.
+    frame_observed: FxHashSet<u64>,
+    frame_observed_no: u64,
 }
 
 /// Two tracks on one vehicle (a detector's double box the tracker follows twice) cross a line
 /// together: the crossings counted in the last seconds, to count such a second one not at all.
 #[derive(Debug, Clone)]
 struct RecentCrossings {
-    /// `(passage, line, forward, time_s, point)`.
-    crossings: std::collections::VecDeque<(u64, usize, bool, f64, [f64; 2])>,
+    /// Per line, by crossing time (ordered key, then an insertion number):
+    /// `(passage, forward, point)`. A busy line counts a crossing every second or so,
+    /// so a range query in time replaces a scan of everything counted in the last
+    /// `RECENT_KEEP_S` (which was most of the counter's time).
+    by_line: Vec<BTreeMap<(i64, u64), (u64, bool, [f64; 2])>>,
+    inserted: u64,
     radius: f64,
 }
 
@@ -377,26 +419,48 @@ const DUPLICATE_WINDOW_S: f64 = 0.3;
 /// passage ends is timed up to `stitch_gap_s` and more earlier), seconds.
 const RECENT_KEEP_S: f64 = 30.0;
 
+/// A key that orders like `f64::total_cmp`.
+fn time_key(t: f64) -> i64 {
+    let bits = t.to_bits() as i64;
+    bits ^ (((bits >> 63) as u64) >> 1) as i64
+}
+
 impl RecentCrossings {
+    fn new(lines: usize, radius: f64) -> Self {
+        Self {
+            by_line: vec![BTreeMap::new(); lines],
+            inserted: 0,
+            radius,
+        }
+    }
+
     /// Whether `c` of `passage` repeats a crossing of another passage; if not, remembers it.
     fn is_duplicate(&mut self, passage: u64, c: &Crossing) -> bool {
-        while self
-            .crossings
-            .front()
-            .is_some_and(|e| e.3 < c.time_s - RECENT_KEEP_S)
+        let Some(recent) = self.by_line.get_mut(c.line) else {
+            return false;
+        };
+        let oldest = time_key(c.time_s - RECENT_KEEP_S);
+        while recent
+            .first_key_value()
+            .is_some_and(|(&(t, _), _)| t < oldest)
         {
-            self.crossings.pop_front();
+            recent.pop_first();
         }
-        let twin = self.crossings.iter().any(|&(j, line, forward, t, p)| {
-            j != passage
-                && line == c.line
-                && forward == c.forward
-                && (t - c.time_s).abs() <= DUPLICATE_WINDOW_S
-                && (p[0] - c.point[0]).hypot(p[1] - c.point[1]) <= self.radius
-        });
+        let window =
+            time_key(c.time_s - DUPLICATE_WINDOW_S)..=time_key(c.time_s + DUPLICATE_WINDOW_S);
+        let twin = recent
+            .range((*window.start(), 0)..=(*window.end(), u64::MAX))
+            .any(|(_, &(j, forward, p))| {
+                j != passage
+                    && forward == c.forward
+                    && (p[0] - c.point[0]).hypot(p[1] - c.point[1]) <= self.radius
+            });
         if !twin {
-            self.crossings
-                .push_back((passage, c.line, c.forward, c.time_s, c.point));
+            self.inserted += 1;
+            recent.insert(
+                (time_key(c.time_s), self.inserted),
+                (passage, c.forward, c.point),
+            );
         }
         twin
     }
@@ -413,12 +477,9 @@ impl Counter {
         // Three hysteresis widths: 1.5 m, or 18 camera pixels.
         let duplicate_radius = 3.0 * config.hysteresis;
         let n = zones.len();
-        let longest = RoadUserClass::ALL
-            .iter()
-            .map(|&c| config.sizes.get(c).length_m)
-            .fold(0.0, f64::max);
-        // Beyond this a position neither arms (it arms again nearer), crosses nor covers a line.
-        let margin = 6.0 * config.hysteresis + longest / 2.0;
+        // Beyond this plus half its length a road user neither arms (it arms again nearer),
+        // crosses nor covers a line.
+        let margin = 6.0 * config.hysteresis;
         let line_bounds: Vec<[f64; 4]> = lines
             .iter()
             .map(|l| grown_bounds(l.points(), margin))
@@ -427,6 +488,7 @@ impl Counter {
             .iter()
             .map(|z| grown_bounds(z.ring(), config.hysteresis))
             .collect();
+        let recent = RecentCrossings::new(lines.len(), duplicate_radius);
         Ok(Self {
             bounds: Bounds {
                 line_grid: Grid::new(&line_bounds),
@@ -437,8 +499,8 @@ impl Counter {
             lines,
             zones,
             config,
-            open: FxHashMap::default(),
-            track_journey: FxHashMap::default(),
+            open: Slab::new(),
+            track_slot: FxHashMap::default(),
             closed: Vec::new(),
             zone_intervals: vec![BTreeMap::new(); n],
             zone_frames: vec![
@@ -451,10 +513,9 @@ impl Counter {
             now_s: 0.0,
             frame_no: 0,
             start_s: None,
-            recent: RecentCrossings {
-                crossings: std::collections::VecDeque::new(),
-                radius: duplicate_radius,
-            },
+            recent,
+            frame_observed: FxHashSet::default(),
+            frame_observed_no: 0,
         })
     }
 
@@ -492,19 +553,15 @@ impl Counter {
             }
             // A passage is keyed by its first track's id; the tracks it was handed on to are
             // looked up.
-            let key = if self.open.contains_key(&obs.id) {
-                obs.id
-            } else {
-                match self.track_journey.get(&obs.id) {
-                    Some(&j) => j,
-                    None => match self.start(time_s, obs, observations) {
-                        Some(j) => j,
-                        None => continue,
-                    },
-                }
+            let slot = match self.track_slot.get(&obs.id) {
+                Some(&slot) => slot,
+                None => match self.start(time_s, obs, observations) {
+                    Some(slot) => slot,
+                    None => continue,
+                },
             };
             // A track this passage was handed on from: what it still reports is ignored.
-            if let Some(open) = self.open.get_mut(&key)
+            if let Some(open) = self.open.get_mut(slot)
                 && open.current_track == obs.id
             {
                 open.seen_frame = frame_no;
@@ -519,6 +576,7 @@ impl Counter {
                         &self.bounds,
                         &self.config,
                     );
+                    let key = open.journey.id;
                     let mut k = before;
                     while k < open.journey.crossings.len() {
                         if self.recent.is_duplicate(key, &open.journey.crossings[k]) {
@@ -552,38 +610,43 @@ impl Counter {
     /// Ends every open passage (pending crossings of road users last seen past the line count)
     /// and returns all passages not drained yet.
     pub fn finish(&mut self) -> Vec<Journey> {
-        let ids: Vec<u64> = self.open.keys().copied().collect();
-        let mut ids = ids;
+        let mut ids: Vec<(u64, usize)> = self.open.iter().map(|(k, o)| (o.journey.id, k)).collect();
         ids.sort_unstable();
-        for id in ids {
-            self.close(id);
+        for (_, slot) in ids {
+            self.close(slot);
         }
         self.drain_finished()
     }
 
-    /// A track seen for the first time: continues a lost passage or starts a new one.
+    /// A track seen for the first time: continues a lost passage or starts a new one; returns
+    /// the passage's slot.
     fn start(
         &mut self,
         time_s: f64,
         obs: &CountObservation,
         frame: &[CountObservation],
-    ) -> Option<u64> {
+    ) -> Option<usize> {
         if obs.predicted {
             return None;
         }
         let group = class_group(obs.class);
-        let mut best: Option<(f64, u64)> = None;
-        for (&id, open) in &self.open {
+        // The frame's observed tracks, gathered once per frame that starts a track (a
+        // scan of the frame per open passage was quadratic in the road users).
+        if self.frame_observed_no != self.frame_no {
+            self.frame_observed_no = self.frame_no;
+            self.frame_observed.clear();
+            self.frame_observed
+                .extend(frame.iter().filter(|o| !o.predicted).map(|o| o.id));
+        }
+        let mut best: Option<(f64, u64, usize)> = None;
+        for (slot, open) in &self.open {
             let Some((t0, p0)) = open.last else { continue };
             let dt = time_s - t0;
             if dt <= 0.0 || dt > self.config.stitch_gap_s {
                 continue;
             }
             // Its own track still observed in this frame: a different road user.
-            if frame
-                .iter()
-                .any(|o| o.id == open.current_track && !o.predicted)
-            {
+            if self.frame_observed.contains(&open.current_track) {
                 continue;
             }
             if class_group(open.majority()) != group {
@@ -593,17 +656,19 @@ impl Counter {
             let d = (obs.position[0] - predicted[0]).hypot(obs.position[1] - predicted[1]);
             let speed = open.velocity[0].hypot(open.velocity[1]);
             let gate = self.config.stitch_radius + 0.2 * speed * dt;
-            if d <= gate && best.is_none_or(|(bd, _)| d < bd) {
-                best = Some((d, id));
+            // Ties go to the older passage (the lower first track id).
+            let id = open.journey.id;
+            if d <= gate && best.is_none_or(|(bd, bid, _)| d < bd || d == bd && id < bid) {
+                best = Some((d, id, slot));
             }
         }
-        if let Some((_, id)) = best {
-            if let Some(open) = self.open.get_mut(&id) {
+        if let Some((_, _, slot)) = best {
+            if let Some(open) = self.open.get_mut(slot) {
                 open.current_track = obs.id;
                 open.journey.track_ids.push(obs.id);
             }
-            self.track_journey.insert(obs.id, id);
-            return Some(id);
+            self.track_slot.insert(obs.id, slot);
+            return Some(slot);
         }
         let open = Open {
             journey: Journey {
@@ -631,34 +696,36 @@ impl Counter {
             lines: vec![LineState::default(); self.lines.len()],
             zones: vec![ZoneState::default(); self.zones.len()],
             seen_frame: 0,
+            clearance: Clearance::default(),
         };
-        self.open.insert(obs.id, open);
-        self.track_journey.insert(obs.id, obs.id);
-        Some(obs.id)
+        let slot = self.open.insert(open);
+        self.track_slot.insert(obs.id, slot);
+        Some(slot)
     }
 
     fn close_lost(&mut self, time_s: f64) {
         let gap = self.config.stitch_gap_s;
-        let mut lost: Vec<u64> = self
+        let mut lost: Vec<(u64, usize)> = self
             .open
             .iter()
             .filter(|(_, o)| {
                 o.seen_frame != self.frame_no && o.last.is_none_or(|(t, _)| time_s - t > gap)
             })
-            .map(|(&id, _)| id)
+            .map(|(slot, o)| (o.journey.id, slot))
             .collect();
         lost.sort_unstable();
-        for id in lost {
-            self.close(id);
+        for (_, slot) in lost {
+            self.close(slot);
         }
     }
 
-    fn close(&mut self, id: u64) {
-        let Some(mut open) = self.open.remove(&id) else {
+    fn close(&mut self, slot: usize) {
+        let Some(mut open) = self.open.try_remove(slot) else {
             return;
         };
+        let id = open.journey.id;
         for t in &open.journey.track_ids {
-            self.track_journey.remove(t);
+            self.track_slot.remove(t);
         }
         let class = open.majority();
         let length = if open.lengths.is_empty() {
@@ -735,7 +802,7 @@ impl Counter {
             f.occupancy = 0;
         }
         let frame_no = self.frame_no;
-        for o in self.open.values().filter(|o| o.seen_frame == frame_no) {
+        for (_, o) in self.open.iter().filter(|(_, o)| o.seen_frame == frame_no) {
             for &k in &o.active_zones {
                 if o.zones[k as usize].inside {
                     self.zone_frames[k as usize].occupancy += 1;
@@ -745,7 +812,8 @@ impl Counter {
         for (k, zone) in self.zones.iter().enumerate() {
             let inside = || {
                 self.open
-                    .values()
+                    .iter()
+                    .map(|(_, o)| o)
                     .filter(move |o| o.seen_frame == frame_no && o.zones[k].inside)
             };
             let occupancy = self.zone_frames[k].occupancy;
@@ -836,173 +904,195 @@ fn observe(
     open.observations += 1;
     // The lines near this step, and those it was near before (which may need to learn that it
     // has left them); the others were far and still are.
-    let step_box = match prev {
-        Some((_, p0)) => [
-            p0[0].min(p[0]),
-            p0[1].min(p[1]),
-            p0[0].max(p[0]),
-            p0[1].max(p[1]),
-        ],
-        None => [p[0], p[1], p[0], p[1]],
-    };
-    let mut candidates = std::mem::take(&mut open.scratch);
-    candidates.clear();
-    bounds.line_grid.query(step_box, &mut candidates);
-    candidates.extend_from_slice(&open.active_lines);
-    candidates.sort_unstable();
-    candidates.dedup();
-    open.active_lines.clear();
-    for &k in &candidates {
-        let k = k as usize;
-        let line = &lines[k];
-        let state = &mut open.lines[k];
-        let near = match prev {
-            Some((_, p0)) => step_near(&bounds.lines[k], p0, p),
-            None => step_near(&bounds.lines[k], p, p),
-        };
-        if !near && state.pending.is_none() {
-            // Too far to cross the line or cover it this step (most lines, most of the time).
-            if state.counted {
-                state.left_line = true;
-            } else {
-                state.occupancy_s = 0.0;
-            }
-            continue;
+    let step_linf = prev.map_or(0.0, |(_, p0)| {
+        (p[0] - p0[0]).abs().max((p[1] - p0[1]).abs())
+    });
+    let c = open.clearance;
+    let clear = prev.is_some()
+        && open.active_lines.is_empty()
+        && open.active_zones.is_empty()
+        && half_length <= c.half_length
+        && c.travelled + step_linf < c.distance;
+    if clear {
+        open.clearance.travelled += step_linf;
+    } else {
+        // The step's box grown by half the road user's length: where it may cover a line.
+        let p0 = prev.map_or(p, |(_, p0)| p0);
+        let reach = [
+            p0[0].min(p[0]) - half_length,
+            p0[1].min(p[1]) - half_length,
+            p0[0].max(p[0]) + half_length,
+            p0[1].max(p[1]) + half_length,
+        ];
+        let mut candidates = std::mem::take(&mut open.scratch);
+        candidates.clear();
+        bounds.line_grid.query(reach, &mut candidates);
+        for &k in &open.active_lines {
+            candidates.push(k);
         }
-        open.active_lines.push(k as u32);
-        // First step near the line: the side it came from may be the step's start.
-        if arms_prev
-            && state.armed_left.is_none()
-            && let Some((_, p0)) = prev
-        {
-            let (d0, alongside0) = line.side(p0);
-            if alongside0 && d0.abs() >= h {
-                state.armed_left = Some(d0 > 0.0);
+        candidates.sort_unstable();
+        candidates.dedup();
+        open.active_lines.clear();
+        for &k in &candidates {
+            let k = k as usize;
+            let line = &lines[k];
+            let state = &mut open.lines[k];
+            let near = boxes_meet(&bounds.lines[k], &reach);
+            if !near && state.pending.is_none() {
+                // Too far to cross the line or cover it this step (most lines, most of the time).
+                if state.counted {
+                    state.left_line = true;
+                } else {
+                    state.occupancy_s = 0.0;
+                }
+                continue;
             }
-        }
-        let (d, alongside) = line.side(p);
-        if let Some((t0, p0)) = prev {
-            if let Some((u, x)) = line.crossing(p0, p) {
-                let forward = line.side(p0).0 < 0.0;
-                match &state.pending {
-                    // Back across before it counted: flicker, or it really turned back. The
-                    // first crossing is kept for the time it crosses again without having
-                    // been back on its side for good.
-                    Some(pd) if pd.forward != forward => state.flicker = state.pending.take(),
-                    Some(_) => {}
-                    None => {
-                        if !state.counted && state.armed_left == Some(!forward) {
-                            state.pending = match state.flicker.take() {
-                                Some(first) if first.forward == forward => Some(first),
-                                _ => Some(Pending {
-                                    forward,
-                                    time_s: t0 + u * (t - t0),
-                                    point: x,
-                                    speed_mps: obs.speed_mps,
-                                }),
-                            };
+            open.active_lines.push(k as u32);
+            // First step near the line: the side it came from may be the step's start.
+            if arms_prev
+                && state.armed_left.is_none()
+                && let Some((_, p0)) = prev
+            {
+                let (d0, alongside0) = line.side(p0);
+                if alongside0 && d0.abs() >= h {
+                    state.armed_left = Some(d0 > 0.0);
+                }
+            }
+            let (d, alongside) = line.side(p);
+            if let Some((t0, p0)) = prev {
+                if let Some((u, x)) = line.crossing(p0, p) {
+                    let forward = line.side(p0).0 < 0.0;
+                    match &state.pending {
+                        // Back across before it counted: flicker, or it really turned back. The
+                        // first crossing is kept for the time it crosses again without having
+                        // been back on its side for good.
+                        Some(pd) if pd.forward != forward => state.flicker = state.pending.take(),
+                        Some(_) => {}
+                        None => {
+                            if !state.counted && state.armed_left == Some(!forward) {
+                                state.pending = match state.flicker.take() {
+                                    Some(first) if first.forward == forward => Some(first),
+                                    _ => Some(Pending {
+                                        forward,
+                                        time_s: t0 + u * (t - t0),
+                                        point: x,
+                                        speed_mps: obs.speed_mps,
+                                    }),
+                                };
+                            }
                         }
                     }
                 }
-            }
-            // The time its length covers the line around its crossing: the stretch on the
-            // line before it counted and until it leaves the line after.
-            if alongside && d.abs() <= half_length {
-                if !state.left_line {
-                    state.occupancy_s += t - t0;
+                // The time its length covers the line around its crossing: the stretch on the
+                // line before it counted and until it leaves the line after.
+                if alongside && d.abs() <= half_length {
+                    if !state.left_line {
+                        state.occupancy_s += t - t0;
+                    }
+                } else if state.counted {
+                    state.left_line = true;
+                } else {
+                    state.occupancy_s = 0.0;
                 }
-            } else if state.counted {
-                state.left_line = true;
-            } else {
-                state.occupancy_s = 0.0;
             }
-        }
-        state.last_left = d > 0.0;
-        if let Some(pd) = &state.pending {
-            let past = (d > 0.0) == pd.forward;
-            if past && ((alongside && d.abs() >= h) || t - pd.time_s >= config.confirm_s) {
-                open.journey.crossings.push(Crossing {
-                    line: k,
-                    lane: line.lane_at(pd.point),
-                    forward: pd.forward,
-                    time_s: pd.time_s,
-                    point: pd.point,
-                    speed_mps: pd.speed_mps,
-                    occupancy_s: 0.0,
-                });
-                state.counted = true;
-                state.armed_left = Some(pd.forward);
-                state.pending = None;
-            }
-        } else if arms && alongside && d.abs() >= h {
-            state.armed_left = Some(d > 0.0);
-            state.flicker = None;
-        }
-    }
-    candidates.clear();
-    bounds
-        .zone_grid
-        .query([p[0], p[1], p[0], p[1]], &mut candidates);
-    candidates.extend_from_slice(&open.active_zones);
-    candidates.sort_unstable();
-    candidates.dedup();
-    open.active_zones.clear();
-    for &k in &candidates {
-        let k = k as usize;
-        let zone = &zones[k];
-        let state = &mut open.zones[k];
-        if !state.inside && state.candidate.is_none() && !step_near(&bounds.zones[k], p, p) {
-            continue;
-        }
-        open.active_zones.push(k as u32);
-        let raw_inside = zone.contains(p);
-        let Some((t0, p0)) = prev else {
-            state.inside = raw_inside;
-            state.inside_when_first_seen = raw_inside;
-            state.entered_s = t;
-            continue;
-        };
-        if raw_inside == state.inside {
-            state.candidate = None;
-            continue;
-        }
-        let when = match state.candidate {
-            Some((to, when)) if to == raw_inside => when,
-            _ => {
-                let u = zone.crossing(p0, p).unwrap_or(1.0);
-                t0 + u * (t - t0)
-            }
-        };
-        state.candidate = Some((raw_inside, when));
-        // The distance to the border only when it changed side (a square root per edge).
-        if zone.depth(p).abs() >= h || t - when >= config.confirm_s {
-            state.candidate = None;
-            state.inside = raw_inside;
-            if raw_inside {
-                state.entered_s = when;
-                state.inside_when_first_seen = false;
-                // Out and back in within `confirm_s` (a position jump at the border, e.g. when
-                // the 3D box is first fitted): one stay.
-                if let Some(last) = open.journey.visits.last()
-                    && last.zone == k
-                    && when - last.exited_s <= config.confirm_s
-                {
-                    state.entered_s = last.entered_s;
-                    state.inside_when_first_seen = last.inside_when_first_seen;
-                    open.journey.visits.pop();
+            state.last_left = d > 0.0;
+            if let Some(pd) = &state.pending {
+                let past = (d > 0.0) == pd.forward;
+                if past && ((alongside && d.abs() >= h) || t - pd.time_s >= config.confirm_s) {
+                    open.journey.crossings.push(Crossing {
+                        line: k,
+                        lane: line.lane_at(pd.point),
+                        forward: pd.forward,
+                        time_s: pd.time_s,
+                        point: pd.point,
+                        speed_mps: pd.speed_mps,
+                        occupancy_s: 0.0,
+                    });
+                    state.counted = true;
+                    state.armed_left = Some(pd.forward);
+                    state.pending = None;
                 }
-            } else {
-                open.journey.visits.push(ZoneVisit {
-                    zone: k,
-                    entered_s: state.entered_s,
-                    exited_s: when,
-                    inside_when_first_seen: state.inside_when_first_seen,
-                    inside_when_last_seen: false,
-                });
+            } else if arms && alongside && d.abs() >= h {
+                state.armed_left = Some(d > 0.0);
+                state.flicker = None;
             }
         }
+        candidates.clear();
+        bounds
+            .zone_grid
+            .query([p[0], p[1], p[0], p[1]], &mut candidates);
+        for &k in &open.active_zones {
+            candidates.push(k);
+        }
+        candidates.sort_unstable();
+        candidates.dedup();
+        open.active_zones.clear();
+        for &k in &candidates {
+            let k = k as usize;
+            let zone = &zones[k];
+            let state = &mut open.zones[k];
+            if !state.inside && state.candidate.is_none() && !step_near(&bounds.zones[k], p, p) {
+                continue;
+            }
+            open.active_zones.push(k as u32);
+            let raw_inside = zone.contains(p);
+            let Some((t0, p0)) = prev else {
+                state.inside = raw_inside;
+                state.inside_when_first_seen = raw_inside;
+                state.entered_s = t;
+                continue;
+            };
+            if raw_inside == state.inside {
+                state.candidate = None;
+                continue;
+            }
+            let when = match state.candidate {
+                Some((to, when)) if to == raw_inside => when,
+                _ => {
+                    let u = zone.crossing(p0, p).unwrap_or(1.0);
+                    t0 + u * (t - t0)
+                }
+            };
+            state.candidate = Some((raw_inside, when));
+            // The distance to the border only when it changed side (a square root per edge).
+            if zone.depth(p).abs() >= h || t - when >= config.confirm_s {
+                state.candidate = None;
+                state.inside = raw_inside;
+                if raw_inside {
+                    state.entered_s = when;
+                    state.inside_when_first_seen = false;
+                    // Out and back in within `confirm_s` (a position jump at the border, e.g. when
+                    // the 3D box is first fitted): one stay.
+                    if let Some(last) = open.journey.visits.last()
+                        && last.zone == k
+                        && when - last.exited_s <= config.confirm_s
+                    {
+                        state.entered_s = last.entered_s;
+                        state.inside_when_first_seen = last.inside_when_first_seen;
+                        open.journey.visits.pop();
+                    }
+                } else {
+                    open.journey.visits.push(ZoneVisit {
+                        zone: k,
+                        entered_s: state.entered_s,
+                        exited_s: when,
+                        inside_when_first_seen: state.inside_when_first_seen,
+                        inside_when_last_seen: false,
+                    });
+                }
+            }
+        }
+        open.scratch = candidates;
+        open.clearance = if open.active_lines.is_empty() && open.active_zones.is_empty() {
+            Clearance {
+                distance: bounds.clearance(p, half_length),
+                half_length,
+                travelled: 0.0,
+            }
+        } else {
+            Clearance::default()
+        };
     }
-    open.scratch = candidates;
     if let Some((t0, p0)) = prev {
         let dt = t - t0;
         if dt > 0.0 {

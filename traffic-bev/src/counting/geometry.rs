@@ -94,6 +94,11 @@ pub(crate) fn grown_bounds(points: &[[f64; 2]], margin: f64) -> [f64; 4] {
     [b[0] - margin, b[1] - margin, b[2] + margin, b[3] + margin]
 }
 
+/// Whether two boxes `[min x, min y, max x, max y]` meet.
+pub(crate) fn boxes_meet(a: &[f64; 4], b: &[f64; 4]) -> bool {
+    a[0] <= b[2] && b[0] <= a[2] && a[1] <= b[3] && b[1] <= a[3]
+}
+
 /// Whether the segment `p0 → p1` (its bounding box) may meet the box `b`.
 pub(crate) fn step_near(b: &[f64; 4], p0: [f64; 2], p1: [f64; 2]) -> bool {
     p0[0].max(p1[0]) >= b[0]
@@ -102,14 +107,26 @@ pub(crate) fn step_near(b: &[f64; 4], p0: [f64; 2], p1: [f64; 2]) -> bool {
         && p0[1].min(p1[1]) <= b[3]
 }
 
+/// `v.floor()` for the grid's cell numbers: without SSE4.1 (not in the x86-64 baseline)
+/// `f64::floor` is a libm call, which was a tenth of the counter's time. Values beyond ±2⁶³
+/// saturate, which the clamping to the grid absorbs.
+fn floor(v: f64) -> f64 {
+    let t = v as i64 as f64;
+    if t > v { t - 1.0 } else { t }
+}
+
 /// A uniform grid over boxes: which boxes a query box may meet, without testing them all (a
 /// city junction has tens of lines and zones, a frame a hundred road users).
 #[derive(Debug, Clone)]
 pub(crate) struct Grid {
     origin: [f64; 2],
-    cell: f64,
+    /// 1 / the cells' side (a multiplication per coordinate, not a division).
+    inv_cell: f64,
     dims: [usize; 2],
-    cells: Vec<Vec<u32>>,
+    /// Cell `c` (row by row) holds `items[starts[c]..starts[c + 1]]`: a row of cells is one
+    /// contiguous run, so a query copies one slice per row.
+    starts: Vec<u32>,
+    items: Vec<u32>,
 }
 
 /// Cells along the grid's longer side at most.
@@ -136,9 +153,10 @@ impl Grid {
         if boxes.is_empty() || !smallest.is_finite() {
             return Self {
                 origin: [0.0; 2],
-                cell: 1.0,
+                inv_cell: 1.0,
                 dims: [0, 0],
-                cells: Vec::new(),
+                starts: Vec::new(),
+                items: Vec::new(),
             };
         }
         let extent = (all[2] - all[0]).max(all[3] - all[1]);
@@ -149,18 +167,25 @@ impl Grid {
         ];
         let mut grid = Self {
             origin: [all[0], all[1]],
-            cell,
+            inv_cell: 1.0 / cell,
             dims,
-            cells: vec![Vec::new(); dims[0] * dims[1]],
+            starts: Vec::new(),
+            items: Vec::new(),
         };
+        let mut cells = vec![Vec::new(); dims[0] * dims[1]];
         for (i, b) in boxes.iter().enumerate() {
             if let Some([x0, y0, x1, y1]) = grid.span(b) {
                 for y in y0..=y1 {
-                    for x in x0..=x1 {
-                        grid.cells[y * dims[0] + x].push(i as u32);
+                    for cell in &mut cells[y * dims[0] + x0..=y * dims[0] + x1] {
+                        cell.push(i as u32);
                     }
                 }
             }
+        }
+        grid.starts.push(0);
+        for cell in cells {
+            grid.items.extend(cell);
+            grid.starts.push(grid.items.len() as u32);
         }
         grid
     }
@@ -171,10 +196,13 @@ impl Grid {
         if w == 0 {
             return None;
         }
-        let cx = |v: f64| ((v - self.origin[0]) / self.cell).floor();
-        let cy = |v: f64| ((v - self.origin[1]) / self.cell).floor();
+        if b.iter().any(|v| v.is_nan()) {
+            return None;
+        }
+        let cx = |v: f64| floor((v - self.origin[0]) * self.inv_cell);
+        let cy = |v: f64| floor((v - self.origin[1]) * self.inv_cell);
         let (x0, x1, y0, y1) = (cx(b[0]), cx(b[2]), cy(b[1]), cy(b[3]));
-        if x1 < 0.0 || y1 < 0.0 || x0 >= w as f64 || y0 >= h as f64 || x0.is_nan() || y0.is_nan() {
+        if x1 < 0.0 || y1 < 0.0 || x0 >= w as f64 || y0 >= h as f64 {
             return None;
         }
         let clamp = |v: f64, n: usize| (v.max(0.0) as usize).min(n - 1);
@@ -185,8 +213,11 @@ impl Grid {
     pub(crate) fn query(&self, b: [f64; 4], out: &mut Vec<u32>) {
         if let Some([x0, y0, x1, y1]) = self.span(&b) {
             for y in y0..=y1 {
-                for x in x0..=x1 {
-                    out.extend_from_slice(&self.cells[y * self.dims[0] + x]);
+                let row = y * self.dims[0];
+                let (from, to) = (self.starts[row + x0], self.starts[row + x1 + 1]);
+                // A few indices at a time: a loop, not a call to memmove.
+                for &i in &self.items[from as usize..to as usize] {
+                    out.push(i);
                 }
             }
         }
