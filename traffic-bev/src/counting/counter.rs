@@ -406,10 +406,13 @@ struct RecentCrossings {
     /// `(passage, forward, point)`. A busy line counts a crossing every second or so,
     /// so a range query in time replaces a scan of everything counted in the last
     /// `RECENT_KEEP_S` (which was most of the counter's time).
-    by_line: Vec<BTreeMap<(i64, u64), (u64, bool, [f64; 2])>>,
+    by_line: Vec<BTreeMap<(i64, u64), RecentCrossing>>,
     inserted: u64,
     radius: f64,
 }
+
+/// A counted crossing remembered: its passage, direction and point.
+type RecentCrossing = (u64, bool, [f64; 2]);
 
 /// Crossings of one line, one way, this close in time and place are one road user: closer than
 /// any two vehicles in one lane can be (0.3 s is 3 m at 36 km/h).
