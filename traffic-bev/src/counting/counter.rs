@@ -245,31 +245,38 @@ struct ZoneState {
     inside_when_first_seen: bool,
 }
 
+/// One passage under way. `repr(C)`: what every frame reads comes first, in the first cache
+/// lines, so a road user far from every line costs no more than those.
 #[derive(Debug, Clone)]
+#[repr(C)]
 struct Open {
-    journey: Journey,
-    votes: [u32; RoadUserClass::COUNT],
-    lengths: Vec<f64>,
+    /// The track id whose observations move it now.
+    current_track: u64,
+    /// The counter's frame number when it was last reported (observed or predicted).
+    seen_frame: u64,
     /// Last observed time, position and velocity estimate.
     last: Option<(f64, [f64; 2])>,
     velocity: [f64; 2],
     speed_mps: Option<f64>,
+    /// How far it was from every line and zone when it last looked.
+    clearance: Clearance,
+    /// The latest measured length.
+    latest_length: Option<f64>,
+    /// The path's last point.
+    path_last: Option<(f64, [f64; 2])>,
     /// Observed frames so far.
     observations: u32,
+    /// Seen in the first frame the counter was given.
+    at_start: bool,
+    votes: [u32; RoadUserClass::COUNT],
     /// Lines and zones it was near on its last step.
     active_lines: Vec<u32>,
     active_zones: Vec<u32>,
     scratch: Vec<u32>,
-    /// Seen in the first frame the counter was given.
-    at_start: bool,
-    /// The track id whose observations move it now.
-    current_track: u64,
+    lengths: Vec<f64>,
     lines: Vec<LineState>,
     zones: Vec<ZoneState>,
-    /// The counter's frame number when it was last reported (observed or predicted).
-    seen_frame: u64,
-    /// How far it was from every line and zone when it last looked.
-    clearance: Clearance,
+    journey: Journey,
 }
 
 /// A road user far from every line and zone need not look for them again until it has
@@ -687,6 +694,8 @@ impl Counter {
             },
             votes: [0; RoadUserClass::COUNT],
             lengths: Vec::new(),
+            latest_length: None,
+            path_last: None,
             last: None,
             velocity: [0.0; 2],
             speed_mps: None,
@@ -830,9 +839,7 @@ impl Counter {
                     .filter_map(|o| {
                         let (_, p) = o.last?;
                         let half = o
-                            .lengths
-                            .last()
-                            .copied()
+                            .latest_length
                             .unwrap_or(self.config.sizes.get(o.majority()).length_m)
                             / 2.0;
                         Some(((p[0] - stop[0]).hypot(p[1] - stop[1]), half))
@@ -890,11 +897,10 @@ fn observe(
         } else {
             open.lengths[open.observations as usize % MAX_LENGTH_SAMPLES] = l;
         }
+        open.latest_length = Some(l);
     }
     let half_length = open
-        .lengths
-        .last()
-        .copied()
+        .latest_length
         .unwrap_or(config.sizes.get(obs.class).length_m)
         / 2.0;
     let prev = open.last;
@@ -1110,13 +1116,13 @@ fn observe(
     open.speed_mps = obs.speed_mps;
     // A point per metre (twice the hysteresis) draws the path and keeps a parked car's small.
     let path_step = (2.0 * h).max(1e-9);
-    let path = &mut open.journey.path;
-    let keep = path.last().is_none_or(|&(tl, pl)| {
+    let keep = open.path_last.is_none_or(|(tl, pl)| {
         let (dx, dy) = (p[0] - pl[0], p[1] - pl[1]);
         dx * dx + dy * dy >= path_step * path_step || t - tl >= 10.0
     });
     if keep {
-        path.push((t, p));
+        open.journey.path.push((t, p));
+        open.path_last = Some((t, p));
     }
     open.journey.last_s = t;
     open.last = Some((t, p));
