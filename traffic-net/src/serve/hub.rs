@@ -208,6 +208,9 @@ pub(crate) struct Shared {
     pub(crate) slot_ready: Condvar,
     pub(crate) closing: AtomicBool,
     pub(crate) encode_nanos: AtomicU64,
+    /// When the encoder wants its next frame, in nanoseconds after `started`: the sink prepares
+    /// none before (at 150 fps unpaced, four frames in five would be replaced unseen).
+    pub(crate) encode_due: AtomicU64,
     /// Closed (set true) when the server shuts down: every stream ends.
     pub(crate) shutdown: tokio::sync::watch::Sender<bool>,
 }
@@ -291,6 +294,7 @@ impl Shared {
             slot_ready: Condvar::new(),
             closing: AtomicBool::new(false),
             encode_nanos: AtomicU64::new(0),
+            encode_due: AtomicU64::new(0),
             shutdown: tokio::sync::watch::channel(false).0,
         }
     }
@@ -310,6 +314,11 @@ impl Shared {
         }
     }
 
+    /// Whether the encoder is due for a frame (see [`encode_loop`]).
+    fn encoder_wants_frame(&self) -> bool {
+        self.started.elapsed().as_nanos() as u64 >= self.encode_due.load(Ordering::Relaxed)
+    }
+
     /// Stops the encoder thread.
     pub(crate) fn close(&self) {
         self.closing.store(true, Ordering::SeqCst);
@@ -320,11 +329,11 @@ impl Shared {
 
 /// The encoder thread: draws and encodes the latest frame of each watched stream, at most at
 /// the video's frame rate (a run faster than real time would otherwise spend a core on frames
-/// nobody can see). Frames that come while it works are replaced, never queued.
+/// nobody can see): after each frame it tells the sink when it wants the next
+/// ([`Shared::encode_due`]). Frames that come while it works are replaced, never queued.
 pub(crate) fn encode_loop(shared: &Shared) {
     lower_priority();
     let period = Duration::from_secs_f64(1.0 / shared.video_fps.clamp(1.0, 120.0));
-    let mut last = Instant::now() - period;
     loop {
         let job = {
             let mut slot = lock(&shared.slot);
@@ -364,32 +373,50 @@ pub(crate) fn encode_loop(shared: &Shared) {
         shared
             .encode_nanos
             .fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-        let next = last + period;
-        let now = Instant::now();
-        if next > now {
-            std::thread::sleep(next - now);
-        }
-        last = Instant::now();
+        // The next frame is wanted one period after this one began: the sink does not even
+        // prepare the frames before then.
+        let due = (t0 + period).max(Instant::now());
+        shared.encode_due.store(
+            due.duration_since(shared.started).as_nanos() as u64,
+            Ordering::Relaxed,
+        );
     }
 }
 
 /// The stream pictures give way to the analytics when the cores are busy: the counts and
 /// events are the product, the pictures a view of it (a busy machine then streams fewer frames
-/// instead of analysing fewer).
+/// instead of analysing fewer). Nice 19, not 10: a thread at 10 still gets about a tenth of
+/// a contended core (weight 110 against 1024), at 19 about 1.5 %; lower still (`SCHED_IDLE`)
+/// starved the streams to 5 fps on a machine busy with other work.
 fn lower_priority() {
     #[cfg(target_os = "linux")]
     // SAFETY: `setpriority` with who = 0 changes the nice value of the calling thread only (on
     // Linux a thread is its own scheduling entity); it touches no memory. Failing (no
     // permission) leaves the priority as it was, which is fine.
     unsafe {
-        libc::setpriority(libc::PRIO_PROCESS, 0, 10);
+        libc::setpriority(libc::PRIO_PROCESS, 0, 19);
     }
 }
 
-pub(crate) fn encode_jpeg(image: &RgbImage) -> Result<Vec<u8>, image::ImageError> {
+/// Encodes a stream frame. 4:2:0 chroma (as cameras' own MJPEG): the text and edges are in
+/// the full-resolution luma, and it takes 55-60 % of the time and 75-85 % of the bytes of
+/// 4:4:4 at 1-3 dB less PSNR, mostly in the colour of one-pixel lines. `jpeg-encoder` (AVX2)
+/// takes 2.4 ms for 640×360 and 8.4 ms for 1200×800, where `image`'s encoder (4:4:4 only)
+/// took 8.5 and 30 ms.
+pub(crate) fn encode_jpeg(image: &RgbImage) -> Result<Vec<u8>, jpeg_encoder::EncodingError> {
+    let too_large = || {
+        jpeg_encoder::EncodingError::Write(format!(
+            "{}x{} px is larger than a JPEG can be (65535 px a side)",
+            image.width(),
+            image.height()
+        ))
+    };
+    let width = u16::try_from(image.width()).map_err(|_| too_large())?;
+    let height = u16::try_from(image.height()).map_err(|_| too_large())?;
     let mut out = Vec::with_capacity(64 * 1024);
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, JPEG_QUALITY)
-        .encode_image(image)?;
+    let mut encoder = jpeg_encoder::Encoder::new(&mut out, JPEG_QUALITY);
+    encoder.set_sampling_factor(jpeg_encoder::SamplingFactor::F_2_2);
+    encoder.encode(image.as_raw(), width, height, jpeg_encoder::ColorType::Rgb)?;
     Ok(out)
 }
 
@@ -488,7 +515,7 @@ impl Sink for LiveSink {
         lock(&shared.fps).tick(frames);
 
         self.tails.update(a);
-        if shared.camera.watched() || shared.bev.watched() {
+        if (shared.camera.watched() || shared.bev.watched()) && shared.encoder_wants_frame() {
             let mpp = shared.metres_per_pixel.unwrap_or(1.0);
             *lock(&shared.slot) = Some(self.tails.render_job(a, mpp));
             shared.slot_ready.notify_one();
