@@ -495,6 +495,87 @@ fn a_network_address_needs_the_token_on_every_request() -> TestResult {
     Ok(())
 }
 
+#[test]
+fn connections_beyond_max_clients_get_503_and_slow_heads_are_cut() -> TestResult {
+    let serve = Serve::start(&["--max-clients", "3", "--header-timeout", "1"])?;
+    let mut streams = Vec::new();
+    for path in ["/stream.mjpg", "/api/events", "/bev.mjpg"] {
+        let (s, _, head) = open_stream(serve.addr, path)?;
+        assert!(head.starts_with("HTTP/1.1 200"), "{path}: {head}");
+        streams.push(s);
+    }
+    // A fourth is refused at once, with an answer that says why.
+    let (code, head, body) = get(serve.addr, "/api/status", &[])?;
+    assert_eq!(code, 503, "{head}");
+    assert!(String::from_utf8_lossy(&body).contains("too many clients"));
+    // A place is free again once a client leaves.
+    drop(streams.pop());
+    wait_for(
+        "a place after a client left",
+        Duration::from_secs(10),
+        || Ok(get(serve.addr, "/api/status", &[])?.0 == 200),
+    )?;
+    drop(streams);
+
+    // Three connections that send their headers a byte now and then (slowloris) hold the
+    // places only until the header timeout.
+    let t0 = Instant::now();
+    let mut slow = Vec::new();
+    for _ in 0..3 {
+        let mut s = TcpStream::connect(serve.addr)?;
+        s.write_all(b"GET /api/status HTTP/1.1\r\nHost: x\r\n")?;
+        slow.push(s);
+    }
+    for s in &mut slow {
+        s.set_read_timeout(Some(Duration::from_millis(200)))?;
+    }
+    let mut cut = vec![false; slow.len()];
+    while cut.contains(&false) && t0.elapsed() < Duration::from_secs(8) {
+        for (s, cut) in slow.iter_mut().zip(&mut cut) {
+            // A header line every 200 ms: bytes keep coming, the head never ends.
+            let alive = !*cut
+                && s.write_all(b"X-Slow: 1\r\n").is_ok()
+                && matches!(s.read(&mut [0u8; 64]),
+                    Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut));
+            *cut = !alive;
+        }
+    }
+    let cut = cut.iter().filter(|c| **c).count();
+    assert_eq!(
+        cut,
+        slow.len(),
+        "slow heads still open after {:?}",
+        t0.elapsed()
+    );
+    assert!(
+        t0.elapsed() >= Duration::from_millis(800),
+        "cut before the timeout"
+    );
+    assert_eq!(get(serve.addr, "/api/status", &[])?.0, 200);
+
+    // Request heads are bounded.
+    let big = format!("X-Big: {}", "a".repeat(32 * 1024));
+    let (code, _, _) = get(serve.addr, "/api/status", &[&big])?;
+    assert_eq!(code, 431);
+    Ok(())
+}
+
+#[test]
+fn fifty_clients_are_served_by_default() -> TestResult {
+    let serve = Serve::start(&[])?;
+    let mut streams = Vec::new();
+    for k in 0..50 {
+        let path = ["/api/events", "/stream.mjpg"][k % 2];
+        let (s, _, head) = open_stream(serve.addr, path)?;
+        assert!(head.starts_with("HTTP/1.1 200"), "client {k}: {head}");
+        streams.push(s);
+    }
+    let status = serve.status()?;
+    assert_eq!(status["clients"]["camera"], 25, "{status}");
+    assert_eq!(status["clients"]["events"], 25, "{status}");
+    Ok(())
+}
+
 /// Resident memory of a process, kB.
 fn rss_kb(pid: u32) -> Option<u64> {
     let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;

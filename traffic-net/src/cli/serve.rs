@@ -66,6 +66,13 @@ pub struct ServeArgs {
     /// File holding the access token (surrounding whitespace ignored).
     #[arg(long, value_name = "FILE")]
     token_file: Option<PathBuf>,
+    /// Connections served at once, streams included; more are answered 503.
+    #[arg(long, default_value_t = ServerOptions::DEFAULT_MAX_CLIENTS as u32, value_name = "N",
+          value_parser = clap::value_parser!(u32).range(1..=10_000))]
+    max_clients: u32,
+    /// Seconds a client has to send its request's headers; a slower one is disconnected.
+    #[arg(long, default_value_t = ServerOptions::DEFAULT_HEADER_TIMEOUT.as_secs_f64(), value_name = "SECONDS")]
+    header_timeout: f64,
     /// Deliver frames as fast as the machine allows instead of at the video's rate (files and
     /// simulated scenes; a camera stream comes at its own rate anyway).
     #[arg(long)]
@@ -131,9 +138,20 @@ pub fn run(args: ServeArgs) -> Result<()> {
         ),
         (None, None) => None,
     };
+    if !(args.header_timeout.is_finite()
+        && args.header_timeout > 0.0
+        && args.header_timeout <= 3600.0)
+    {
+        bail!(
+            "--header-timeout {}: give seconds between 0 and 3600",
+            args.header_timeout
+        );
+    }
     let options = ServerOptions {
         listen: args.listen,
         token,
+        max_clients: args.max_clients as usize,
+        header_timeout: Duration::from_secs_f64(args.header_timeout),
     };
     let inputs = inputs(&args)?;
     let signal = super::run::stop_on_ctrl_c(args.out.clone());

@@ -21,18 +21,13 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 use subtle::ConstantTimeEq;
 use tokio::sync::broadcast::error::RecvError;
-use tokio::sync::{OwnedSemaphorePermit, Semaphore};
-
-/// Requests served at once, streams included; more are answered 503 at once (a control room
-/// has a few screens, and this bounds the memory and threads a crowd of clients can take).
-const MAX_REQUESTS: usize = 128;
 
 /// Longest request target accepted (the longest real one is a heat-map path with a token).
 const MAX_URI_BYTES: usize = 2048;
 
 /// How long a shutdown waits for clients to take the end of their streams before it closes
 /// their connections (a stalled client would otherwise hold it for ever).
-const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
+pub(super) const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
 
 const PAGE: &str = include_str!("page/index.html");
 const SCRIPT: &str = include_str!("page/app.js");
@@ -42,7 +37,6 @@ const STYLE: &str = include_str!("page/style.css");
 struct App {
     shared: Arc<Shared>,
     token: Option<Arc<str>>,
-    permits: Arc<Semaphore>,
 }
 
 pub(super) fn start(shared: Arc<Shared>, options: &ServerOptions) -> Result<Server, ServeError> {
@@ -72,7 +66,11 @@ pub(super) fn start(shared: Arc<Shared>, options: &ServerOptions) -> Result<Serv
     let app = App {
         shared: Arc::clone(&shared),
         token: options.token.as_deref().map(Arc::from),
-        permits: Arc::new(Semaphore::new(MAX_REQUESTS)),
+    };
+    let limits = super::conn::Limits {
+        max_clients: options.max_clients,
+        header_timeout: options.header_timeout,
+        grace: SHUTDOWN_GRACE,
     };
     let router = routes(app);
     let listener = {
@@ -84,19 +82,7 @@ pub(super) fn start(shared: Arc<Shared>, options: &ServerOptions) -> Result<Serv
     let thread = std::thread::Builder::new()
         .name("live-http".into())
         .spawn(move || {
-            runtime.block_on(async move {
-                let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-                let server = tokio::spawn(async move {
-                    let _ = axum::serve(listener, router)
-                        .with_graceful_shutdown(async {
-                            let _ = stop_rx.await;
-                        })
-                        .await;
-                });
-                let _ = rx.await;
-                let _ = stop_tx.send(());
-                let _ = tokio::time::timeout(SHUTDOWN_GRACE, server).await;
-            });
+            runtime.block_on(super::conn::serve(listener, router, limits, rx));
             runtime.shutdown_timeout(Duration::from_millis(200));
         })
         .map_err(ServeError::Start)?;
@@ -126,8 +112,8 @@ fn routes(app: App) -> Router {
         .with_state(app)
 }
 
-/// Every request: size limits, the token, the request limit. The permit goes with the
-/// response body, so a stream holds it until its client leaves.
+/// Every request: size limits and the token (the connection limit is the accept loop's,
+/// [`super::conn`]).
 async fn guard(State(app): State<App>, request: Request, next: Next) -> Response {
     if request.uri().to_string().len() > MAX_URI_BYTES {
         return plain(StatusCode::URI_TOO_LONG, "request target too long\n");
@@ -156,23 +142,7 @@ async fn guard(State(app): State<App>, request: Request, next: Next) -> Response
             .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
         return response;
     }
-    let Ok(permit) = Arc::clone(&app.permits).try_acquire_owned() else {
-        return plain(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "too many clients; try again later\n",
-        );
-    };
-    let response = next.run(request).await;
-    hold_until_done(response, permit)
-}
-
-fn hold_until_done(response: Response, permit: OwnedSemaphorePermit) -> Response {
-    let (parts, body) = response.into_parts();
-    let body = body.into_data_stream().map(move |chunk| {
-        let _held = &permit;
-        chunk
-    });
-    Response::from_parts(parts, Body::from_stream(body))
+    next.run(request).await
 }
 
 /// Whether the request carries `token` in its `Authorization: Bearer` header or `token=` query.

@@ -37,6 +37,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+mod conn;
 mod http;
 mod hub;
 pub mod messages;
@@ -95,14 +96,28 @@ pub struct ServerOptions {
     /// The access token: every request must carry it as `Authorization: Bearer TOKEN` or
     /// `?token=TOKEN`. Required when `listen` is not a loopback address.
     pub token: Option<String>,
+    /// Connections at once, streams included; one more is answered 503 and closed (this
+    /// bounds the memory, file descriptors and encoder readers a crowd can take).
+    pub max_clients: usize,
+    /// Time a client has to send a request's head once it connected or its previous answer
+    /// was sent; a slower one is disconnected (so idle or trickling connections cannot hold
+    /// the `max_clients` places).
+    pub header_timeout: Duration,
 }
 
 impl ServerOptions {
-    /// `127.0.0.1:port` without a token.
+    /// Default of [`ServerOptions::max_clients`]: a control room's screens with room to spare.
+    pub const DEFAULT_MAX_CLIENTS: usize = 64;
+    /// Default of [`ServerOptions::header_timeout`].
+    pub const DEFAULT_HEADER_TIMEOUT: Duration = Duration::from_secs(10);
+
+    /// `127.0.0.1:port` without a token, with the default limits.
     pub fn loopback(port: u16) -> Self {
         Self {
             listen: SocketAddr::from(([127, 0, 0, 1], port)),
             token: None,
+            max_clients: Self::DEFAULT_MAX_CLIENTS,
+            header_timeout: Self::DEFAULT_HEADER_TIMEOUT,
         }
     }
 }
