@@ -3,11 +3,13 @@
 //! and the mutual (cross) check [§Feature Matching].
 //!
 //! The nearest-neighbour search is exact and brute force, but written as a matrix product
-//! `|q − t|² = |q|² + |t|² − 2 q·t`: the dot products go through a blocked SGEMM (nalgebra →
-//! matrixmultiply, AVX/FMA at run time), which is several times faster than a loop of distance
-//! evaluations and needs no index; both directions of the mutual check come out of one pass.
+//! `|q − t|² = |q|² + |t|² − 2 q·t`: the dot products go through faer's blocked SGEMM (SIMD
+//! chosen at run time), which is several times faster than a loop of distance evaluations and
+//! needs no index; both directions of the mutual check come out of one pass. (faer measured
+//! 1.24× faster than nalgebra → matrixmultiply on a SIFT tile against 8000 satellite
+//! descriptors, 1.14× on XFeat's 64-D: `cargo bench -p benches --bench linalg`.)
 
-use nalgebra::DMatrix;
+use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 #[cfg(test)]
@@ -72,20 +74,31 @@ pub fn match_features(query: &Features, train: &Features, options: &MatchOptions
     }
     let tn = norms(train.descriptors(), dim);
     let qn = norms(query.descriptors(), dim);
-    // Row-major n×dim is column-major dim×n: the train matrix needs no copy beyond this one.
-    let t = DMatrix::from_column_slice(dim, nt, train.descriptors());
+    // Row-major n×dim is column-major dim×n: the train matrix needs no copy.
+    let t = MatRef::from_column_major_slice(train.descriptors(), dim, nt);
     let blocks: Vec<Block> = (0..nq.div_ceil(TILE))
         .into_par_iter()
         .map(|b| {
             let i0 = b * TILE;
             let m = TILE.min(nq - i0);
-            let q = DMatrix::from_row_slice(m, dim, &query.descriptors()[i0 * dim..(i0 + m) * dim]);
-            let mut s = DMatrix::<f32>::zeros(m, nt);
-            s.gemm(1.0, &q, &t, 0.0);
+            let q = MatRef::from_row_major_slice(
+                &query.descriptors()[i0 * dim..(i0 + m) * dim],
+                m,
+                dim,
+            );
+            let mut s = vec![0.0f32; m * nt];
+            faer::linalg::matmul::matmul(
+                MatMut::from_column_major_slice_mut(&mut s, m, nt),
+                Accum::Replace,
+                q,
+                t,
+                1.0,
+                Par::Seq,
+            );
             let mut row_best = vec![(u32::MAX, f32::MAX, f32::MAX); m];
             let mut col_best = vec![(f32::MAX, u32::MAX); nt];
             // Column-major: walk each train column's contiguous run of queries.
-            for (j, col) in s.as_slice().chunks_exact(m).enumerate() {
+            for (j, col) in s.chunks_exact(m).enumerate() {
                 let tj = tn[j];
                 let cb = &mut col_best[j];
                 for (i, &dot) in col.iter().enumerate() {
