@@ -950,3 +950,52 @@ fn the_page_shows_road_users_and_counts_in_a_browser() -> TestResult {
     }
     Ok(())
 }
+
+#[test]
+fn serve_reads_the_analysis_options_of_run() -> TestResult {
+    // `serve` shares run's analysis options: a bad size table is refused, naming the file,
+    // before anything listens; a simulated scene brings its own and refuses another.
+    let dir = tempfile::tempdir()?;
+    let priors = dir.path().join("priors.json");
+    std::fs::write(
+        &priors,
+        r#"{"spaceship": {"length_m": 9, "width_m": 3, "height_m": 3}}"#,
+    )?;
+    let street = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../shared/data/video/street_pole_640x352.mp4"
+    );
+    let calib = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/street_pole_640x352.calib.json"
+    );
+    let r = Command::new(BIN)
+        .args(["serve", "--video", street, "--calibration", calib])
+        .args(["--detections", "/dev/null", "--listen", "127.0.0.1:0"])
+        .arg("--size-priors")
+        .arg(&priors)
+        .output()?;
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("unknown class `spaceship`"), "{err}");
+    assert!(err.contains("priors.json"), "{err}");
+    assert!(!err.contains("listening"), "{err}");
+    let mask = dir.path().join("missing_mask.png");
+    let r = Command::new(BIN)
+        .args(["serve", "--video", street, "--calibration", calib])
+        .args(["--detections", "/dev/null", "--listen", "127.0.0.1:0"])
+        .arg("--road-mask")
+        .arg(&mask)
+        .output()?;
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("missing_mask.png"), "{err}");
+    let r = Command::new(BIN)
+        .args(["serve", "--demo-scene", "urban-straight", "--size-priors"])
+        .arg(&priors)
+        .output()?;
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("cannot be used with"), "{err}");
+    Ok(())
+}

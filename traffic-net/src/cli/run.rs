@@ -29,79 +29,173 @@ pub struct RunArgs {
     /// Video file (anything ffmpeg reads), folder of numbered images, or RTSP/HTTP stream URL.
     #[arg(long, value_name = "VIDEO")]
     video: String,
-    /// Camera calibration (from `traffic-net calibrate`); without it there are no metres,
-    /// speeds, states or heat maps.
-    #[arg(long, value_name = "CALIB_JSON")]
-    calibration: Option<PathBuf>,
-    /// The satellite image the calibration refers to (background of bev.mp4 and heat maps).
-    #[arg(long, value_name = "IMAGE")]
-    satellite: Option<PathBuf>,
-    /// ONNX detector model; default: $TRAFFIC_NET_MODEL.
-    #[arg(long, value_name = "MODEL")]
-    model: Option<PathBuf>,
-    /// Use these MOTChallenge detections instead of a model (frame 1 = first video frame).
-    #[arg(long, value_name = "DET_TXT", conflicts_with = "model")]
-    detections: Option<PathBuf>,
     /// Output folder.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
-    /// Start this many seconds into the video.
-    #[arg(long, default_value_t = 0.0, value_name = "SECONDS")]
-    start: f64,
-    /// Stop after this many frames.
-    #[arg(long, value_name = "N")]
-    max_frames: Option<u64>,
-    /// Process every n-th frame.
-    #[arg(long, default_value_t = 1, value_name = "N")]
-    step: u64,
-    /// Frame rate to use instead of the container's.
-    #[arg(long, value_name = "FPS")]
-    fps: Option<f64>,
-    /// Reconnect attempts when a stream drops (with back-off from 0.5 s, doubling up to 30 s);
-    /// once they are used up the run ends, writes its outputs and exits with an error.
-    #[arg(long, default_value_t = 10, value_name = "N")]
-    reconnects: u32,
-    /// Frames per inference call.
-    #[arg(long, default_value_t = 4, value_name = "N")]
-    batch: usize,
-    /// Detector score threshold.
-    #[arg(long, default_value_t = 0.3, value_name = "SCORE")]
-    score_threshold: f32,
-    /// Speed limit for the speeding state, km/h (default 30 mph).
-    #[arg(long, value_name = "KMH")]
-    speed_limit_kmh: Option<f64>,
-    /// Time at rest next to the road border before a vehicle counts as parked, seconds.
-    #[arg(long, default_value_t = 60.0, value_name = "SECONDS")]
-    parked_after_s: f64,
-    /// Typical class sizes for the 3D boxes, JSON: `{"car": {"length_m": 4.6, "width_m": 1.85,
-    /// "height_m": 1.5}, ...}` keyed by class name; classes left out keep the built-in sizes.
-    #[arg(long, value_name = "JSON")]
-    size_priors: Option<PathBuf>,
-    /// A known road mask on the satellite image (PNG, white = road, e.g. a previous run's
-    /// road_mask.png) instead of segmenting the road from the trajectories.
-    #[arg(long, value_name = "PNG")]
-    road_mask: Option<PathBuf>,
-    /// Counting lines and zones (GeoJSON FeatureCollection: LineString = counting line,
-    /// Polygon = zone; "units": satellite_px | bev_m | camera_px | wgs84): writes counts.csv,
-    /// od.csv, zones.csv, zone_events.jsonl, tracks.geojson and traffic_flow.jsonld.
-    #[arg(long, value_name = "GEOJSON")]
-    zones: Option<PathBuf>,
-    /// Length of the counting intervals: seconds, or with a unit (`15min`, `1h`, `30s`).
-    #[arg(long, default_value = "15min", value_name = "DURATION")]
-    interval: String,
-    /// When the video's first frame was recorded (RFC 3339, e.g. 2026-05-04T07:30:00Z), for the
-    /// date-times of the counts; default: the run's start.
-    #[arg(long, value_name = "TIME")]
-    recorded_at: Option<String>,
-    /// Skip annotated.mp4 and bev.mp4.
-    #[arg(long)]
-    no_video: bool,
+    #[command(flatten)]
+    analysis: AnalysisArgs,
     /// No progress output.
     #[arg(long)]
     quiet: bool,
     /// Progress and the final summary as JSON lines (for scripts).
     #[arg(long)]
     json: bool,
+}
+
+/// What `run` and `serve` share: the inputs besides the video, how it is read, and how it is
+/// analysed.
+#[derive(Debug, Args)]
+pub struct AnalysisArgs {
+    /// Camera calibration (from `traffic-net calibrate`); without it there are no metres,
+    /// speeds, states or heat maps.
+    #[arg(long, value_name = "CALIB_JSON")]
+    pub calibration: Option<PathBuf>,
+    /// The satellite image the calibration refers to (background of bev.mp4, the live map and
+    /// the heat maps).
+    #[arg(long, value_name = "IMAGE")]
+    pub satellite: Option<PathBuf>,
+    /// ONNX detector model; default: $TRAFFIC_NET_MODEL.
+    #[arg(long, value_name = "MODEL")]
+    pub model: Option<PathBuf>,
+    /// Use these MOTChallenge detections instead of a model (frame 1 = first video frame).
+    #[arg(long, value_name = "DET_TXT", conflicts_with = "model")]
+    pub detections: Option<PathBuf>,
+    /// Start this many seconds into the video.
+    #[arg(long, default_value_t = 0.0, value_name = "SECONDS")]
+    pub start: f64,
+    /// Stop after this many frames.
+    #[arg(long, value_name = "N")]
+    pub max_frames: Option<u64>,
+    /// Process every n-th frame.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub step: u64,
+    /// Frame rate to use instead of the container's.
+    #[arg(long, value_name = "FPS")]
+    pub fps: Option<f64>,
+    /// Reconnect attempts when a stream drops (with back-off from 0.5 s, doubling up to 30 s);
+    /// once they are used up the run ends, writes its outputs and exits with an error.
+    #[arg(long, default_value_t = 10, value_name = "N")]
+    pub reconnects: u32,
+    /// Frames per inference call.
+    #[arg(long, default_value_t = 4, value_name = "N")]
+    pub batch: usize,
+    /// Detector score threshold.
+    #[arg(long, default_value_t = 0.3, value_name = "SCORE")]
+    pub score_threshold: f32,
+    /// Speed limit for the speeding state, km/h (default 30 mph).
+    #[arg(long, value_name = "KMH")]
+    pub speed_limit_kmh: Option<f64>,
+    /// Time at rest next to the road border before a vehicle counts as parked, seconds.
+    #[arg(long, default_value_t = 60.0, value_name = "SECONDS")]
+    pub parked_after_s: f64,
+    /// Typical class sizes for the 3D boxes, JSON: `{"car": {"length_m": 4.6, "width_m": 1.85,
+    /// "height_m": 1.5}, ...}` keyed by class name; classes left out keep the built-in sizes.
+    #[arg(long, value_name = "JSON")]
+    pub size_priors: Option<PathBuf>,
+    /// A known road mask on the satellite image (PNG, white = road, e.g. a previous run's
+    /// road_mask.png) instead of segmenting the road from the trajectories.
+    #[arg(long, value_name = "PNG")]
+    pub road_mask: Option<PathBuf>,
+    /// Counting lines and zones (GeoJSON FeatureCollection: LineString = counting line,
+    /// Polygon = zone; "units": satellite_px | bev_m | camera_px | wgs84): writes counts.csv,
+    /// od.csv, zones.csv, zone_events.jsonl, tracks.geojson and traffic_flow.jsonld (and
+    /// counts live in `serve`).
+    #[arg(long, value_name = "GEOJSON")]
+    pub zones: Option<PathBuf>,
+    /// Length of the counting intervals: seconds, or with a unit (`15min`, `1h`, `30s`).
+    #[arg(long, default_value = "15min", value_name = "DURATION")]
+    pub interval: String,
+    /// When the video's first frame was recorded (RFC 3339, e.g. 2026-05-04T07:30:00Z), for the
+    /// date-times of the counts; default: the run's start.
+    #[arg(long, value_name = "TIME")]
+    pub recorded_at: Option<String>,
+    /// Skip annotated.mp4 and bev.mp4.
+    #[arg(long)]
+    pub no_video: bool,
+}
+
+/// The inputs of [`AnalysisArgs`] read and checked (everything but the video and the detector).
+pub struct Analysis {
+    pub calibration: Option<Calibration>,
+    pub satellite: Option<image::RgbImage>,
+    pub road_mask: Option<traffic_bev::RoadMask>,
+    pub states: traffic_bev::StateConfig,
+    pub size_priors: Option<traffic_bev::SizePriors>,
+    pub counting: Option<(
+        traffic_net::counting::CountingPlan,
+        CountingConfig,
+        traffic_net::counting::Clock,
+    )>,
+}
+
+impl AnalysisArgs {
+    /// How the video is read.
+    pub fn video_options(&self) -> VideoOptions {
+        VideoOptions {
+            start_s: self.start,
+            max_frames: self.max_frames,
+            step: self.step,
+            fps_override: self.fps,
+            max_reconnects: self.reconnects,
+            ..Default::default()
+        }
+    }
+
+    /// Reads and checks every file and value given (before any output is touched).
+    pub fn load(&self) -> Result<Analysis> {
+        let calibration = match &self.calibration {
+            Some(p) => {
+                Some(Calibration::load(p).with_context(|| format!("calibration {}", p.display()))?)
+            }
+            None => None,
+        };
+        let satellite = match &self.satellite {
+            Some(p) => Some(super::open_image(p, "satellite image")?),
+            None => None,
+        };
+        let road_mask = match &self.road_mask {
+            Some(p) => {
+                let grey =
+                    image::DynamicImage::ImageRgb8(super::open_image(p, "road mask")?).to_luma8();
+                Some(
+                    traffic_bev::RoadMask::from_image(&grey)
+                        .with_context(|| format!("road mask {}", p.display()))?,
+                )
+            }
+            None => None,
+        };
+        if !(self.parked_after_s.is_finite() && self.parked_after_s >= 0.0) {
+            bail!(
+                "--parked-after-s {}: give a time ≥ 0 seconds",
+                self.parked_after_s
+            );
+        }
+        let states = traffic_bev::StateConfig {
+            parked_after_s: self.parked_after_s,
+            ..traffic_bev::StateConfig::default()
+        };
+        let size_priors = match &self.size_priors {
+            Some(p) => Some(load_size_priors(p)?),
+            None => None,
+        };
+        let counting = match &self.zones {
+            Some(path) => Some(load_counting(
+                path,
+                &self.interval,
+                self.recorded_at.as_deref(),
+                calibration.as_ref(),
+            )?),
+            None => None,
+        };
+        Ok(Analysis {
+            calibration,
+            satellite,
+            road_mask,
+            states,
+            size_priors,
+            counting,
+        })
+    }
 }
 
 /// Installs the handler of Ctrl-C and of SIGTERM / SIGHUP (what systemd, Docker and
@@ -190,68 +284,25 @@ pub fn print_summary(summary: &RunSummary, json: bool) -> Result<()> {
 }
 
 pub fn run(args: RunArgs) -> Result<()> {
-    let options = VideoOptions {
-        start_s: args.start,
-        max_frames: args.max_frames,
-        step: args.step,
-        fps_override: args.fps,
-        max_reconnects: args.reconnects,
-        ..Default::default()
-    };
+    let a = &args.analysis;
     // Every input is checked before the output folder is touched.
-    let source = video::open(&args.video, &options)?;
+    let source = video::open(&args.video, &a.video_options())?;
     // The report names the video without the password a camera URL may carry.
     let video_name = video::redact_credentials(&args.video);
-    let calibration = match &args.calibration {
-        Some(p) => {
-            Some(Calibration::load(p).with_context(|| format!("calibration {}", p.display()))?)
-        }
-        None => None,
-    };
-    let satellite = match &args.satellite {
-        Some(p) => Some(super::open_image(p, "satellite image")?),
-        None => None,
-    };
-    let road_mask = match &args.road_mask {
-        Some(p) => {
-            let grey =
-                image::DynamicImage::ImageRgb8(super::open_image(p, "road mask")?).to_luma8();
-            Some(
-                traffic_bev::RoadMask::from_image(&grey)
-                    .with_context(|| format!("road mask {}", p.display()))?,
-            )
-        }
-        None => None,
-    };
-    if !(args.parked_after_s.is_finite() && args.parked_after_s >= 0.0) {
-        bail!(
-            "--parked-after-s {}: give a time ≥ 0 seconds",
-            args.parked_after_s
-        );
-    }
-    let states = traffic_bev::StateConfig {
-        parked_after_s: args.parked_after_s,
-        ..traffic_bev::StateConfig::default()
-    };
-    let size_priors = match &args.size_priors {
-        Some(p) => Some(load_size_priors(p)?),
-        None => None,
-    };
-    let counting = match &args.zones {
-        Some(path) => Some(load_counting(
-            path,
-            &args.interval,
-            args.recorded_at.as_deref(),
-            calibration.as_ref(),
-        )?),
-        None => None,
-    };
-    let detector: Box<dyn FrameDetector> = match &args.detections {
+    let Analysis {
+        calibration,
+        satellite,
+        road_mask,
+        states,
+        size_priors,
+        counting,
+    } = a.load()?;
+    let detector: Box<dyn FrameDetector> = match &a.detections {
         Some(det) => Box::new(
             PrecomputedDetector::from_mot_file(det, RoadUserClass::Car)
                 .map_err(anyhow::Error::msg)?,
         ),
-        None => model_detector(args.model.clone(), args.score_threshold, args.batch)?,
+        None => model_detector(a.model.clone(), a.score_threshold, a.batch)?,
     };
     let progress = if args.quiet {
         Progress::Quiet
@@ -262,9 +313,9 @@ pub fn run(args: RunArgs) -> Result<()> {
     };
     let mut builder = Pipeline::builder(source, detector)
         .output_dir(&args.out)
-        .videos(!args.no_video)
+        .videos(!a.no_video)
         .progress(progress)
-        .frame_step(args.step)
+        .frame_step(a.step)
         .states(states)
         .stop_flag(stop_on_ctrl_c(Some(args.out.clone())))
         .title(&format!("Traffic-Net report: {video_name}"))
@@ -278,7 +329,7 @@ pub fn run(args: RunArgs) -> Result<()> {
     if let Some(m) = road_mask {
         builder = builder.road_mask(m);
     }
-    if let Some(l) = args.speed_limit_kmh {
+    if let Some(l) = a.speed_limit_kmh {
         builder = builder.speed_limit_kmh(l);
     }
     if let Some(p) = size_priors {

@@ -15,7 +15,7 @@ use traffic_detect::RoadUserClass;
 use traffic_net::counting::{Clock, CountingPlan};
 use traffic_net::pipeline::{FrameDetector, Pipeline, PrecomputedDetector, Progress};
 use traffic_net::serve::{LiveInfo, LiveView, ServerOptions};
-use traffic_net::video::{self, FrameSource, VideoOptions};
+use traffic_net::video::{self, FrameSource};
 
 #[derive(Debug, Args)]
 #[command(
@@ -28,29 +28,13 @@ pub struct ServeArgs {
     /// A simulated scene instead of a camera (simulated detector and calibration, no model),
     /// replayed without end.
     #[cfg(feature = "demo")]
-    #[arg(long, value_enum, value_name = "SCENE", conflicts_with_all = ["video", "model", "detections", "calibration", "satellite", "zones"])]
+    #[arg(long, value_enum, value_name = "SCENE", conflicts_with_all = ["video", "model", "detections", "calibration", "satellite", "zones", "size_priors", "road_mask", "parked_after_s"])]
     demo_scene: Option<super::demo::SceneArg>,
     /// Camera image width and height of the simulated scene, e.g. 640x360 (default the
     /// scene's).
     #[cfg(feature = "demo")]
     #[arg(long, value_name = "WxH", requires = "demo_scene")]
     demo_size: Option<String>,
-    /// Camera calibration (from `traffic-net calibrate`): metres, speeds, the map.
-    #[arg(long, value_name = "CALIB_JSON")]
-    calibration: Option<PathBuf>,
-    /// The satellite image the calibration refers to (the map's background).
-    #[arg(long, value_name = "IMAGE")]
-    satellite: Option<PathBuf>,
-    /// ONNX detector model; default: $TRAFFIC_NET_MODEL.
-    #[arg(long, value_name = "MODEL")]
-    model: Option<PathBuf>,
-    /// MOTChallenge detections instead of a model.
-    #[arg(long, value_name = "DET_TXT", conflicts_with = "model")]
-    detections: Option<PathBuf>,
-    /// Counting lines and zones (GeoJSON, as for `run`); without it the page counts road users
-    /// per class.
-    #[arg(long, value_name = "GEOJSON")]
-    zones: Option<PathBuf>,
     /// Also write the files of `run` into this folder (finished on Ctrl-C / SIGTERM).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -77,39 +61,8 @@ pub struct ServeArgs {
     /// simulated scenes; a camera stream comes at its own rate anyway).
     #[arg(long)]
     no_pace: bool,
-    /// Stop after this many frames.
-    #[arg(long, value_name = "N")]
-    max_frames: Option<u64>,
-    /// Start this many seconds into the video.
-    #[arg(long, default_value_t = 0.0, value_name = "SECONDS")]
-    start: f64,
-    /// Process every n-th frame.
-    #[arg(long, default_value_t = 1, value_name = "N")]
-    step: u64,
-    /// Frame rate to use instead of the container's.
-    #[arg(long, value_name = "FPS")]
-    fps: Option<f64>,
-    /// Reconnect attempts when a stream drops.
-    #[arg(long, default_value_t = 10, value_name = "N")]
-    reconnects: u32,
-    /// Frames per inference call.
-    #[arg(long, default_value_t = 4, value_name = "N")]
-    batch: usize,
-    /// Detector score threshold.
-    #[arg(long, default_value_t = 0.3, value_name = "SCORE")]
-    score_threshold: f32,
-    /// Speed limit for the speeding state, km/h (default 30 mph).
-    #[arg(long, value_name = "KMH")]
-    speed_limit_kmh: Option<f64>,
-    /// Length of the counting intervals in the files (`15min`, `1h`, `30s`).
-    #[arg(long, default_value = "15min", value_name = "DURATION")]
-    interval: String,
-    /// When the first frame was recorded (RFC 3339), for the date-times of the counts.
-    #[arg(long, value_name = "TIME")]
-    recorded_at: Option<String>,
-    /// With --out: skip annotated.mp4 and bev.mp4.
-    #[arg(long)]
-    no_video: bool,
+    #[command(flatten)]
+    analysis: super::run::AnalysisArgs,
 }
 
 /// Everything a run needs, from a camera or from a simulated scene.
@@ -120,6 +73,7 @@ struct Inputs {
     video_name: String,
     calibration: Option<Calibration>,
     satellite: Option<image::RgbImage>,
+    road_mask: Option<traffic_bev::RoadMask>,
     states: traffic_bev::StateConfig,
     size_priors: Option<traffic_bev::SizePriors>,
     counting: Option<(CountingPlan, CountingConfig, Clock)>,
@@ -173,7 +127,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
         detector: inputs.detector.name(),
         device: inputs.device.clone(),
         camera_size: [inputs.source.info().width, inputs.source.info().height],
-        fps: inputs.source.info().fps / args.step.max(1) as f64,
+        fps: inputs.source.info().fps / args.analysis.step.max(1) as f64,
         calibration: inputs.calibration.clone(),
         satellite: inputs.satellite.clone(),
         counting: inputs
@@ -186,7 +140,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
     let detector = view.watch_detector(inputs.detector);
     let mut builder = Pipeline::builder(source, detector)
         .progress(Progress::Quiet)
-        .frame_step(args.step)
+        .frame_step(args.analysis.step)
         .states(inputs.states)
         .stop_flag(Arc::clone(&stop))
         .sink(sink);
@@ -196,16 +150,19 @@ pub fn run(args: ServeArgs) -> Result<()> {
     if let Some(s) = inputs.satellite {
         builder = builder.satellite(s);
     }
+    if let Some(m) = inputs.road_mask {
+        builder = builder.road_mask(m);
+    }
     if let Some(p) = inputs.size_priors {
         builder = builder.size_priors(p);
     }
-    if let Some(l) = args.speed_limit_kmh {
+    if let Some(l) = args.analysis.speed_limit_kmh {
         builder = builder.speed_limit_kmh(l);
     }
     if let Some(out) = &args.out {
         builder = builder
             .output_dir(out)
-            .videos(!args.no_video)
+            .videos(!args.analysis.no_video)
             .title(&format!("Traffic-Net report: {}", inputs.video_name))
             .report_line("video", &inputs.video_name);
         // The counting files need the folder; the live counts are the view's own.
@@ -254,37 +211,19 @@ fn inputs(args: &ServeArgs) -> Result<Inputs> {
     let Some(video_arg) = &args.video else {
         bail!("give --video (or --demo-scene for a simulated scene)");
     };
-    let options = VideoOptions {
-        start_s: args.start,
-        max_frames: args.max_frames,
-        step: args.step,
-        fps_override: args.fps,
-        max_reconnects: args.reconnects,
-        ..Default::default()
-    };
-    let source = video::open(video_arg, &options)?;
+    let a = &args.analysis;
+    let source = video::open(video_arg, &a.video_options())?;
     // The page, the API and the logs name the camera without its password.
     let video_name = video::redact_credentials(video_arg);
-    let calibration = match &args.calibration {
-        Some(p) => {
-            Some(Calibration::load(p).with_context(|| format!("calibration {}", p.display()))?)
-        }
-        None => None,
-    };
-    let satellite = match &args.satellite {
-        Some(p) => Some(super::open_image(p, "satellite image")?),
-        None => None,
-    };
-    let counting = match &args.zones {
-        Some(path) => Some(super::run::load_counting(
-            path,
-            &args.interval,
-            args.recorded_at.as_deref(),
-            calibration.as_ref(),
-        )?),
-        None => None,
-    };
-    let (detector, device): (Box<dyn FrameDetector>, String) = match &args.detections {
+    let super::run::Analysis {
+        calibration,
+        satellite,
+        road_mask,
+        states,
+        size_priors,
+        counting,
+    } = a.load()?;
+    let (detector, device): (Box<dyn FrameDetector>, String) = match &a.detections {
         Some(det) => (
             Box::new(
                 PrecomputedDetector::from_mot_file(det, RoadUserClass::Car)
@@ -292,11 +231,7 @@ fn inputs(args: &ServeArgs) -> Result<Inputs> {
             ),
             "precomputed".into(),
         ),
-        None => super::run::model_detector_on_device(
-            args.model.clone(),
-            args.score_threshold,
-            args.batch,
-        )?,
+        None => super::run::model_detector_on_device(a.model.clone(), a.score_threshold, a.batch)?,
     };
     Ok(Inputs {
         source,
@@ -306,8 +241,9 @@ fn inputs(args: &ServeArgs) -> Result<Inputs> {
         video_name,
         calibration,
         satellite,
-        states: traffic_bev::StateConfig::default(),
-        size_priors: None,
+        road_mask,
+        states,
+        size_priors,
         counting,
     })
 }
@@ -335,14 +271,14 @@ fn demo_inputs(args: &ServeArgs, scene: super::demo::SceneArg) -> Result<Inputs>
         ..DemoOptions::default()
     })?;
     let mut source = demo.source;
-    if let Some(n) = args.max_frames {
+    if let Some(n) = args.analysis.max_frames {
         source = Box::new(FirstFrames {
             inner: source,
             left: n,
         });
     }
-    let interval = super::run::parse_interval(&args.interval)?;
-    let clock = super::run::parse_clock(args.recorded_at.as_deref())?;
+    let interval = super::run::parse_interval(&args.analysis.interval)?;
+    let clock = super::run::parse_clock(args.analysis.recorded_at.as_deref())?;
     Ok(Inputs {
         source,
         detector: demo.detector,
@@ -350,6 +286,7 @@ fn demo_inputs(args: &ServeArgs, scene: super::demo::SceneArg) -> Result<Inputs>
         video_name: format!("simulated scene {}", demo.name),
         calibration: Some(demo.calibration),
         satellite: Some(demo.satellite),
+        road_mask: None,
         states: demo.states,
         size_priors: Some(demo.size_priors),
         counting: Some((
