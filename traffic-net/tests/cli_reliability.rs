@@ -718,3 +718,41 @@ fn absurd_video_options_are_refused_in_plain_numbers() -> TestResult {
     );
     Ok(())
 }
+
+#[cfg(unix)]
+#[test]
+fn ctrl_c_during_track_writes_nothing_and_exits_130() -> TestResult {
+    use std::os::unix::process::ExitStatusExt;
+    let dir = tempfile::tempdir()?;
+    // Long enough to be still reading or tracking when the signal comes (~3 s in the dev
+    // profile uninterrupted): 120 000 frames of 8 walkers.
+    let mut det = String::new();
+    for f in 1..=120_000u32 {
+        for k in 0..8u32 {
+            let x = 50 * k + f % 40;
+            det.push_str(&format!("{f},-1,{x},100,20,50,0.9\n"));
+        }
+    }
+    let det_path = dir.path().join("det.txt");
+    std::fs::write(&det_path, det)?;
+    let out = dir.path().join("res.txt");
+    let child = Command::new(BIN)
+        .args(["track", "--det"])
+        .arg(&det_path)
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()?;
+    // The handler is installed before the file is read; give the process time to start.
+    std::thread::sleep(Duration::from_millis(300));
+    signal(&child, "INT")?;
+    let r = wait_at_most(child, Duration::from_secs(120))?;
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.signal(), None, "killed by the signal: {err}");
+    assert_eq!(r.status.code(), Some(130), "{err}");
+    assert!(err.contains("interrupted: nothing written"), "{err}");
+    // No result, and no hidden temporary file beside it.
+    assert_eq!(names_in(dir.path()), vec!["det.txt".to_string()]);
+    Ok(())
+}

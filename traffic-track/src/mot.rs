@@ -208,10 +208,25 @@ pub fn track_sequence(
     detections: &MotSequence,
     class: RoadUserClass,
 ) -> MotSequence {
+    let never = std::sync::atomic::AtomicBool::new(false);
+    track_sequence_until(tracker, detections, class, &never).unwrap_or_default()
+}
+
+/// [`track_sequence`] that gives up when `stop` is raised (e.g. by a Ctrl-C handler): `None`
+/// then, after the frame it was working on.
+pub fn track_sequence_until(
+    tracker: &mut Tracker,
+    detections: &MotSequence,
+    class: RoadUserClass,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Option<MotSequence> {
     let mut rows = Vec::new();
     let mut dets = Vec::new();
     let mut next_frame = 1u64;
     for frame in detections.frame_numbers() {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            return None;
+        }
         // The frames without detections in between, in time independent of their number.
         tracker.skip_empty_frames(u64::from(frame).saturating_sub(next_frame));
         next_frame = u64::from(frame) + 1;
@@ -226,7 +241,7 @@ pub fn track_sequence(
             rows.push(MotRow::from_track(frame, &t));
         }
     }
-    MotSequence { rows }
+    Some(MotSequence { rows })
 }
 
 /// Streams MOTChallenge rows to a temporary file and renames it into place on

@@ -118,10 +118,16 @@ fn ignore_file_size_signal() {
 /// A run stopped by Ctrl-C / SIGTERM after finalising its outputs: exit 130, the shell's
 /// convention for "ended by an interrupt", so a script does not take it for a complete run.
 #[derive(Debug, thiserror::Error)]
-#[error("interrupted: the outputs cover the {frames} frames processed until then")]
-pub struct Interrupted {
-    /// Frames processed.
-    pub frames: u64,
+pub enum Interrupted {
+    /// The outputs were finished with what was processed.
+    #[error("interrupted: the outputs cover the {frames} frames processed until then")]
+    Finalised {
+        /// Frames processed.
+        frames: u64,
+    },
+    /// Nothing was written (a result that is whole or not at all).
+    #[error("interrupted: nothing written")]
+    NothingWritten,
 }
 
 /// The error and its causes joined by `: `, each cause left out when the message before already

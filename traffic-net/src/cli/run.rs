@@ -354,7 +354,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         );
     }
     if summary.interrupted {
-        return Err(super::Interrupted {
+        return Err(super::Interrupted::Finalised {
             frames: summary.frames,
         }
         .into());

@@ -195,7 +195,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
     }
     // A video that ran to its end is a complete run, however long it stayed on view after.
     if summary.interrupted {
-        return Err(super::Interrupted {
+        return Err(super::Interrupted::Finalised {
             frames: summary.frames,
         }
         .into());

@@ -34,6 +34,8 @@ pub struct TrackArgs {
 }
 
 pub fn run(args: TrackArgs) -> Result<()> {
+    // Ctrl-C / SIGTERM from the start: a long read or tracking stops at the next frame.
+    let stop = super::run::stop_on_ctrl_c(None);
     let det = MotSequence::read_detections(&args.det)?;
     let mut tracker = if args.sort
         && args.max_age.is_none()
@@ -62,10 +64,22 @@ pub fn run(args: TrackArgs) -> Result<()> {
         }
         b.build()?
     };
+    // Ctrl-C / SIGTERM: stop tracking, write nothing (the result file is written whole or not
+    // at all), exit 130; its hidden temporary file goes with the writer.
+    let interrupted = || super::Interrupted::NothingWritten;
     // det.txt carries no class: every box is one class, which the class vector then keeps.
-    let tracks = traffic_track::mot::track_sequence(&mut tracker, &det, RoadUserClass::Pedestrian);
+    let tracks = traffic_track::mot::track_sequence_until(
+        &mut tracker,
+        &det,
+        RoadUserClass::Pedestrian,
+        &stop,
+    )
+    .ok_or_else(interrupted)?;
     let mut writer = MotWriter::create(&args.out)?;
-    for row in tracks.rows() {
+    for (k, row) in tracks.rows().iter().enumerate() {
+        if k % 4096 == 0 && stop.load(std::sync::atomic::Ordering::SeqCst) {
+            return Err(interrupted().into());
+        }
         writer.write_row(row)?;
     }
     writer
