@@ -1,7 +1,7 @@
 //! The counter: per road user, line crossings with hysteresis, zone entries and exits, and per
 //! zone its occupancy and queue, frame by frame.
 
-use super::geometry::{CountingLine, Grid, Zone, boxes_meet, grown_bounds, step_near};
+use super::geometry::{CountingLine, Grid, GridCache, Zone, boxes_meet, grown_bounds, step_near};
 use crate::error::{check_non_negative, check_positive};
 use crate::{BevError, RoadUserState, SizePriors};
 use rustc_hash::{FxHashMap, FxHashSet};
@@ -273,6 +273,9 @@ struct Open {
     active_lines: Vec<u32>,
     active_zones: Vec<u32>,
     scratch: Vec<u32>,
+    /// The grids' last answers to it.
+    line_cache: GridCache,
+    zone_cache: GridCache,
     lengths: Vec<f64>,
     lines: Vec<LineState>,
     zones: Vec<ZoneState>,
@@ -703,6 +706,8 @@ impl Counter {
             active_lines: Vec::new(),
             active_zones: Vec::new(),
             scratch: Vec::new(),
+            line_cache: GridCache::default(),
+            zone_cache: GridCache::default(),
             at_start: self.start_s.is_none_or(|s| s == time_s),
             current_track: obs.id,
             lines: vec![LineState::default(); self.lines.len()],
@@ -935,7 +940,9 @@ fn observe(
         ];
         let mut candidates = std::mem::take(&mut open.scratch);
         candidates.clear();
-        bounds.line_grid.query(reach, &mut candidates);
+        bounds
+            .line_grid
+            .query_cached(reach, &mut open.line_cache, &mut candidates);
         for &k in &open.active_lines {
             candidates.push(k);
         }
@@ -1027,9 +1034,11 @@ fn observe(
             }
         }
         candidates.clear();
-        bounds
-            .zone_grid
-            .query([p[0], p[1], p[0], p[1]], &mut candidates);
+        bounds.zone_grid.query_cached(
+            [p[0], p[1], p[0], p[1]],
+            &mut open.zone_cache,
+            &mut candidates,
+        );
         for &k in &open.active_zones {
             candidates.push(k);
         }

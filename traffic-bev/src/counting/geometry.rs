@@ -129,6 +129,28 @@ pub(crate) struct Grid {
     items: Vec<u32>,
 }
 
+/// The last answer of a [`Grid`] and the region it holds for.
+#[derive(Debug, Clone)]
+pub(crate) struct GridCache {
+    covered: [f64; 4],
+    items: Vec<u32>,
+}
+
+impl Default for GridCache {
+    fn default() -> Self {
+        Self {
+            // Empty: the first query asks the grid.
+            covered: [
+                f64::INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+            ],
+            items: Vec::new(),
+        }
+    }
+}
+
 /// Cells along the grid's longer side at most.
 const GRID_MAX_CELLS: f64 = 128.0;
 
@@ -207,6 +229,39 @@ impl Grid {
         }
         let clamp = |v: f64, n: usize| (v.max(0.0) as usize).min(n - 1);
         Some([clamp(x0, w), clamp(y0, h), clamp(x1, w), clamp(y1, h)])
+    }
+
+    /// [`Grid::query`] through `cache`: a query box inside the cells the last query covered
+    /// gets the last answer (a road user near a line asks every frame from the same cells).
+    pub(crate) fn query_cached(&self, b: [f64; 4], cache: &mut GridCache, out: &mut Vec<u32>) {
+        let c = &cache.covered;
+        if !(b[0] > c[0] && b[1] > c[1] && b[2] < c[2] && b[3] < c[3]) {
+            cache.items.clear();
+            cache.covered = [
+                f64::INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+            ];
+            if let Some([x0, y0, x1, y1]) = self.span(&b) {
+                self.query(b, &mut cache.items);
+                cache.items.sort_unstable();
+                cache.items.dedup();
+                // The cells' extent, a hair inside (cell numbers come from a multiplication,
+                // whose last bit may differ from this sum's).
+                let cell = 1.0 / self.inv_cell;
+                let eps = 1e-9 * cell;
+                cache.covered = [
+                    self.origin[0] + x0 as f64 * cell + eps,
+                    self.origin[1] + y0 as f64 * cell + eps,
+                    self.origin[0] + (x1 + 1) as f64 * cell - eps,
+                    self.origin[1] + (y1 + 1) as f64 * cell - eps,
+                ];
+            }
+        }
+        for &i in &cache.items {
+            out.push(i);
+        }
     }
 
     /// Appends the indices of the boxes that may meet `b` (with repeats).
