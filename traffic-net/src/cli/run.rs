@@ -141,6 +141,20 @@ impl AnalysisArgs {
         }
     }
 
+    /// The detector: the detections file, or the model (and the device it runs on).
+    pub fn detector(&self) -> Result<(Box<dyn FrameDetector>, String)> {
+        match &self.detections {
+            Some(det) => Ok((
+                Box::new(
+                    PrecomputedDetector::from_mot_file(det, RoadUserClass::Car)
+                        .map_err(anyhow::Error::msg)?,
+                ),
+                "precomputed".into(),
+            )),
+            None => model_detector_on_device(self.model.clone(), self.score_threshold, self.batch),
+        }
+    }
+
     /// Reads and checks every file and value given (before any output is touched).
     pub fn load(&self) -> Result<Analysis> {
         let calibration = match &self.calibration {
@@ -297,13 +311,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         size_priors,
         counting,
     } = a.load()?;
-    let detector: Box<dyn FrameDetector> = match &a.detections {
-        Some(det) => Box::new(
-            PrecomputedDetector::from_mot_file(det, RoadUserClass::Car)
-                .map_err(anyhow::Error::msg)?,
-        ),
-        None => model_detector(a.model.clone(), a.score_threshold, a.batch)?,
-    };
+    let (detector, _) = a.detector()?;
     let progress = if args.quiet {
         Progress::Quiet
     } else if args.json {
@@ -448,14 +456,6 @@ fn parse_size_priors(text: &str, path: &Path) -> Result<traffic_bev::SizePriors>
             .with_context(|| format!("size priors {}: class {name}", path.display()))?;
     }
     Ok(priors)
-}
-
-fn model_detector(
-    model: Option<PathBuf>,
-    score_threshold: f32,
-    batch: usize,
-) -> Result<Box<dyn FrameDetector>> {
-    Ok(model_detector_on_device(model, score_threshold, batch)?.0)
 }
 
 /// The ONNX detector of `--model` (or $TRAFFIC_NET_MODEL) and the device it runs on.

@@ -11,9 +11,8 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use traffic_bev::counting::CountingConfig;
 use traffic_calib::Calibration;
-use traffic_detect::RoadUserClass;
 use traffic_net::counting::{Clock, CountingPlan};
-use traffic_net::pipeline::{FrameDetector, Pipeline, PrecomputedDetector, Progress};
+use traffic_net::pipeline::{FrameDetector, Pipeline, Progress};
 use traffic_net::serve::{LiveInfo, LiveView, ServerOptions};
 use traffic_net::video::{self, FrameSource};
 
@@ -223,16 +222,7 @@ fn inputs(args: &ServeArgs) -> Result<Inputs> {
         size_priors,
         counting,
     } = a.load()?;
-    let (detector, device): (Box<dyn FrameDetector>, String) = match &a.detections {
-        Some(det) => (
-            Box::new(
-                PrecomputedDetector::from_mot_file(det, RoadUserClass::Car)
-                    .map_err(anyhow::Error::msg)?,
-            ),
-            "precomputed".into(),
-        ),
-        None => super::run::model_detector_on_device(a.model.clone(), a.score_threshold, a.batch)?,
-    };
+    let (detector, device) = a.detector()?;
     Ok(Inputs {
         source,
         detector,
