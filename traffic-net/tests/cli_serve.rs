@@ -662,18 +662,7 @@ fn sigterm_finishes_the_files_and_closes_the_streams() -> TestResult {
         }
         assert!(Instant::now() < deadline, "event stream still open");
     }
-    let mut child = serve.child.take().ok_or("no child")?;
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let exit = loop {
-        if let Some(s) = child.try_wait()? {
-            break s;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            return Err("serve did not stop after SIGTERM".into());
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let exit = exit_after_sigterm(serve.child.take().ok_or("no child")?)?;
     let rest: Vec<String> = serve.stderr.try_iter().collect();
     assert_eq!(exit.signal(), None, "{rest:?}");
     assert_eq!(exit.code(), Some(130), "{rest:?}");
@@ -681,6 +670,24 @@ fn sigterm_finishes_the_files_and_closes_the_streams() -> TestResult {
         assert!(out.join(name).is_file(), "{name} not written: {rest:?}");
     }
     Ok(())
+}
+
+#[cfg(unix)]
+/// Waits at most a minute for `child` to exit after a SIGTERM; kills it and fails past that.
+fn exit_after_sigterm(
+    mut child: std::process::Child,
+) -> Result<std::process::ExitStatus, Box<dyn std::error::Error>> {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        if let Some(s) = child.try_wait()? {
+            return Ok(s);
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            return Err("serve did not stop after SIGTERM".into());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }
 
 #[cfg(unix)]
@@ -709,18 +716,7 @@ fn an_ended_video_stays_on_view_until_sigterm_then_exits_0() -> TestResult {
         .args(["-TERM", &serve.pid().to_string()])
         .status()?;
     assert!(term.success());
-    let mut child = serve.child.take().ok_or("no child")?;
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let exit = loop {
-        if let Some(s) = child.try_wait()? {
-            break s;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            return Err("serve did not stop after SIGTERM".into());
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let exit = exit_after_sigterm(serve.child.take().ok_or("no child")?)?;
     let rest: Vec<String> = serve.stderr.try_iter().collect();
     // The video was processed to its end: a complete run, not an interrupted or aborted one.
     assert_eq!(exit.code(), Some(0), "{rest:?}");

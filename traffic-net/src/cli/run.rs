@@ -9,7 +9,9 @@ use clap::Args;
 use traffic_bev::counting::CountingConfig;
 use traffic_calib::Calibration;
 use traffic_detect::RoadUserClass;
-use traffic_net::pipeline::{FrameDetector, Pipeline, PrecomputedDetector, Progress, RunSummary};
+use traffic_net::pipeline::{
+    FrameDetector, Pipeline, PipelineBuilder, PrecomputedDetector, Progress, RunSummary,
+};
 use traffic_net::video::{self, VideoOptions};
 
 /// Environment variable naming the default model.
@@ -121,11 +123,39 @@ pub struct Analysis {
     pub road_mask: Option<traffic_bev::RoadMask>,
     pub states: traffic_bev::StateConfig,
     pub size_priors: Option<traffic_bev::SizePriors>,
-    pub counting: Option<(
-        traffic_net::counting::CountingPlan,
-        CountingConfig,
-        traffic_net::counting::Clock,
-    )>,
+    pub speed_limit_kmh: Option<f64>,
+    pub counting: Option<Counting>,
+}
+
+/// The counting plan with the counter's settings and clock.
+pub type Counting = (
+    traffic_net::counting::CountingPlan,
+    CountingConfig,
+    traffic_net::counting::Clock,
+);
+
+impl Analysis {
+    /// Gives `builder` everything but the counting, which is returned (`serve` counts into
+    /// files only with an output folder).
+    pub fn configure(self, builder: PipelineBuilder) -> (PipelineBuilder, Option<Counting>) {
+        let mut builder = builder.states(self.states);
+        if let Some(c) = self.calibration {
+            builder = builder.calibration(c);
+        }
+        if let Some(s) = self.satellite {
+            builder = builder.satellite(s);
+        }
+        if let Some(m) = self.road_mask {
+            builder = builder.road_mask(m);
+        }
+        if let Some(l) = self.speed_limit_kmh {
+            builder = builder.speed_limit_kmh(l);
+        }
+        if let Some(p) = self.size_priors {
+            builder = builder.size_priors(p);
+        }
+        (builder, self.counting)
+    }
 }
 
 impl AnalysisArgs {
@@ -207,6 +237,7 @@ impl AnalysisArgs {
             road_mask,
             states,
             size_priors,
+            speed_limit_kmh: self.speed_limit_kmh,
             counting,
         })
     }
@@ -303,14 +334,7 @@ pub fn run(args: RunArgs) -> Result<()> {
     let source = video::open(&args.video, &a.video_options())?;
     // The report names the video without the password a camera URL may carry.
     let video_name = video::redact_credentials(&args.video);
-    let Analysis {
-        calibration,
-        satellite,
-        road_mask,
-        states,
-        size_priors,
-        counting,
-    } = a.load()?;
+    let analysis = a.load()?;
     let (detector, _) = a.detector()?;
     let progress = if args.quiet {
         Progress::Quiet
@@ -319,30 +343,15 @@ pub fn run(args: RunArgs) -> Result<()> {
     } else {
         Progress::Bar
     };
-    let mut builder = Pipeline::builder(source, detector)
+    let builder = Pipeline::builder(source, detector)
         .output_dir(&args.out)
         .videos(!a.no_video)
         .progress(progress)
         .frame_step(a.step)
-        .states(states)
         .stop_flag(stop_on_ctrl_c(Some(args.out.clone())))
         .title(&format!("Traffic-Net report: {video_name}"))
         .report_line("video", &video_name);
-    if let Some(c) = calibration {
-        builder = builder.calibration(c);
-    }
-    if let Some(s) = satellite {
-        builder = builder.satellite(s);
-    }
-    if let Some(m) = road_mask {
-        builder = builder.road_mask(m);
-    }
-    if let Some(l) = a.speed_limit_kmh {
-        builder = builder.speed_limit_kmh(l);
-    }
-    if let Some(p) = size_priors {
-        builder = builder.size_priors(p);
-    }
+    let (mut builder, counting) = analysis.configure(builder);
     if let Some((plan, config, clock)) = counting {
         builder = builder.counting(plan, config, clock);
     }
@@ -377,11 +386,7 @@ pub fn load_counting(
     interval: &str,
     recorded_at: Option<&str>,
     calibration: Option<&Calibration>,
-) -> Result<(
-    traffic_net::counting::CountingPlan,
-    CountingConfig,
-    traffic_net::counting::Clock,
-)> {
+) -> Result<Counting> {
     let plan = traffic_net::counting::ZonesFile::load(zones)?.resolve(calibration)?;
     let interval = parse_interval(interval)?;
     let config = match plan.space {

@@ -9,9 +9,9 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+
+use super::run::Analysis;
 use traffic_bev::counting::CountingConfig;
-use traffic_calib::Calibration;
-use traffic_net::counting::{Clock, CountingPlan};
 use traffic_net::pipeline::{FrameDetector, Pipeline, Progress};
 use traffic_net::serve::{LiveInfo, LiveView, ServerOptions};
 use traffic_net::video::{self, FrameSource};
@@ -70,12 +70,7 @@ struct Inputs {
     detector: Box<dyn FrameDetector>,
     device: String,
     video_name: String,
-    calibration: Option<Calibration>,
-    satellite: Option<image::RgbImage>,
-    road_mask: Option<traffic_bev::RoadMask>,
-    states: traffic_bev::StateConfig,
-    size_priors: Option<traffic_bev::SizePriors>,
-    counting: Option<(CountingPlan, CountingConfig, Clock)>,
+    analysis: Analysis,
     /// Whether frames come faster than real time unless paced (files, simulations).
     pace: bool,
 }
@@ -127,9 +122,10 @@ pub fn run(args: ServeArgs) -> Result<()> {
         device: inputs.device.clone(),
         camera_size: [inputs.source.info().width, inputs.source.info().height],
         fps: inputs.source.info().fps / args.analysis.step.max(1) as f64,
-        calibration: inputs.calibration.clone(),
-        satellite: inputs.satellite.clone(),
+        calibration: inputs.analysis.calibration.clone(),
+        satellite: inputs.analysis.satellite.clone(),
         counting: inputs
+            .analysis
             .counting
             .as_ref()
             .map(|(plan, config, _)| (plan.clone(), config.clone())),
@@ -137,27 +133,12 @@ pub fn run(args: ServeArgs) -> Result<()> {
     let (view, sink) = LiveView::new(info)?;
     let source = view.watch_source(inputs.source, inputs.pace && !args.no_pace);
     let detector = view.watch_detector(inputs.detector);
-    let mut builder = Pipeline::builder(source, detector)
+    let builder = Pipeline::builder(source, detector)
         .progress(Progress::Quiet)
         .frame_step(args.analysis.step)
-        .states(inputs.states)
         .stop_flag(Arc::clone(&stop))
         .sink(sink);
-    if let Some(c) = inputs.calibration {
-        builder = builder.calibration(c);
-    }
-    if let Some(s) = inputs.satellite {
-        builder = builder.satellite(s);
-    }
-    if let Some(m) = inputs.road_mask {
-        builder = builder.road_mask(m);
-    }
-    if let Some(p) = inputs.size_priors {
-        builder = builder.size_priors(p);
-    }
-    if let Some(l) = args.analysis.speed_limit_kmh {
-        builder = builder.speed_limit_kmh(l);
-    }
+    let (mut builder, counting) = inputs.analysis.configure(builder);
     if let Some(out) = &args.out {
         builder = builder
             .output_dir(out)
@@ -165,7 +146,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
             .title(&format!("Traffic-Net report: {}", inputs.video_name))
             .report_line("video", &inputs.video_name);
         // The counting files need the folder; the live counts are the view's own.
-        if let Some((plan, config, clock)) = inputs.counting {
+        if let Some((plan, config, clock)) = counting {
             builder = builder.counting(plan, config, clock);
         }
     }
@@ -214,14 +195,7 @@ fn inputs(args: &ServeArgs) -> Result<Inputs> {
     let source = video::open(video_arg, &a.video_options())?;
     // The page, the API and the logs name the camera without its password.
     let video_name = video::redact_credentials(video_arg);
-    let super::run::Analysis {
-        calibration,
-        satellite,
-        road_mask,
-        states,
-        size_priors,
-        counting,
-    } = a.load()?;
+    let analysis = a.load()?;
     let (detector, device) = a.detector()?;
     Ok(Inputs {
         source,
@@ -229,12 +203,7 @@ fn inputs(args: &ServeArgs) -> Result<Inputs> {
         device,
         pace: !video::is_stream_url(video_arg),
         video_name,
-        calibration,
-        satellite,
-        road_mask,
-        states,
-        size_priors,
-        counting,
+        analysis,
     })
 }
 
@@ -274,16 +243,19 @@ fn demo_inputs(args: &ServeArgs, scene: super::demo::SceneArg) -> Result<Inputs>
         detector: demo.detector,
         device: "simulated".into(),
         video_name: format!("simulated scene {}", demo.name),
-        calibration: Some(demo.calibration),
-        satellite: Some(demo.satellite),
-        road_mask: None,
-        states: demo.states,
-        size_priors: Some(demo.size_priors),
-        counting: Some((
-            demo.counting_plan,
-            CountingConfig::default().with_interval_s(interval),
-            clock,
-        )),
+        analysis: Analysis {
+            calibration: Some(demo.calibration),
+            satellite: Some(demo.satellite),
+            road_mask: None,
+            states: demo.states,
+            size_priors: Some(demo.size_priors),
+            speed_limit_kmh: args.analysis.speed_limit_kmh,
+            counting: Some((
+                demo.counting_plan,
+                CountingConfig::default().with_interval_s(interval),
+                clock,
+            )),
+        },
         pace: true,
     })
 }
