@@ -1158,8 +1158,9 @@ pub struct LiveDemo {
     pub name: String,
 }
 
-/// Builds the [`LiveDemo`] of `scene` (seed, camera size and detector settings from `options`;
-/// its frames, output folder and progress are not used).
+/// Builds the [`LiveDemo`] of `scene` (seed, camera size, detector settings and, with
+/// neither `render` nor `videos`, frames that show the empty scene, from `options`; its
+/// frames, output folder and progress are not used).
 ///
 /// # Errors
 /// [`DemoError`] when the scene, its calibration or its counting lines cannot be made.
@@ -1186,6 +1187,8 @@ pub fn live_demo(options: &DemoOptions) -> Result<LiveDemo, DemoError> {
         clip_frames: sim.frame_count().max(1),
         sim: Arc::clone(&sim),
         next: 0,
+        unrendered: (!options.render && !options.videos)
+            .then(|| Arc::new(sim.background_image().clone())),
     };
     Ok(LiveDemo {
         source: Box::new(source),
@@ -1205,6 +1208,8 @@ struct LoopingSimSource {
     info: VideoInfo,
     clip_frames: u64,
     next: u64,
+    /// Without rendering: the empty scene, shown for every frame.
+    unrendered: Option<Arc<image::RgbImage>>,
 }
 
 impl FrameSource for LoopingSimSource {
@@ -1215,16 +1220,22 @@ impl FrameSource for LoopingSimSource {
     fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
         let i = self.next;
         self.next += 1;
-        let f = self
-            .sim
-            .frame(i % self.clip_frames)
-            .map_err(|e| VideoError::Unreadable {
-                input: self.name(),
-                reason: e.to_string(),
-            })?;
+        let unreadable = |e: traffic_sim::SimError| VideoError::Unreadable {
+            input: self.name(),
+            reason: e.to_string(),
+        };
+        let (image, truth) = match &self.unrendered {
+            Some(empty) => (
+                Arc::clone(empty),
+                self.sim.truth(i % self.clip_frames).map_err(unreadable)?,
+            ),
+            None => {
+                let f = self.sim.frame(i % self.clip_frames).map_err(unreadable)?;
+                (Arc::new(f.camera_image), f.truth)
+            }
+        };
         Ok(Some(
-            Frame::new(i, i as f64 / self.info.fps, Arc::new(f.camera_image))
-                .with_ground_truth(Arc::new(f.truth)),
+            Frame::new(i, i as f64 / self.info.fps, image).with_ground_truth(Arc::new(truth)),
         ))
     }
 

@@ -62,6 +62,9 @@
 pub mod counting;
 #[cfg(feature = "demo")]
 pub mod demo;
+#[cfg(feature = "fleet")]
+pub mod fleet;
+pub mod messages;
 pub mod output;
 pub mod pipeline;
 pub mod render;

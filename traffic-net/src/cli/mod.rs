@@ -11,6 +11,8 @@ mod demo;
 #[cfg(feature = "onnx")]
 mod detect;
 mod eval;
+#[cfg(feature = "fleet")]
+mod fleet;
 mod run;
 #[cfg(feature = "serve")]
 mod serve;
@@ -42,6 +44,9 @@ enum Command {
     /// heat maps and metrics over HTTP (files optional).
     #[cfg(feature = "serve")]
     Serve(serve::ServeArgs),
+    /// Many cameras on NATS JetStream: workers, cameras, an aggregator of their counts.
+    #[cfg(feature = "fleet")]
+    Fleet(fleet::FleetArgs),
     /// Calibrate a camera against a satellite image (automatic SG-IPM, or hand-picked points).
     Calibrate(calibrate::CalibrateArgs),
     /// MOTChallenge det.txt → MOTChallenge tracks (MOMCT, or --sort for the SORT configuration).
@@ -70,6 +75,8 @@ pub fn main() -> ExitCode {
         Command::Run(args) => run::run(args),
         #[cfg(feature = "serve")]
         Command::Serve(args) => serve::run(args),
+        #[cfg(feature = "fleet")]
+        Command::Fleet(args) => fleet::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::Track(args) => track::run(args),
         Command::Eval(args) => eval::run(args),

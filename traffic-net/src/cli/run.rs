@@ -12,7 +12,7 @@ use traffic_detect::RoadUserClass;
 use traffic_net::pipeline::{
     FrameDetector, Pipeline, PipelineBuilder, PrecomputedDetector, Progress, RunSummary,
 };
-use traffic_net::video::{self, VideoOptions};
+use traffic_net::video::{self, FrameSource, VideoOptions};
 
 /// Environment variable naming the default model.
 #[cfg(feature = "onnx")]
@@ -36,6 +36,9 @@ pub struct RunArgs {
     out: PathBuf,
     #[command(flatten)]
     analysis: AnalysisArgs,
+    #[cfg(feature = "fleet")]
+    #[command(flatten)]
+    publish: super::fleet::PublishArgs,
     /// No progress output.
     #[arg(long)]
     quiet: bool,
@@ -243,6 +246,122 @@ impl AnalysisArgs {
     }
 }
 
+/// Everything a run needs, from a camera or from a simulated scene.
+pub struct Inputs {
+    pub source: Box<dyn FrameSource>,
+    pub detector: Box<dyn FrameDetector>,
+    pub device: String,
+    pub video_name: String,
+    pub analysis: Analysis,
+    /// Whether frames come faster than real time unless paced (files, simulations).
+    pub pace: bool,
+}
+
+/// The inputs of a camera (or video file): the source, the detector, the analysis inputs.
+pub fn camera_inputs(video_arg: &str, a: &AnalysisArgs) -> Result<Inputs> {
+    let source = video::open(video_arg, &a.video_options())?;
+    // The page, the API, the bus and the logs name the camera without its password.
+    let video_name = video::redact_credentials(video_arg);
+    let analysis = a.load()?;
+    let (detector, device) = a.detector()?;
+    Ok(Inputs {
+        source,
+        detector,
+        device,
+        pace: !video::is_stream_url(video_arg),
+        video_name,
+        analysis,
+    })
+}
+
+/// The inputs of a simulated scene (`serve --demo-scene`, fleet cameras `sim:<scene>`):
+/// its frames without end, its simulated detector, calibration and counting plan.
+#[cfg(feature = "demo")]
+pub fn scene_inputs(
+    scene: super::demo::SceneArg,
+    size: Option<&str>,
+    render: bool,
+    a: &AnalysisArgs,
+) -> Result<Inputs> {
+    use traffic_net::demo::{DemoOptions, live_demo};
+    let image_size = match size {
+        Some(text) => {
+            let parsed = text
+                .split_once(['x', 'X'])
+                .and_then(|(w, h)| Some([w.trim().parse().ok()?, h.trim().parse().ok()?]));
+            match parsed {
+                Some([w, h]) if (16..=4096).contains(&w) && (16..=4096).contains(&h) => {
+                    Some([w, h])
+                }
+                _ => bail!("--demo-size {text}: give WIDTHxHEIGHT, e.g. 640x360 (16 to 4096 px)"),
+            }
+        }
+        None => None,
+    };
+    let demo = live_demo(&DemoOptions {
+        scene: scene.scene(),
+        image_size,
+        render,
+        videos: render,
+        ..DemoOptions::default()
+    })?;
+    let mut source = demo.source;
+    if let Some(n) = a.max_frames {
+        source = Box::new(FirstFrames {
+            inner: source,
+            left: n,
+        });
+    }
+    let interval = parse_interval(&a.interval)?;
+    let clock = parse_clock(a.recorded_at.as_deref())?;
+    Ok(Inputs {
+        source,
+        detector: demo.detector,
+        device: "simulated".into(),
+        video_name: format!("simulated scene {}", demo.name),
+        analysis: Analysis {
+            calibration: Some(demo.calibration),
+            satellite: Some(demo.satellite),
+            road_mask: None,
+            states: demo.states,
+            size_priors: Some(demo.size_priors),
+            speed_limit_kmh: a.speed_limit_kmh,
+            counting: Some((
+                demo.counting_plan,
+                CountingConfig::default().with_interval_s(interval),
+                clock,
+            )),
+        },
+        pace: true,
+    })
+}
+
+/// `--max-frames` for the endless simulated scene.
+#[cfg(feature = "demo")]
+struct FirstFrames {
+    inner: Box<dyn FrameSource>,
+    left: u64,
+}
+
+#[cfg(feature = "demo")]
+impl FrameSource for FirstFrames {
+    fn info(&self) -> &video::VideoInfo {
+        self.inner.info()
+    }
+
+    fn next_frame(&mut self) -> Result<Option<video::Frame>, video::VideoError> {
+        if self.left == 0 {
+            return Ok(None);
+        }
+        self.left -= 1;
+        self.inner.next_frame()
+    }
+
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+}
+
 /// Installs the handler of Ctrl-C and of SIGTERM / SIGHUP (what systemd, Docker and
 /// Kubernetes send): the first sets the returned flag, so the run stops reading frames and
 /// finalises its outputs; the second leaves at once, exit 130, after deleting the unfinished
@@ -352,11 +471,24 @@ pub fn run(args: RunArgs) -> Result<()> {
         .title(&format!("Traffic-Net report: {video_name}"))
         .report_line("video", &video_name);
     let (mut builder, counting) = analysis.configure(builder);
+    #[cfg(feature = "fleet")]
+    let published = match args.publish.publisher(counting.as_ref())? {
+        Some(publisher) => {
+            let stats = publisher.stats();
+            builder = builder.sink(Box::new(publisher));
+            Some(stats)
+        }
+        None => None,
+    };
     if let Some((plan, config, clock)) = counting {
         builder = builder.counting(plan, config, clock);
     }
     let summary = builder.build()?.run()?;
     print_summary(&summary, args.json)?;
+    #[cfg(feature = "fleet")]
+    if let (Some(stats), Some(url)) = (published, &args.publish.publish) {
+        super::fleet::print_publish_report(url, &stats.report());
+    }
     if let Some(e) = &summary.input_ended_early {
         eprintln!(
             "traffic-net: warning: {video_name}: the input ended early: {e}; the outputs cover the {} frames decoded",

@@ -10,11 +10,9 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 
-use super::run::Analysis;
-use traffic_bev::counting::CountingConfig;
-use traffic_net::pipeline::{FrameDetector, Pipeline, Progress};
+use super::run::Inputs;
+use traffic_net::pipeline::{Pipeline, Progress};
 use traffic_net::serve::{LiveInfo, LiveView, ServerOptions};
-use traffic_net::video::{self, FrameSource};
 
 #[derive(Debug, Args)]
 #[command(
@@ -62,17 +60,9 @@ pub struct ServeArgs {
     no_pace: bool,
     #[command(flatten)]
     analysis: super::run::AnalysisArgs,
-}
-
-/// Everything a run needs, from a camera or from a simulated scene.
-struct Inputs {
-    source: Box<dyn FrameSource>,
-    detector: Box<dyn FrameDetector>,
-    device: String,
-    video_name: String,
-    analysis: Analysis,
-    /// Whether frames come faster than real time unless paced (files, simulations).
-    pace: bool,
+    #[cfg(feature = "fleet")]
+    #[command(flatten)]
+    publish: super::fleet::PublishArgs,
 }
 
 pub fn run(args: ServeArgs) -> Result<()> {
@@ -139,6 +129,15 @@ pub fn run(args: ServeArgs) -> Result<()> {
         .stop_flag(Arc::clone(&stop))
         .sink(sink);
     let (mut builder, counting) = inputs.analysis.configure(builder);
+    #[cfg(feature = "fleet")]
+    let published = match args.publish.publisher(counting.as_ref())? {
+        Some(publisher) => {
+            let stats = publisher.stats();
+            builder = builder.sink(Box::new(publisher));
+            Some(stats)
+        }
+        None => None,
+    };
     if let Some(out) = &args.out {
         builder = builder
             .output_dir(out)
@@ -170,6 +169,10 @@ pub fn run(args: ServeArgs) -> Result<()> {
     if args.out.is_some() {
         super::run::print_summary(&summary, false)?;
     }
+    #[cfg(feature = "fleet")]
+    if let (Some(stats), Some(url)) = (published, &args.publish.publish) {
+        super::fleet::print_publish_report(url, &stats.report());
+    }
     if let Some(e) = &summary.stream_lost {
         bail!("{e}");
     }
@@ -186,102 +189,10 @@ pub fn run(args: ServeArgs) -> Result<()> {
 fn inputs(args: &ServeArgs) -> Result<Inputs> {
     #[cfg(feature = "demo")]
     if let Some(scene) = args.demo_scene {
-        return demo_inputs(args, scene);
+        return super::run::scene_inputs(scene, args.demo_size.as_deref(), true, &args.analysis);
     }
     let Some(video_arg) = &args.video else {
         bail!("give --video (or --demo-scene for a simulated scene)");
     };
-    let a = &args.analysis;
-    let source = video::open(video_arg, &a.video_options())?;
-    // The page, the API and the logs name the camera without its password.
-    let video_name = video::redact_credentials(video_arg);
-    let analysis = a.load()?;
-    let (detector, device) = a.detector()?;
-    Ok(Inputs {
-        source,
-        detector,
-        device,
-        pace: !video::is_stream_url(video_arg),
-        video_name,
-        analysis,
-    })
-}
-
-#[cfg(feature = "demo")]
-fn demo_inputs(args: &ServeArgs, scene: super::demo::SceneArg) -> Result<Inputs> {
-    use traffic_net::demo::{DemoOptions, live_demo};
-    let image_size = match &args.demo_size {
-        Some(text) => {
-            let parsed = text
-                .split_once(['x', 'X'])
-                .and_then(|(w, h)| Some([w.trim().parse().ok()?, h.trim().parse().ok()?]));
-            match parsed {
-                Some([w, h]) if (16..=4096).contains(&w) && (16..=4096).contains(&h) => {
-                    Some([w, h])
-                }
-                _ => bail!("--demo-size {text}: give WIDTHxHEIGHT, e.g. 640x360 (16 to 4096 px)"),
-            }
-        }
-        None => None,
-    };
-    let demo = live_demo(&DemoOptions {
-        scene: scene.scene(),
-        image_size,
-        ..DemoOptions::default()
-    })?;
-    let mut source = demo.source;
-    if let Some(n) = args.analysis.max_frames {
-        source = Box::new(FirstFrames {
-            inner: source,
-            left: n,
-        });
-    }
-    let interval = super::run::parse_interval(&args.analysis.interval)?;
-    let clock = super::run::parse_clock(args.analysis.recorded_at.as_deref())?;
-    Ok(Inputs {
-        source,
-        detector: demo.detector,
-        device: "simulated".into(),
-        video_name: format!("simulated scene {}", demo.name),
-        analysis: Analysis {
-            calibration: Some(demo.calibration),
-            satellite: Some(demo.satellite),
-            road_mask: None,
-            states: demo.states,
-            size_priors: Some(demo.size_priors),
-            speed_limit_kmh: args.analysis.speed_limit_kmh,
-            counting: Some((
-                demo.counting_plan,
-                CountingConfig::default().with_interval_s(interval),
-                clock,
-            )),
-        },
-        pace: true,
-    })
-}
-
-/// `--max-frames` for the endless simulated scene.
-#[cfg(feature = "demo")]
-struct FirstFrames {
-    inner: Box<dyn FrameSource>,
-    left: u64,
-}
-
-#[cfg(feature = "demo")]
-impl FrameSource for FirstFrames {
-    fn info(&self) -> &video::VideoInfo {
-        self.inner.info()
-    }
-
-    fn next_frame(&mut self) -> Result<Option<video::Frame>, video::VideoError> {
-        if self.left == 0 {
-            return Ok(None);
-        }
-        self.left -= 1;
-        self.inner.next_frame()
-    }
-
-    fn name(&self) -> String {
-        self.inner.name()
-    }
+    super::run::camera_inputs(video_arg, &args.analysis)
 }

@@ -3,7 +3,7 @@
 //! for the video streams go into a one-frame slot that the encoder thread takes when it is
 //! free, and messages go into a bounded broadcast ring that slow clients fall behind on.
 
-use super::messages::{CrossingMessage, Envelope, EventMessage, FrameMessage, Message, RoadUser};
+use super::messages::{Envelope, Message, MessageMaker};
 use crate::counting::{CountingPlan, ZoneOverlay};
 use crate::pipeline::{
     FrameAnalysis, PipelineError, RenderJob, RunArtifacts, Sink, SinkOutput, Tails,
@@ -14,7 +14,7 @@ use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
-use traffic_bev::counting::{Counter, CountingConfig, Journey};
+use traffic_bev::counting::CountingConfig;
 use traffic_calib::Calibration;
 use traffic_heatmap::HeatMap;
 
@@ -424,32 +424,20 @@ pub(crate) fn encode_jpeg(image: &RgbImage) -> Result<Vec<u8>, jpeg_encoder::Enc
 pub(crate) struct LiveSink {
     shared: Arc<Shared>,
     tails: Tails,
-    counter: Option<(Counter, CountingPlan)>,
+    messages: MessageMaker,
     /// Track id → time last seen, for the per-class totals.
     seen: HashMap<u64, f64>,
 }
 
 impl LiveSink {
     pub(crate) fn new(shared: Arc<Shared>, info: LiveInfo) -> Result<Self, PipelineError> {
-        let counter = match info.counting {
-            Some((plan, config)) => Some((
-                Counter::new(plan.lines.clone(), plan.zones.clone(), config)?,
-                plan,
-            )),
-            None => None,
-        };
+        let messages = MessageMaker::new(info.counting)?;
         Ok(Self {
             shared,
             tails: Tails::default(),
-            counter,
+            messages,
             seen: HashMap::new(),
         })
-    }
-
-    fn wgs84(&self, p: [f64; 2]) -> Option<[f64; 2]> {
-        let (_, plan) = self.counter.as_ref()?;
-        let g = plan.georeference.as_ref()?;
-        Some(crate::counting::wgs84(g, p, plan.metres_per_pixel))
     }
 
     /// Counts road users seen for the first time per class.
@@ -461,41 +449,6 @@ impl LiveSink {
             }
         }
         self.seen.retain(|_, last| now - *last <= FORGET_AFTER_S);
-    }
-
-    /// Updates the counter; returns the crossings of the passages that ended.
-    fn count_lines(&mut self, a: &FrameAnalysis) -> Vec<CrossingMessage> {
-        let Some((counter, plan)) = self.counter.as_mut() else {
-            return Vec::new();
-        };
-        let observations = plan.observations(a);
-        counter.update(a.frame.time_s, &observations);
-        let finished: Vec<Journey> = counter.drain_finished();
-        let lines = counter.lines();
-        let mut out = Vec::new();
-        for j in &finished {
-            for c in &j.crossings {
-                let Some(line) = lines.get(c.line) else {
-                    continue;
-                };
-                let [forward, reverse] = line.direction_names();
-                out.push(CrossingMessage {
-                    line: line.name().into(),
-                    direction: if c.forward { forward } else { reverse }.into(),
-                    lane: c
-                        .lane
-                        .and_then(|k| line.lane_ids().nth(k))
-                        .map(str::to_string),
-                    class: j.class.name().into(),
-                    id: j.id,
-                    time_s: (c.time_s * 1000.0).round() / 1000.0,
-                    speed_kmh: c
-                        .speed_mps
-                        .map(|v| (v * traffic_bev::MPS_TO_KMH * 10.0).round() / 10.0),
-                });
-            }
-        }
-        out
     }
 }
 
@@ -521,16 +474,12 @@ impl Sink for LiveSink {
             shared.slot_ready.notify_one();
         }
 
-        let crossings = self.count_lines(a);
-        let events: Vec<Envelope> = a
+        let news = self.messages.news(a);
+        let crossings = news.crossings;
+        let events: Vec<Envelope> = news
             .events
-            .iter()
-            .map(|e| {
-                Envelope::new(Message::Event(EventMessage::new(
-                    e,
-                    self.wgs84(e.position_m),
-                )))
-            })
+            .into_iter()
+            .map(|e| Envelope::new(Message::Event(e)))
             .collect();
         {
             let mut counts = lock(&shared.counts);
@@ -562,16 +511,7 @@ impl Sink for LiveSink {
         }
 
         if shared.events.receiver_count() > 0 {
-            let road_users = a
-                .tracks
-                .iter()
-                .map(|t| RoadUser::new(t, a.state_of(t.id), |p| self.wgs84(p)))
-                .collect();
-            shared.broadcast(&Envelope::new(Message::Frame(FrameMessage {
-                frame: a.frame.index,
-                time_s: (a.frame.time_s * 1000.0).round() / 1000.0,
-                road_users,
-            })));
+            shared.broadcast(&Envelope::new(Message::Frame(self.messages.frame(a))));
             for e in &events {
                 shared.broadcast(e);
             }

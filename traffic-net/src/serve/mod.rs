@@ -40,7 +40,8 @@
 mod conn;
 mod http;
 mod hub;
-pub mod messages;
+/// The messages of `/api/events` (shared with the NATS publisher).
+pub use crate::messages;
 
 pub use hub::LiveInfo;
 
@@ -185,9 +186,12 @@ impl LiveView {
     /// the machine allows, and the view would not move like the street).
     pub fn watch_source(&self, source: Box<dyn FrameSource>, pace: bool) -> Box<dyn FrameSource> {
         Box::new(WatchedSource {
-            inner: source,
+            inner: if pace {
+                crate::video::paced(source)
+            } else {
+                source
+            },
             shared: Arc::clone(&self.shared),
-            pace: pace.then_some(None),
         })
     }
 
@@ -248,8 +252,6 @@ impl Drop for Server {
 struct WatchedSource {
     inner: Box<dyn FrameSource>,
     shared: Arc<Shared>,
-    /// With pacing: the wall clock and video time of the first frame.
-    pace: Option<Option<(Instant, f64)>>,
 }
 
 impl FrameSource for WatchedSource {
@@ -262,16 +264,7 @@ impl FrameSource for WatchedSource {
         self.shared
             .reconnects
             .store(self.inner.reconnects(), Ordering::Relaxed);
-        let frame = frame?;
-        if let (Some(pace), Some(f)) = (self.pace.as_mut(), frame.as_ref()) {
-            let (t0, video_t0) = *pace.get_or_insert((Instant::now(), f.time_s));
-            let due = Duration::from_secs_f64((f.time_s - video_t0).max(0.0));
-            let elapsed = t0.elapsed();
-            if due > elapsed {
-                std::thread::sleep(due - elapsed);
-            }
-        }
-        Ok(frame)
+        frame
     }
 
     fn name(&self) -> String {

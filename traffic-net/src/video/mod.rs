@@ -279,6 +279,54 @@ pub trait FrameSource: Send {
     }
 }
 
+/// `source` delivered at its own frame rate (the frames' times against the wall clock), as a
+/// camera would: for files and simulated scenes that stand in for live cameras.
+pub fn paced(source: Box<dyn FrameSource>) -> Box<dyn FrameSource> {
+    Box::new(Paced {
+        inner: source,
+        start: None,
+    })
+}
+
+struct Paced {
+    inner: Box<dyn FrameSource>,
+    /// The wall clock and video time of the first frame.
+    start: Option<(std::time::Instant, f64)>,
+}
+
+impl FrameSource for Paced {
+    fn info(&self) -> &VideoInfo {
+        self.inner.info()
+    }
+
+    fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
+        let frame = self.inner.next_frame()?;
+        if let Some(f) = &frame {
+            let (t0, video_t0) = *self
+                .start
+                .get_or_insert((std::time::Instant::now(), f.time_s));
+            let due = Duration::from_secs_f64((f.time_s - video_t0).max(0.0));
+            let elapsed = t0.elapsed();
+            if due > elapsed {
+                std::thread::sleep(due - elapsed);
+            }
+        }
+        Ok(frame)
+    }
+
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+
+    fn ended_early(&self) -> Option<String> {
+        self.inner.ended_early()
+    }
+
+    fn reconnects(&self) -> u64 {
+        self.inner.reconnects()
+    }
+}
+
 /// Whether `input` is a network stream URL (RTSP, RTMP, HTTP(S), UDP, TCP, SRT) rather than a path.
 pub fn is_stream_url(input: &str) -> bool {
     let lower = input.to_ascii_lowercase();

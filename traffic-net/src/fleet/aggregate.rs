@@ -1,0 +1,331 @@
+//! The aggregator: consumes every camera's interval counts and keeps them, city-wide, in the
+//! `traffic_totals` bucket, one entry per camera and interval, written with compare-and-swap
+//! so that redelivered or re-sent messages and several aggregators at once never count twice;
+//! then writes the tables of all cameras.
+//!
+//! A camera's interval is named by its absolute start (the run's start plus the interval's
+//! offset), so a camera that another worker took over after a failure starts new intervals:
+//! the aggregate shows the gap, never the same road users twice.
+
+use super::{FleetError, traffic_stream_config};
+use super::{TOTALS_BUCKET, nats_error};
+use crate::messages::{CountsMessage, Envelope, Message};
+use async_nats::jetstream::{self, consumer, kv};
+use futures_util::StreamExt;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// The aggregators' durable consumer on the counts.
+pub const AGGREGATE_CONSUMER: &str = "aggregate";
+
+/// How the aggregator runs.
+#[derive(Debug, Clone)]
+#[non_exhaustive]
+pub struct AggregateOptions {
+    /// The server.
+    pub url: String,
+    /// Where the tables go (`counts.csv`, `city_counts.csv`), written when it stops.
+    pub out: Option<PathBuf>,
+    /// Stop after this long without a message (default: only when stopped).
+    pub idle_exit: Option<Duration>,
+    /// City-wide bins, seconds (intervals of different cameras are binned by their start).
+    pub bin_s: f64,
+}
+
+impl AggregateOptions {
+    /// Defaults: no tables, runs until stopped, 15-minute bins.
+    pub fn new(url: impl Into<String>) -> Self {
+        Self {
+            url: url.into(),
+            out: None,
+            idle_exit: None,
+            bin_s: 900.0,
+        }
+    }
+}
+
+/// What the aggregator did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[non_exhaustive]
+pub struct AggregateReport {
+    /// Counts messages read.
+    pub messages: u64,
+    /// Entries written (new intervals and higher revisions).
+    pub written: u64,
+    /// Messages that changed nothing (seen before: a redelivery or a re-send).
+    pub unchanged: u64,
+    /// Writes retried because another writer changed the entry first.
+    pub conflicts: u64,
+    /// Messages that were not counts of the known schema (acknowledged, ignored).
+    pub ignored: u64,
+    /// Tables written.
+    pub files: Vec<PathBuf>,
+}
+
+/// Runs the aggregator until `stop` is raised (or it is idle for `idle_exit`).
+pub fn run_aggregate(
+    options: &AggregateOptions,
+    stop: &AtomicBool,
+) -> Result<AggregateReport, FleetError> {
+    super::check_url(&options.url)?;
+    super::runtime()?.block_on(aggregate_loop(options, stop))
+}
+
+async fn aggregate_loop(
+    options: &AggregateOptions,
+    stop: &AtomicBool,
+) -> Result<AggregateReport, FleetError> {
+    let url = options.url.as_str();
+    let client = super::connect(url, "traffic-net aggregate", true).await?;
+    let js = jetstream::new(client);
+    let consumer: consumer::PullConsumer = js
+        .get_or_create_stream(traffic_stream_config())
+        .await
+        .map_err(|e| nats_error(url, "opening the TRAFFIC stream", e))?
+        .get_or_create_consumer(
+            AGGREGATE_CONSUMER,
+            consumer::pull::Config {
+                durable_name: Some(AGGREGATE_CONSUMER.into()),
+                filter_subject: "traffic.*.counts".into(),
+                ack_policy: consumer::AckPolicy::Explicit,
+                ack_wait: Duration::from_secs(30),
+                ..Default::default()
+            },
+        )
+        .await
+        .map_err(|e| nats_error(url, "creating the aggregator's consumer", e))?;
+    let totals = super::kv_bucket(&js, TOTALS_BUCKET, Duration::ZERO)
+        .await
+        .map_err(|e| nats_error(url, "opening the totals bucket", e))?;
+    let mut report = AggregateReport::default();
+    let mut last_message = Instant::now();
+    while !stop.load(Ordering::SeqCst) {
+        if options
+            .idle_exit
+            .is_some_and(|d| last_message.elapsed() >= d)
+        {
+            break;
+        }
+        let Ok(mut batch) = consumer
+            .fetch()
+            .max_messages(100)
+            .expires(Duration::from_millis(500))
+            .messages()
+            .await
+        else {
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            continue;
+        };
+        while let Some(Ok(message)) = batch.next().await {
+            last_message = Instant::now();
+            report.messages += 1;
+            match serde_json::from_slice::<Envelope>(&message.payload) {
+                Ok(Envelope {
+                    version: crate::messages::SCHEMA_VERSION,
+                    message: Message::Counts(counts),
+                }) => match apply(&totals, &counts).await {
+                    Ok(Applied::Written { conflicts }) => {
+                        report.written += 1;
+                        report.conflicts += conflicts;
+                    }
+                    Ok(Applied::Unchanged) => report.unchanged += 1,
+                    // Not acknowledged: delivered again later.
+                    Err(e) => {
+                        log::warn!("aggregate: {e}");
+                        continue;
+                    }
+                },
+                _ => report.ignored += 1,
+            }
+            let _ = message.ack().await;
+        }
+    }
+    if let Some(dir) = &options.out {
+        report.files = write_tables(&totals, dir, options.bin_s)
+            .await
+            .map_err(|e| match e {
+                TableError::Nats(e) => nats_error(url, "reading the totals", e),
+                TableError::Io(path, e) => FleetError::Camera {
+                    camera: "(aggregate)".into(),
+                    reason: format!("writing {}: {e}", path.display()),
+                },
+            })?;
+    }
+    Ok(report)
+}
+
+enum Applied {
+    Written { conflicts: u64 },
+    Unchanged,
+}
+
+/// The key of a camera's interval: `<camera>.<absolute start, ms since 1970>`.
+pub fn interval_key(counts: &CountsMessage) -> Option<String> {
+    let start: jiff::Timestamp = counts.interval_start.parse().ok()?;
+    Some(format!("{}.{}", counts.camera, start.as_millisecond()))
+}
+
+/// Writes `counts` unless the bucket holds the same interval of the same run at the same or a
+/// higher revision; compare-and-swap, retried when another writer came first.
+async fn apply(totals: &kv::Store, counts: &CountsMessage) -> Result<Applied, String> {
+    super::check_camera_id(&counts.camera).map_err(|e| e.to_string())?;
+    let key = interval_key(counts)
+        .ok_or_else(|| format!("interval start `{}` is not a time", counts.interval_start))?;
+    let value: bytes::Bytes = serde_json::to_vec(counts)
+        .map_err(|e| e.to_string())?
+        .into();
+    let mut conflicts = 0;
+    for _ in 0..100 {
+        let entry = totals.entry(&key).await.map_err(|e| e.to_string())?;
+        let written = match entry {
+            Some(e) if e.operation == kv::Operation::Put => {
+                if let Ok(old) = serde_json::from_slice::<CountsMessage>(&e.value)
+                    && old.run_start == counts.run_start
+                    && old.revision >= counts.revision
+                {
+                    return Ok(Applied::Unchanged);
+                }
+                totals.update(&key, value.clone(), e.revision).await.is_ok()
+            }
+            _ => totals.create(&key, value.clone()).await.is_ok(),
+        };
+        if written {
+            return Ok(Applied::Written { conflicts });
+        }
+        conflicts += 1;
+    }
+    Err(format!("{key}: 100 conflicting writes in a row"))
+}
+
+enum TableError {
+    Nats(async_nats::Error),
+    Io(PathBuf, std::io::Error),
+}
+
+/// Every camera's counts (`counts.csv`) and the city-wide totals per bin and class
+/// (`city_counts.csv`), written atomically into `dir`.
+async fn write_tables(
+    totals: &kv::Store,
+    dir: &Path,
+    bin_s: f64,
+) -> Result<Vec<PathBuf>, TableError> {
+    let mut keys = totals
+        .keys()
+        .await
+        .map_err(|e| TableError::Nats(e.into()))?;
+    let mut all: Vec<(i64, CountsMessage)> = Vec::new();
+    while let Some(key) = keys.next().await {
+        let Ok(key) = key else { continue };
+        let Ok(Some(value)) = totals.get(&key).await else {
+            continue;
+        };
+        let Ok(counts) = serde_json::from_slice::<CountsMessage>(&value) else {
+            continue;
+        };
+        let Ok(start) = counts.interval_start.parse::<jiff::Timestamp>() else {
+            continue;
+        };
+        all.push((start.as_millisecond(), counts));
+    }
+    all.sort_by(|a, b| (a.0, &a.1.camera).cmp(&(b.0, &b.1.camera)));
+    let mut table = String::from(
+        "camera,interval_start,interval_end,line,lane,direction,class,count,mean_speed_kmh,p85_speed_kmh,occupancy_pct,mean_headway_s,mean_gap_m,mean_length_m\n",
+    );
+    let opt = |v: Option<f64>| v.map(|v| v.to_string()).unwrap_or_default();
+    // (bin start ms, class) → count
+    let mut city: BTreeMap<(i64, String), u64> = BTreeMap::new();
+    let bin_ms = (bin_s * 1000.0).max(1.0) as i64;
+    for (start_ms, c) in &all {
+        for r in &c.rows {
+            table.push_str(&format!(
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                csv(&c.camera),
+                c.interval_start,
+                c.interval_end,
+                csv(&r.line),
+                csv(r.lane.as_deref().unwrap_or("")),
+                csv(&r.direction),
+                r.class,
+                r.count,
+                opt(r.mean_speed_kmh),
+                opt(r.p85_speed_kmh),
+                r.occupancy_pct,
+                opt(r.mean_headway_s),
+                opt(r.mean_gap_m),
+                opt(r.mean_length_m),
+            ));
+            // Every crossing is in one row per class (its lane's, or its line's); the city
+            // totals add the rows of classes, and of all classes as `all`.
+            *city
+                .entry((start_ms.div_euclid(bin_ms) * bin_ms, r.class.clone()))
+                .or_default() += r.count;
+        }
+    }
+    let mut city_table = String::from("bin_start,bin_end,class,count\n");
+    for ((start, class), count) in &city {
+        let at = |ms: i64| {
+            jiff::Timestamp::from_millisecond(ms)
+                .map(|t| t.to_string())
+                .unwrap_or_default()
+        };
+        city_table.push_str(&format!(
+            "{},{},{class},{count}\n",
+            at(*start),
+            at(start + bin_ms)
+        ));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| TableError::Io(dir.into(), e))?;
+    let mut files = Vec::new();
+    for (name, text) in [("counts.csv", table), ("city_counts.csv", city_table)] {
+        let path = dir.join(name);
+        let mut f = crate::output::AtomicFile::create(&path)
+            .map_err(|e| TableError::Io(path.clone(), std::io::Error::other(e.to_string())))?;
+        f.write_all(text.as_bytes())
+            .map_err(|e| TableError::Io(path.clone(), std::io::Error::other(e.to_string())))?;
+        f.commit()
+            .map_err(|e| TableError::Io(path.clone(), std::io::Error::other(e.to_string())))?;
+        files.push(path);
+    }
+    Ok(files)
+}
+
+/// A CSV field, quoted when it holds a comma or a quote.
+fn csv(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_interval_is_keyed_by_camera_and_absolute_start() {
+        let m = CountsMessage {
+            camera: "north".into(),
+            run_start: "2026-05-04T07:30:00Z".into(),
+            interval_start_s: 60.0,
+            interval_end_s: 120.0,
+            interval_start: "2026-05-04T07:31:00Z".into(),
+            interval_end: "2026-05-04T07:32:00Z".into(),
+            revision: 0,
+            last: false,
+            rows: Vec::new(),
+        };
+        assert_eq!(interval_key(&m).as_deref(), Some("north.1777879860000"));
+        assert_eq!(csv("a,b"), "\"a,b\"");
+        assert_eq!(csv("say \"hi\""), "say \"hi\"");
+    }
+
+    #[test]
+    fn the_stream_takes_every_camera() {
+        let c = traffic_stream_config();
+        assert_eq!(c.name, super::super::TRAFFIC_STREAM);
+        assert_eq!(c.subjects, vec!["traffic.>".to_string()]);
+    }
+}

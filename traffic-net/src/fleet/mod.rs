@@ -1,0 +1,260 @@
+//! Many cameras on NATS JetStream: only facts travel, frames never do. Each camera is
+//! processed on the node that reads it; what it measures is published on the bus
+//! ([`Publisher`], `run/serve --publish`), cameras are handed out to workers from a work
+//! queue with a lease each ([`fleet`](crate::fleet) subjects and buckets below), and an
+//! aggregator keeps city-wide totals in a key-value bucket ([`aggregate`]).
+//!
+//! What lives on the server (created on first use, JetStream file storage):
+//!
+//! | name | kind | what |
+//! |---|---|---|
+//! | `TRAFFIC` | stream, `traffic.>` | `traffic.<camera>.tracks` (one message per frame), `.events` (traffic states and line crossings), `.counts` (one message per counting interval) |
+//! | `TRAFFIC_FLEET` | work-queue stream, `fleet.assign.*` | one assignment message per camera; a worker holds it (in progress) while it runs the camera |
+//! | `traffic_cameras` | key-value | camera id → [`CameraSpec`] |
+//! | `traffic_camera_files` | object store | the cameras' calibration, satellite image, zones… |
+//! | `traffic_leases` | key-value, entries expire | camera id → the worker running it |
+//! | `traffic_totals` | key-value | the aggregator's counts per camera and interval |
+//!
+//! Every message is JSON in the schema of [`crate::messages`] (`version`, `type`), and carries a
+//! `Nats-Msg-Id` made of the camera, the run and the frame or interval, so a message sent again
+//! after a reconnect is stored once.
+
+pub mod aggregate;
+mod camera;
+mod publish;
+pub mod worker;
+
+pub use camera::{CameraFile, CameraSpec, CameraStatus, DEFAULT_LEASE, FILE_OPTIONS, Fleet};
+pub use publish::{PublishOptions, PublishReport, PublishStats, Publisher};
+
+use std::time::Duration;
+
+/// The stream of every camera's messages.
+pub const TRAFFIC_STREAM: &str = "TRAFFIC";
+/// The work-queue stream of camera assignments.
+pub const FLEET_STREAM: &str = "TRAFFIC_FLEET";
+/// The durable consumer all workers share on [`FLEET_STREAM`].
+pub const WORKERS_CONSUMER: &str = "workers";
+/// Camera specifications.
+pub const CAMERAS_BUCKET: &str = "traffic_cameras";
+/// Camera files (calibration, satellite image, zones, …).
+pub const FILES_BUCKET: &str = "traffic_camera_files";
+/// Who runs which camera.
+pub const LEASES_BUCKET: &str = "traffic_leases";
+/// The aggregator's totals.
+pub const TOTALS_BUCKET: &str = "traffic_totals";
+
+/// Subject of a camera's per-frame road users.
+pub fn tracks_subject(camera: &str) -> String {
+    format!("traffic.{camera}.tracks")
+}
+/// Subject of a camera's traffic events and line crossings.
+pub fn events_subject(camera: &str) -> String {
+    format!("traffic.{camera}.events")
+}
+/// Subject of a camera's interval counts.
+pub fn counts_subject(camera: &str) -> String {
+    format!("traffic.{camera}.counts")
+}
+/// Subject of a camera's assignment.
+pub fn assign_subject(camera: &str) -> String {
+    format!("fleet.assign.{camera}")
+}
+
+/// Errors of the publisher and the fleet.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum FleetError {
+    /// The server address is not a NATS URL.
+    #[error("NATS server `{url}`: {reason}; give nats://HOST:PORT")]
+    BadUrl {
+        /// What was given.
+        url: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A camera id that cannot be part of a subject or key.
+    #[error(
+        "camera id `{id}`: use 1 to 64 letters, digits, `-` or `_` (it becomes part of NATS subjects and keys)"
+    )]
+    BadCameraId {
+        /// What was given.
+        id: String,
+    },
+    /// The server could not be reached or refused a request.
+    #[error("NATS server {url}: {what}: {source}")]
+    Nats {
+        /// The server.
+        url: String,
+        /// What was being done.
+        what: String,
+        /// The client's error.
+        #[source]
+        source: async_nats::Error,
+    },
+    /// A camera's specification or files are wrong or missing.
+    #[error("camera {camera}: {reason}")]
+    Camera {
+        /// The camera's id.
+        camera: String,
+        /// What is wrong, and what to do.
+        reason: String,
+    },
+    /// A thread or runtime could not be started.
+    #[error("{what}: {source}")]
+    Runtime {
+        /// What was being started.
+        what: &'static str,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// Checks a camera id: letters, digits, `-` and `_`, 1 to 64 of them.
+pub fn check_camera_id(id: &str) -> Result<(), FleetError> {
+    let ok = (1..=64).contains(&id.len())
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if ok {
+        Ok(())
+    } else {
+        Err(FleetError::BadCameraId { id: id.into() })
+    }
+}
+
+/// Checks that `url` names a NATS server (`nats://host:port`, `host:port`, a comma-separated
+/// list of them), before anything connects.
+pub fn check_url(url: &str) -> Result<(), FleetError> {
+    use async_nats::ServerAddr;
+    if url.trim().is_empty() {
+        return Err(FleetError::BadUrl {
+            url: url.into(),
+            reason: "empty".into(),
+        });
+    }
+    for part in url.split(',') {
+        part.trim()
+            .parse::<ServerAddr>()
+            .map_err(|e| FleetError::BadUrl {
+                url: url.into(),
+                reason: e.to_string(),
+            })?;
+    }
+    Ok(())
+}
+
+/// Connects to `url`, waiting for the server (the first connection is retried in the
+/// background after `wait`, so a server that comes up later is still found).
+pub(crate) async fn connect(
+    url: &str,
+    name: &str,
+    wait_for_server: bool,
+) -> Result<async_nats::Client, FleetError> {
+    check_url(url)?;
+    let mut options = async_nats::ConnectOptions::new()
+        .name(name)
+        .connection_timeout(Duration::from_secs(2))
+        .max_reconnects(None);
+    if !wait_for_server {
+        options = options.retry_on_initial_connect();
+    }
+    let urls: Vec<async_nats::ServerAddr> = url
+        .split(',')
+        .filter_map(|p| p.trim().parse().ok())
+        .collect();
+    options
+        .connect(urls.as_slice())
+        .await
+        .map_err(|e| nats_error(url, "connecting", e))
+}
+
+pub(crate) fn nats_error(
+    url: &str,
+    what: impl Into<String>,
+    e: impl Into<async_nats::Error>,
+) -> FleetError {
+    FleetError::Nats {
+        url: url.into(),
+        what: what.into(),
+        source: e.into(),
+    }
+}
+
+/// The `TRAFFIC` stream: every camera's messages, on file, a day of them by default, with the
+/// duplicate window that turns re-sent messages into one.
+pub(crate) fn traffic_stream_config() -> async_nats::jetstream::stream::Config {
+    async_nats::jetstream::stream::Config {
+        name: TRAFFIC_STREAM.into(),
+        subjects: vec!["traffic.>".into()],
+        storage: async_nats::jetstream::stream::StorageType::File,
+        max_age: Duration::from_secs(24 * 3600),
+        duplicate_window: Duration::from_secs(120),
+        ..Default::default()
+    }
+}
+
+/// Opens key-value bucket `bucket`, creating it when it is not there. Created here, not by
+/// the client's `create_key_value`, which first asks for the account's details in a shape that
+/// nats-server 2.9 (Debian 12's) does not send; the stream is the one that call would create.
+pub(crate) async fn kv_bucket(
+    js: &async_nats::jetstream::Context,
+    bucket: &str,
+    max_age: Duration,
+) -> Result<async_nats::jetstream::kv::Store, async_nats::Error> {
+    use async_nats::jetstream::stream;
+    if let Ok(store) = js.get_key_value(bucket).await {
+        return Ok(store);
+    }
+    let duplicate_window = if max_age.is_zero() {
+        Duration::from_secs(120)
+    } else {
+        max_age.min(Duration::from_secs(120))
+    };
+    js.get_or_create_stream(stream::Config {
+        name: format!("KV_{bucket}"),
+        subjects: vec![format!("$KV.{bucket}.>")],
+        max_messages_per_subject: 1,
+        max_age,
+        duplicate_window,
+        storage: stream::StorageType::File,
+        allow_rollup: true,
+        deny_delete: true,
+        allow_direct: true,
+        discard: stream::DiscardPolicy::New,
+        num_replicas: 1,
+        ..Default::default()
+    })
+    .await?;
+    Ok(js.get_key_value(bucket).await?)
+}
+
+/// A single-threaded runtime for the NATS client, on the calling thread.
+pub(crate) fn runtime() -> Result<tokio::runtime::Runtime, FleetError> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|source| FleetError::Runtime {
+            what: "the NATS client's runtime",
+            source,
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn camera_ids_and_urls_are_checked() {
+        assert!(check_camera_id("north-gate_2").is_ok());
+        for bad in ["", "a.b", "a b", "a*", "a>", &"x".repeat(65), "kamera-ü"] {
+            assert!(check_camera_id(bad).is_err(), "{bad}");
+        }
+        assert!(check_url("nats://127.0.0.1:4222").is_ok());
+        assert!(check_url("localhost:4222,nats://10.0.0.2:4222").is_ok());
+        for bad in ["", "nats://", "http://[::1"] {
+            assert!(check_url(bad).is_err(), "{bad}");
+        }
+    }
+}

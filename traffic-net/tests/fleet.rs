@@ -1,0 +1,501 @@
+//! The NATS JetStream publisher and the fleet against a real `nats-server` (Debian package
+//! `nats-server`, installed by `.ci/install`; each test starts its own on a free loopback port
+//! with a temporary store, and the tests skip with a message only where it is not installed):
+//! every frame stored once across a server restart, a run that never waits for an absent
+//! server, the aggregator's compare-and-swap under re-sent counts, and workers that take over
+//! a dead worker's camera, hand cameras over on drain and stop removed ones.
+
+use std::net::TcpListener;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use futures_util::StreamExt;
+use traffic_net::counting::Clock;
+use traffic_net::demo::{DemoOptions, DemoScene, live_demo};
+use traffic_net::fleet::aggregate::{AggregateOptions, run_aggregate};
+use traffic_net::fleet::{PublishOptions, Publisher};
+use traffic_net::messages::{CountsMessage, Envelope, Message};
+use traffic_net::pipeline::{Pipeline, Progress};
+use traffic_net::video::{self, Frame, FrameSource, VideoError, VideoInfo};
+
+const BIN: &str = env!("CARGO_BIN_EXE_traffic-net");
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+/// A `nats-server -js` on a free loopback port with a store of its own; killed when dropped.
+struct NatsServer {
+    child: Option<Child>,
+    port: u16,
+    store: tempfile::TempDir,
+}
+
+impl NatsServer {
+    /// `None` (with a message) where nats-server is not installed.
+    fn start() -> Result<Option<Self>, Box<dyn std::error::Error>> {
+        if Command::new("nats-server").arg("--version").output().is_err() {
+            eprintln!("SKIPPED: nats-server is not installed (apt-get install nats-server)");
+            return Ok(None);
+        }
+        let port = TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+        let mut server = Self {
+            child: None,
+            port,
+            store: tempfile::tempdir()?,
+        };
+        server.restart()?;
+        Ok(Some(server))
+    }
+
+    fn url(&self) -> String {
+        format!("nats://127.0.0.1:{}", self.port)
+    }
+
+    /// Starts the server (again, on the same port and store) and waits until it listens.
+    fn restart(&mut self) -> Result<(), Box<dyn std::error::Error>> {
+        let child = Command::new("nats-server")
+            .args(["-js", "-a", "127.0.0.1", "-p", &self.port.to_string(), "-sd"])
+            .arg(self.store.path())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()?;
+        self.child = Some(child);
+        let t0 = Instant::now();
+        while std::net::TcpStream::connect(("127.0.0.1", self.port)).is_err() {
+            if t0.elapsed() > Duration::from_secs(10) {
+                return Err("nats-server did not start within 10 s".into());
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Ok(())
+    }
+
+    /// kill -9.
+    fn kill(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Drop for NatsServer {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// The first `left` frames of a source.
+struct Take {
+    inner: Box<dyn FrameSource>,
+    left: u64,
+}
+
+impl FrameSource for Take {
+    fn info(&self) -> &VideoInfo {
+        self.inner.info()
+    }
+    fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
+        if self.left == 0 {
+            return Ok(None);
+        }
+        self.left -= 1;
+        self.inner.next_frame()
+    }
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+}
+
+/// Every message on `subject` in the TRAFFIC stream, decoded.
+fn read_subject(url: &str, subject: &str) -> Result<Vec<Envelope>, Box<dyn std::error::Error>> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let client = async_nats::connect(url).await?;
+        let js = async_nats::jetstream::new(client);
+        let stream = js.get_stream("TRAFFIC").await?;
+        let consumer: async_nats::jetstream::consumer::PullConsumer = stream
+            .create_consumer(async_nats::jetstream::consumer::pull::Config {
+                filter_subject: subject.into(),
+                ..Default::default()
+            })
+            .await?;
+        let mut out = Vec::new();
+        loop {
+            let mut batch = consumer
+                .fetch()
+                .max_messages(1000)
+                .expires(Duration::from_millis(500))
+                .messages()
+                .await?;
+            let mut got = 0;
+            while let Some(m) = batch.next().await {
+                let m = m.map_err(|e| e.to_string())?;
+                out.push(serde_json::from_slice::<Envelope>(&m.payload)?);
+                got += 1;
+            }
+            if got == 0 {
+                break;
+            }
+        }
+        Ok::<_, Box<dyn std::error::Error>>(out)
+    })
+}
+
+#[test]
+fn every_frame_is_stored_once_across_a_server_restart() -> TestResult {
+    let Some(mut server) = NatsServer::start()? else {
+        return Ok(());
+    };
+    let frames = 300;
+    let demo = live_demo(&DemoOptions {
+        scene: DemoScene::UrbanStraight,
+        image_size: Some([320, 180]),
+        render: false,
+        videos: false,
+        ..DemoOptions::default()
+    })?;
+    let counting = (
+        demo.counting_plan.clone(),
+        traffic_bev::counting::CountingConfig::default().with_interval_s(2.0),
+        Clock::run_start(),
+    );
+    let mut options = PublishOptions::new(server.url(), "cam-1");
+    options.flush_timeout = Duration::from_secs(20);
+    let publisher = Publisher::start(options, Some(counting.clone()))?;
+    let stats = publisher.stats();
+    // At the scene's rate (30 fps), so the server is away for part of the run.
+    let source = video::paced(Box::new(Take {
+        inner: demo.source,
+        left: frames,
+    }));
+    let pipeline = Pipeline::builder(source, demo.detector)
+        .calibration(demo.calibration)
+        .states(demo.states)
+        .size_priors(demo.size_priors)
+        .progress(Progress::Quiet)
+        .sink(Box::new(publisher))
+        .build()?;
+    let run = std::thread::spawn(move || pipeline.run());
+    std::thread::sleep(Duration::from_secs(3));
+    server.kill();
+    std::thread::sleep(Duration::from_secs(2));
+    server.restart()?;
+    let summary = run.join().map_err(|_| "the run panicked")??;
+    assert_eq!(summary.frames, frames);
+    let report = stats.report();
+    assert_eq!((report.dropped, report.unsent), (0, 0), "{report:?}");
+    assert!(report.retries > 0, "the restart was not noticed: {report:?}");
+
+    // One message per frame: none lost in the restart, none stored twice by the re-sends.
+    let tracks = read_subject(&server.url(), "traffic.cam-1.tracks")?;
+    let mut seen: Vec<u64> = tracks
+        .iter()
+        .filter_map(|e| match &e.message {
+            Message::Frame(f) => Some(f.frame),
+            _ => None,
+        })
+        .collect();
+    seen.sort_unstable();
+    assert_eq!(seen, (0..frames).collect::<Vec<_>>());
+    assert!(tracks.iter().all(|e| e.version == 1));
+
+    // The counts of each interval (highest revision) are the crossings published.
+    let events = read_subject(&server.url(), "traffic.cam-1.events")?;
+    let crossings = events
+        .iter()
+        .filter(|e| matches!(e.message, Message::Crossing(_)))
+        .count() as u64;
+    let mut last: std::collections::BTreeMap<u64, CountsMessage> = Default::default();
+    for e in read_subject(&server.url(), "traffic.cam-1.counts")? {
+        if let Message::Counts(c) = e.message {
+            let k = (c.interval_start_s * 1000.0) as u64;
+            if last.get(&k).is_none_or(|o| o.revision < c.revision) {
+                last.insert(k, c);
+            }
+        }
+    }
+    // 300 frames at 30 fps = 10 s: five 2 s intervals.
+    assert_eq!(last.len(), 5, "{:?}", last.keys());
+    let counted: u64 = last
+        .values()
+        .flat_map(|c| &c.rows)
+        .filter(|r| r.class == "all")
+        .map(|r| r.count)
+        .sum();
+    assert!(crossings > 0, "no road user crossed the line in 10 s");
+    assert_eq!(counted, crossings);
+    assert!(last.values().all(|c| c.camera == "cam-1"));
+    Ok(())
+}
+
+#[test]
+fn a_run_never_waits_for_an_absent_server() -> TestResult {
+    // A port nobody listens on.
+    let port = TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let demo = live_demo(&DemoOptions {
+        image_size: Some([320, 180]),
+        render: false,
+        videos: false,
+        ..DemoOptions::default()
+    })?;
+    let mut options = PublishOptions::new(format!("nats://127.0.0.1:{port}"), "cam-2");
+    options.buffer = 50;
+    options.flush_timeout = Duration::from_millis(500);
+    let publisher = Publisher::start(options, None)?;
+    let stats = publisher.stats();
+    let frames = 200;
+    let pipeline = Pipeline::builder(
+        Box::new(Take {
+            inner: demo.source,
+            left: frames,
+        }),
+        demo.detector,
+    )
+    .calibration(demo.calibration)
+    .progress(Progress::Quiet)
+    .sink(Box::new(publisher))
+    .build()?;
+    let summary = pipeline.run()?;
+    assert_eq!(summary.frames, frames);
+    let r = stats.report();
+    // Everything beyond the buffer was dropped and counted, what it held was not sent.
+    assert_eq!(r.published, 0);
+    assert!(r.unsent <= 50 && r.unsent > 0, "{r:?}");
+    assert_eq!(r.dropped + r.unsent, frames + summary.events, "{r:?}");
+    Ok(())
+}
+
+/// Publishes `counts` as `camera`'s interval (raw, as a publisher would).
+fn publish_counts(url: &str, messages: &[(CountsMessage, &str)]) -> TestResult {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let client = async_nats::connect(url).await?;
+        let js = async_nats::jetstream::new(client);
+        js.get_or_create_stream(async_nats::jetstream::stream::Config {
+            name: "TRAFFIC".into(),
+            subjects: vec!["traffic.>".into()],
+            ..Default::default()
+        })
+        .await?;
+        for (m, id) in messages {
+            let payload = serde_json::to_vec(&Envelope::new(Message::Counts(m.clone())))?;
+            let publish = async_nats::jetstream::message::PublishMessage::build()
+                .payload(payload.into())
+                .message_id(*id);
+            js.send_publish(format!("traffic.{}.counts", m.camera), publish)
+                .await?
+                .await?;
+        }
+        Ok::<_, Box<dyn std::error::Error>>(())
+    })
+}
+
+fn counts(camera: &str, start: &str, revision: u32, cars: u64) -> CountsMessage {
+    CountsMessage {
+        camera: camera.into(),
+        run_start: "2026-05-04T07:30:00Z".into(),
+        interval_start_s: 0.0,
+        interval_end_s: 60.0,
+        interval_start: start.into(),
+        interval_end: String::new(),
+        revision,
+        last: false,
+        rows: vec![traffic_net::messages::CountRowMessage {
+            line: "main".into(),
+            lane: None,
+            direction: "north".into(),
+            class: "car".into(),
+            count: cars,
+            mean_speed_kmh: None,
+            p85_speed_kmh: None,
+            occupancy_pct: 0.0,
+            mean_headway_s: None,
+            mean_gap_m: None,
+            mean_length_m: None,
+        }],
+    }
+}
+
+#[test]
+fn the_aggregate_keeps_the_highest_revision_once() -> TestResult {
+    let Some(server) = NatsServer::start()? else {
+        return Ok(());
+    };
+    let url = server.url();
+    // Revision 1 of camera a's interval arrives before revision 0, and again under another
+    // message id (a re-send after the duplicate window); camera b's same minute counts apart.
+    publish_counts(
+        &url,
+        &[
+            (counts("a", "2026-05-04T07:30:00Z", 1, 7), "a.1"),
+            (counts("a", "2026-05-04T07:30:00Z", 0, 5), "a.0"),
+            (counts("a", "2026-05-04T07:30:00Z", 1, 7), "a.1.again"),
+            (counts("b", "2026-05-04T07:30:00Z", 0, 4), "b.0"),
+            (counts("a", "2026-05-04T07:31:00Z", 0, 2), "a2.0"),
+        ],
+    )?;
+    let out = tempfile::tempdir()?;
+    let mut options = AggregateOptions::new(url.as_str());
+    options.out = Some(out.path().into());
+    options.idle_exit = Some(Duration::from_secs(2));
+    options.bin_s = 60.0;
+    let report = run_aggregate(&options, &AtomicBool::new(false))?;
+    assert_eq!((report.messages, report.written, report.unchanged), (5, 3, 2));
+    let city = std::fs::read_to_string(out.path().join("city_counts.csv"))?;
+    assert_eq!(
+        city,
+        "bin_start,bin_end,class,count\n\
+         2026-05-04T07:30:00Z,2026-05-04T07:31:00Z,car,11\n\
+         2026-05-04T07:31:00Z,2026-05-04T07:32:00Z,car,2\n"
+    );
+    let table = std::fs::read_to_string(out.path().join("counts.csv"))?;
+    assert_eq!(table.lines().count(), 4, "{table}");
+    Ok(())
+}
+
+fn fleet(url: &str, args: &[&str]) -> Result<std::process::Output, Box<dyn std::error::Error>> {
+    Ok(Command::new(BIN)
+        .args(["fleet", "--nats", url])
+        .args(args)
+        .output()?)
+}
+
+/// The worker running `camera`, from `fleet list --json`.
+fn holder(url: &str, camera: &str) -> Result<Option<String>, Box<dyn std::error::Error>> {
+    let out = fleet(url, &["list", "--json"])?;
+    if !out.status.success() {
+        return Err(String::from_utf8_lossy(&out.stderr).into_owned().into());
+    }
+    let list: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+    Ok(list
+        .as_array()
+        .into_iter()
+        .flatten()
+        .find(|c| c["spec"]["id"] == camera)
+        .and_then(|c| c["worker"].as_str().map(str::to_string)))
+}
+
+/// Waits up to `limit` for `camera` to be held by `worker` (`None`: by nobody); how long it took.
+fn wait_for_holder(
+    url: &str,
+    camera: &str,
+    worker: Option<&str>,
+    limit: Duration,
+) -> Result<Duration, Box<dyn std::error::Error>> {
+    let t0 = Instant::now();
+    loop {
+        let now = holder(url, camera)?;
+        if now.as_deref() == worker {
+            return Ok(t0.elapsed());
+        }
+        if t0.elapsed() > limit {
+            return Err(format!("{camera}: held by {now:?}, not {worker:?}, after {limit:?}").into());
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn worker(url: &str, name: &str, log: &Path) -> Result<Child, Box<dyn std::error::Error>> {
+    Ok(Command::new(BIN)
+        .args(["fleet", "--nats", url, "worker", "--worker-id", name, "--lease-s", "2"])
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(log)?)
+        .spawn()?)
+}
+
+fn terminate(child: &mut Child) -> Result<std::process::ExitStatus, Box<dyn std::error::Error>> {
+    Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()?;
+    let t0 = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait()? {
+            return Ok(status);
+        }
+        if t0.elapsed() > Duration::from_secs(30) {
+            let _ = child.kill();
+            return Err("the worker did not stop within 30 s of SIGTERM".into());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn cameras_move_from_a_dead_worker_and_a_draining_one_and_stop_when_removed() -> TestResult {
+    let Some(server) = NatsServer::start()? else {
+        return Ok(());
+    };
+    let url = server.url();
+    let logs = tempfile::tempdir()?;
+    let add = fleet(
+        &url,
+        &[
+            "add", "--camera-id", "cam-w", "--video", "sim:urban-straight", "--", "--interval", "2s",
+        ],
+    )?;
+    assert!(add.status.success(), "{}", String::from_utf8_lossy(&add.stderr));
+    // A camera must be checked as `run` would take it before it is stored.
+    let bad = fleet(&url, &["add", "--camera-id", "bad", "--video", "sim:moon", "--"])?;
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("sim:moon: no such scene"));
+    assert_eq!(holder(&url, "bad")?, None);
+
+    let mut a = worker(&url, "A", &logs.path().join("a.log"))?;
+    wait_for_holder(&url, "cam-w", Some("A"), Duration::from_secs(30))?;
+    std::thread::sleep(Duration::from_secs(3));
+    // kill -9: nobody gives the camera back; its lease (2 s) runs out and B takes it.
+    a.kill()?;
+    a.wait()?;
+    let mut b = worker(&url, "B", &logs.path().join("b.log"))?;
+    let takeover = wait_for_holder(&url, "cam-w", Some("B"), Duration::from_secs(30))?;
+    eprintln!("camera taken over from a dead worker in {takeover:?}");
+    let mut c = worker(&url, "C", &logs.path().join("c.log"))?;
+    std::thread::sleep(Duration::from_secs(3));
+    // Drain: B hands the camera back at once, C takes it.
+    let t0 = Instant::now();
+    let status = terminate(&mut b)?;
+    assert!(status.success(), "B: {status}");
+    wait_for_holder(&url, "cam-w", Some("C"), Duration::from_secs(15))?;
+    eprintln!("camera handed over on drain in {:?}", t0.elapsed());
+    std::thread::sleep(Duration::from_secs(3));
+    let removed = fleet(&url, &["remove", "cam-w"])?;
+    assert!(removed.status.success());
+    assert_eq!(holder(&url, "cam-w")?, None);
+    // C looks at the camera every third of the lease (0.7 s) and stops it.
+    std::thread::sleep(Duration::from_secs(5));
+    let status = terminate(&mut c)?;
+    assert!(status.success(), "C: {status}");
+    let c_log = std::fs::read_to_string(logs.path().join("c.log"))?;
+    assert!(c_log.contains("1 stopped, 0 handed back"), "{c_log}");
+
+    // Three runs of the camera (A killed, B drained, C stopped): their intervals follow one
+    // another without overlapping, so nothing is counted twice.
+    let out = tempfile::tempdir()?;
+    let agg = Command::new(BIN)
+        .args(["fleet", "--nats", &url, "aggregate", "--idle-exit-s", "2", "--bin", "2s", "--out"])
+        .arg(out.path())
+        .output()?;
+    assert!(agg.status.success(), "{}", String::from_utf8_lossy(&agg.stderr));
+    let table = std::fs::read_to_string(out.path().join("counts.csv"))?;
+    let mut intervals: Vec<(jiff::Timestamp, jiff::Timestamp)> = table
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            Some((f.get(1)?.parse().ok()?, f.get(2)?.parse().ok()?))
+        })
+        .collect();
+    intervals.sort();
+    intervals.dedup();
+    assert!(intervals.len() >= 4, "{table}");
+    for w in intervals.windows(2) {
+        assert!(w[1].0 >= w[0].1, "overlapping intervals {:?} and {:?}", w[0], w[1]);
+    }
+    Ok(())
+}
