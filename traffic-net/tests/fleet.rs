@@ -34,7 +34,11 @@ struct NatsServer {
 impl NatsServer {
     /// `None` (with a message) where nats-server is not installed.
     fn start() -> Result<Option<Self>, Box<dyn std::error::Error>> {
-        if Command::new("nats-server").arg("--version").output().is_err() {
+        if Command::new("nats-server")
+            .arg("--version")
+            .output()
+            .is_err()
+        {
             eprintln!("SKIPPED: nats-server is not installed (apt-get install nats-server)");
             return Ok(None);
         }
@@ -55,7 +59,14 @@ impl NatsServer {
     /// Starts the server (again, on the same port and store) and waits until it listens.
     fn restart(&mut self) -> Result<(), Box<dyn std::error::Error>> {
         let child = Command::new("nats-server")
-            .args(["-js", "-a", "127.0.0.1", "-p", &self.port.to_string(), "-sd"])
+            .args([
+                "-js",
+                "-a",
+                "127.0.0.1",
+                "-p",
+                &self.port.to_string(),
+                "-sd",
+            ])
             .arg(self.store.path())
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -188,7 +199,10 @@ fn every_frame_is_stored_once_across_a_server_restart() -> TestResult {
     assert_eq!(summary.frames, frames);
     let report = stats.report();
     assert_eq!((report.dropped, report.unsent), (0, 0), "{report:?}");
-    assert!(report.retries > 0, "the restart was not noticed: {report:?}");
+    assert!(
+        report.retries > 0,
+        "the restart was not noticed: {report:?}"
+    );
 
     // One message per frame: none lost in the restart, none stored twice by the re-sends.
     let tracks = read_subject(&server.url(), "traffic.cam-1.tracks")?;
@@ -346,7 +360,10 @@ fn the_aggregate_keeps_the_highest_revision_once() -> TestResult {
     options.idle_exit = Some(Duration::from_secs(2));
     options.bin_s = 60.0;
     let report = run_aggregate(&options, &AtomicBool::new(false))?;
-    assert_eq!((report.messages, report.written, report.unchanged), (5, 3, 2));
+    assert_eq!(
+        (report.messages, report.written, report.unchanged),
+        (5, 3, 2)
+    );
     let city = std::fs::read_to_string(out.path().join("city_counts.csv"))?;
     assert_eq!(
         city,
@@ -395,7 +412,9 @@ fn wait_for_holder(
             return Ok(t0.elapsed());
         }
         if t0.elapsed() > limit {
-            return Err(format!("{camera}: held by {now:?}, not {worker:?}, after {limit:?}").into());
+            return Err(
+                format!("{camera}: held by {now:?}, not {worker:?}, after {limit:?}").into(),
+            );
         }
         std::thread::sleep(Duration::from_millis(200));
     }
@@ -403,7 +422,16 @@ fn wait_for_holder(
 
 fn worker(url: &str, name: &str, log: &Path) -> Result<Child, Box<dyn std::error::Error>> {
     Ok(Command::new(BIN)
-        .args(["fleet", "--nats", url, "worker", "--worker-id", name, "--lease-s", "2"])
+        .args([
+            "fleet",
+            "--nats",
+            url,
+            "worker",
+            "--worker-id",
+            name,
+            "--lease-s",
+            "2",
+        ])
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(log)?)
         .spawn()?)
@@ -436,12 +464,26 @@ fn cameras_move_from_a_dead_worker_and_a_draining_one_and_stop_when_removed() ->
     let add = fleet(
         &url,
         &[
-            "add", "--camera-id", "cam-w", "--video", "sim:urban-straight", "--", "--interval", "2s",
+            "add",
+            "--camera-id",
+            "cam-w",
+            "--video",
+            "sim:urban-straight",
+            "--",
+            "--interval",
+            "2s",
         ],
     )?;
-    assert!(add.status.success(), "{}", String::from_utf8_lossy(&add.stderr));
+    assert!(
+        add.status.success(),
+        "{}",
+        String::from_utf8_lossy(&add.stderr)
+    );
     // A camera must be checked as `run` would take it before it is stored.
-    let bad = fleet(&url, &["add", "--camera-id", "bad", "--video", "sim:moon", "--"])?;
+    let bad = fleet(
+        &url,
+        &["add", "--camera-id", "bad", "--video", "sim:moon", "--"],
+    )?;
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("sim:moon: no such scene"));
     assert_eq!(holder(&url, "bad")?, None);
@@ -478,10 +520,24 @@ fn cameras_move_from_a_dead_worker_and_a_draining_one_and_stop_when_removed() ->
     // another without overlapping, so nothing is counted twice.
     let out = tempfile::tempdir()?;
     let agg = Command::new(BIN)
-        .args(["fleet", "--nats", &url, "aggregate", "--idle-exit-s", "2", "--bin", "2s", "--out"])
+        .args([
+            "fleet",
+            "--nats",
+            &url,
+            "aggregate",
+            "--idle-exit-s",
+            "2",
+            "--bin",
+            "2s",
+            "--out",
+        ])
         .arg(out.path())
         .output()?;
-    assert!(agg.status.success(), "{}", String::from_utf8_lossy(&agg.stderr));
+    assert!(
+        agg.status.success(),
+        "{}",
+        String::from_utf8_lossy(&agg.stderr)
+    );
     let table = std::fs::read_to_string(out.path().join("counts.csv"))?;
     let mut intervals: Vec<(jiff::Timestamp, jiff::Timestamp)> = table
         .lines()
@@ -495,7 +551,245 @@ fn cameras_move_from_a_dead_worker_and_a_draining_one_and_stop_when_removed() ->
     intervals.dedup();
     assert!(intervals.len() >= 4, "{table}");
     for w in intervals.windows(2) {
-        assert!(w[1].0 >= w[0].1, "overlapping intervals {:?} and {:?}", w[0], w[1]);
+        assert!(
+            w[1].0 >= w[0].1,
+            "overlapping intervals {:?} and {:?}",
+            w[0],
+            w[1]
+        );
     }
+    Ok(())
+}
+
+#[test]
+fn run_publishes_its_frames_crossings_and_counts() -> TestResult {
+    let Some(server) = NatsServer::start()? else {
+        return Ok(());
+    };
+    let url = server.url();
+    // 60 grey frames at 25 fps and a car box driving east over a line at x = 160.
+    let dir = tempfile::tempdir()?;
+    let frames = dir.path().join("frames");
+    std::fs::create_dir(&frames)?;
+    let mut det = String::new();
+    for k in 0..60u32 {
+        image::RgbImage::from_pixel(320, 120, image::Rgb([90, 90, 90]))
+            .save(frames.join(format!("{:04}.png", k + 1)))?;
+        det.push_str(&format!(
+            "{},-1,{},40,40,30,0.9,-1,-1,-1\n",
+            k + 1,
+            10 + 4 * k
+        ));
+    }
+    std::fs::write(dir.path().join("det.txt"), det)?;
+    std::fs::write(
+        dir.path().join("zones.geojson"),
+        r#"{"type": "FeatureCollection", "units": "camera_px", "features": [
+  {"type": "Feature", "geometry": {"type": "LineString", "coordinates": [[160, 0], [160, 120]]},
+   "properties": {"name": "gate", "directions": ["eastbound", "westbound"]}}]}"#,
+    )?;
+    let out = Command::new(BIN)
+        .arg("run")
+        .arg("--video")
+        .arg(&frames)
+        .args(["--fps", "25", "--detections"])
+        .arg(dir.path().join("det.txt"))
+        .arg("--zones")
+        .arg(dir.path().join("zones.geojson"))
+        .args([
+            "--interval",
+            "1s",
+            "--recorded-at",
+            "2026-05-04T07:30:00Z",
+            "--no-video",
+            "--quiet",
+        ])
+        .args(["--publish", &url, "--camera-id", "gate-cam", "--out"])
+        .arg(dir.path().join("out"))
+        .output()?;
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("published"), "{stderr}");
+
+    let tracks = read_subject(&url, "traffic.gate-cam.tracks")?;
+    assert_eq!(tracks.len(), 60);
+    let crossings: Vec<_> = read_subject(&url, "traffic.gate-cam.events")?
+        .into_iter()
+        .filter_map(|e| match e.message {
+            Message::Crossing(c) => Some(c),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(crossings.len(), 1, "{crossings:?}");
+    assert_eq!(
+        (crossings[0].line.as_str(), crossings[0].direction.as_str()),
+        ("gate", "eastbound")
+    );
+    // The box's bottom centre (x + 20) reaches 160 at frame 32.5 → 1.3 s.
+    assert!(
+        (crossings[0].time_s - 1.3).abs() < 0.05,
+        "{}",
+        crossings[0].time_s
+    );
+    let mut counted = Vec::new();
+    for e in read_subject(&url, "traffic.gate-cam.counts")? {
+        if let Message::Counts(c) = e.message {
+            let n: u64 = c
+                .rows
+                .iter()
+                .filter(|r| r.class == "all" && r.direction == "eastbound")
+                .map(|r| r.count)
+                .sum();
+            counted.push((c.interval_start.clone(), c.revision, n));
+        }
+    }
+    counted.sort();
+    // 2.4 s of video: intervals 0–1, 1–2 (the car at 1.3 s) and 2–2.4 s.
+    let finals: Vec<(String, u64)> = counted
+        .iter()
+        .filter(|(start, rev, _)| !counted.iter().any(|(s, r, _)| s == start && r > rev))
+        .map(|(s, _, n)| (s.clone(), *n))
+        .collect();
+    assert_eq!(
+        finals,
+        vec![
+            ("2026-05-04T07:30:00.000Z".to_string(), 0),
+            ("2026-05-04T07:30:01.000Z".to_string(), 1),
+            ("2026-05-04T07:30:02.000Z".to_string(), 0),
+        ]
+    );
+    Ok(())
+}
+
+/// Three JetStream servers clustered on loopback ports; killed when dropped.
+struct Cluster {
+    servers: Vec<Child>,
+    ports: Vec<u16>,
+    _stores: Vec<tempfile::TempDir>,
+}
+
+impl Cluster {
+    fn start() -> Result<Option<Self>, Box<dyn std::error::Error>> {
+        if Command::new("nats-server")
+            .arg("--version")
+            .output()
+            .is_err()
+        {
+            eprintln!("SKIPPED: nats-server is not installed (apt-get install nats-server)");
+            return Ok(None);
+        }
+        let free = || -> std::io::Result<u16> {
+            Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+        };
+        let ports: Vec<u16> = (0..3).map(|_| free()).collect::<Result<_, _>>()?;
+        let routes: Vec<u16> = (0..3).map(|_| free()).collect::<Result<_, _>>()?;
+        let route_urls = routes
+            .iter()
+            .map(|p| format!("nats://127.0.0.1:{p}"))
+            .collect::<Vec<_>>()
+            .join(",");
+        let mut cluster = Self {
+            servers: Vec::new(),
+            ports: ports.clone(),
+            _stores: Vec::new(),
+        };
+        for i in 0..3 {
+            let store = tempfile::tempdir()?;
+            let child = Command::new("nats-server")
+                .args(["-js", "-a", "127.0.0.1", "-p", &ports[i].to_string()])
+                .args([
+                    "--server_name",
+                    &format!("s{i}"),
+                    "--cluster_name",
+                    "traffic",
+                ])
+                .args(["--cluster", &format!("nats://127.0.0.1:{}", routes[i])])
+                .args(["--routes", &route_urls, "-sd"])
+                .arg(store.path())
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()?;
+            cluster.servers.push(child);
+            cluster._stores.push(store);
+        }
+        Ok(Some(cluster))
+    }
+
+    fn url(&self) -> String {
+        self.ports
+            .iter()
+            .map(|p| format!("nats://127.0.0.1:{p}"))
+            .collect::<Vec<_>>()
+            .join(",")
+    }
+}
+
+impl Drop for Cluster {
+    fn drop(&mut self) {
+        for c in &mut self.servers {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+#[test]
+fn a_three_server_cluster_keeps_every_frame_when_one_server_dies() -> TestResult {
+    let Some(mut cluster) = Cluster::start()? else {
+        return Ok(());
+    };
+    let url = cluster.url();
+    // The cluster elects its JetStream leader within a few seconds of starting.
+    let t0 = Instant::now();
+    loop {
+        let out = fleet(&url, &["init", "--replicas", "3"])?;
+        if out.status.success() {
+            assert!(String::from_utf8_lossy(&out.stdout).contains("TRAFFIC: 3 replica(s)"));
+            break;
+        }
+        if t0.elapsed() > Duration::from_secs(60) {
+            return Err(format!("fleet init: {}", String::from_utf8_lossy(&out.stderr)).into());
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    let frames = 240;
+    let demo = live_demo(&DemoOptions {
+        image_size: Some([320, 180]),
+        render: false,
+        videos: false,
+        ..DemoOptions::default()
+    })?;
+    let mut options = PublishOptions::new(url.as_str(), "cam-c");
+    options.flush_timeout = Duration::from_secs(30);
+    let publisher = Publisher::start(options, None)?;
+    let stats = publisher.stats();
+    let source = video::paced(Box::new(Take {
+        inner: demo.source,
+        left: frames,
+    }));
+    let pipeline = Pipeline::builder(source, demo.detector)
+        .calibration(demo.calibration)
+        .progress(Progress::Quiet)
+        .sink(Box::new(publisher))
+        .build()?;
+    let run = std::thread::spawn(move || pipeline.run());
+    std::thread::sleep(Duration::from_secs(3));
+    // One server gone for good: the client moves to another, the stream keeps two copies.
+    let _ = cluster.servers[0].kill();
+    let _ = cluster.servers[0].wait();
+    let summary = run.join().map_err(|_| "the run panicked")??;
+    assert_eq!(summary.frames, frames);
+    let report = stats.report();
+    assert_eq!((report.dropped, report.unsent), (0, 0), "{report:?}");
+    let survivor = format!("nats://127.0.0.1:{}", cluster.ports[1]);
+    let mut seen: Vec<u64> = read_subject(&survivor, "traffic.cam-c.tracks")?
+        .iter()
+        .filter_map(|e| match &e.message {
+            Message::Frame(f) => Some(f.frame),
+            _ => None,
+        })
+        .collect();
+    seen.sort_unstable();
+    assert_eq!(seen, (0..frames).collect::<Vec<_>>());
     Ok(())
 }

@@ -83,6 +83,13 @@ pub struct FleetArgs {
 
 #[derive(Debug, Subcommand)]
 enum FleetCommand {
+    /// Create the fleet's streams and buckets with this many copies each (a JetStream
+    /// cluster), or set the copies of those there; otherwise the first user creates them with one.
+    Init {
+        /// Copies of each stream (1 to 5; at most the cluster's servers).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=5))]
+        replicas: u32,
+    },
     /// Add a camera (or replace its specification: its worker restarts it).
     Add(AddArgs),
     /// Remove a camera: its worker stops it.
@@ -180,6 +187,12 @@ pub fn run(args: FleetArgs) -> Result<()> {
     let url = args.nats.as_str();
     traffic_net::fleet::check_url(url)?;
     match args.command {
+        FleetCommand::Init { replicas } => {
+            for name in traffic_net::fleet::init(url, replicas as usize)? {
+                println!("{name}: {replicas} replica(s)");
+            }
+            Ok(())
+        }
         FleetCommand::Add(a) => add(url, a),
         FleetCommand::Remove { camera_id } => {
             let fleet = Fleet::connect(url, None)?;

@@ -176,8 +176,7 @@ async fn apply(totals: &kv::Store, counts: &CountsMessage) -> Result<Applied, St
     let value: bytes::Bytes = serde_json::to_vec(counts)
         .map_err(|e| e.to_string())?
         .into();
-    let mut conflicts = 0;
-    for _ in 0..100 {
+    for conflicts in 0..100 {
         let entry = totals.entry(&key).await.map_err(|e| e.to_string())?;
         let written = match entry {
             Some(e) if e.operation == kv::Operation::Put => {
@@ -194,7 +193,6 @@ async fn apply(totals: &kv::Store, counts: &CountsMessage) -> Result<Applied, St
         if written {
             return Ok(Applied::Written { conflicts });
         }
-        conflicts += 1;
     }
     Err(format!("{key}: 100 conflicting writes in a row"))
 }

@@ -2,10 +2,10 @@
 //! object store, and one assignment message each in the work queue.
 
 use super::{
-    CAMERAS_BUCKET, FILES_BUCKET, FLEET_STREAM, FleetError, LEASES_BUCKET, WORKERS_CONSUMER,
-    assign_subject, check_camera_id, nats_error,
+    CAMERAS_BUCKET, FILES_BUCKET, FleetError, LEASES_BUCKET, WORKERS_CONSUMER, assign_subject,
+    check_camera_id, nats_error,
 };
-use async_nats::jetstream::{self, consumer, kv, object_store, stream};
+use async_nats::jetstream::{self, consumer, kv, object_store};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -93,13 +93,7 @@ impl Fleet {
         let client = super::connect(url, "traffic-net fleet", true).await?;
         let js = jetstream::new(client);
         let fleet_stream = js
-            .get_or_create_stream(stream::Config {
-            name: FLEET_STREAM.into(),
-            subjects: vec!["fleet.assign.*".into()],
-            retention: stream::RetentionPolicy::WorkQueue,
-            storage: stream::StorageType::File,
-            ..Default::default()
-        })
+            .get_or_create_stream(super::fleet_stream_config())
             .await
             .map_err(|err| nats_error(url, "creating the work queue", err))?;
         let workers = consumer::pull::Config {
@@ -142,17 +136,15 @@ impl Fleet {
                     .map_err(|err| nats_error(url, "setting the lease time", err))?;
             }
         }
-        let files = match js.get_object_store(FILES_BUCKET).await {
-            Ok(s) => s,
-            Err(_) => js
-                .create_object_store(object_store::Config {
-                    bucket: FILES_BUCKET.into(),
-                    storage: stream::StorageType::File,
-                    ..Default::default()
-                })
-                .await
-                .map_err(|err| nats_error(url, "opening the file store", err))?,
-        };
+        // The store's stream is made here for the same reason as the buckets' (see
+        // `kv_bucket`).
+        js.get_or_create_stream(super::files_stream_config())
+            .await
+            .map_err(|err| nats_error(url, "opening the file store", err))?;
+        let files = js
+            .get_object_store(FILES_BUCKET)
+            .await
+            .map_err(|err| nats_error(url, "opening the file store", err))?;
         Ok(Self {
             url: url.into(),
             js,

@@ -195,24 +195,31 @@ pub(crate) fn traffic_stream_config() -> async_nats::jetstream::stream::Config {
     }
 }
 
-/// Opens key-value bucket `bucket`, creating it when it is not there. Created here, not by
-/// the client's `create_key_value`, which first asks for the account's details in a shape that
-/// nats-server 2.9 (Debian 12's) does not send; the stream is the one that call would create.
-pub(crate) async fn kv_bucket(
-    js: &async_nats::jetstream::Context,
+/// The work queue of camera assignments.
+pub(crate) fn fleet_stream_config() -> async_nats::jetstream::stream::Config {
+    use async_nats::jetstream::stream;
+    stream::Config {
+        name: FLEET_STREAM.into(),
+        subjects: vec!["fleet.assign.*".into()],
+        retention: stream::RetentionPolicy::WorkQueue,
+        storage: stream::StorageType::File,
+        ..Default::default()
+    }
+}
+
+/// The stream behind key-value bucket `bucket` (as the client's `create_key_value` makes it;
+/// see [`kv_bucket`]).
+pub(crate) fn kv_stream_config(
     bucket: &str,
     max_age: Duration,
-) -> Result<async_nats::jetstream::kv::Store, async_nats::Error> {
+) -> async_nats::jetstream::stream::Config {
     use async_nats::jetstream::stream;
-    if let Ok(store) = js.get_key_value(bucket).await {
-        return Ok(store);
-    }
     let duplicate_window = if max_age.is_zero() {
         Duration::from_secs(120)
     } else {
         max_age.min(Duration::from_secs(120))
     };
-    js.get_or_create_stream(stream::Config {
+    stream::Config {
         name: format!("KV_{bucket}"),
         subjects: vec![format!("$KV.{bucket}.>")],
         max_messages_per_subject: 1,
@@ -223,11 +230,82 @@ pub(crate) async fn kv_bucket(
         deny_delete: true,
         allow_direct: true,
         discard: stream::DiscardPolicy::New,
-        num_replicas: 1,
         ..Default::default()
-    })
-    .await?;
+    }
+}
+
+/// The stream behind the object store of camera files.
+pub(crate) fn files_stream_config() -> async_nats::jetstream::stream::Config {
+    use async_nats::jetstream::stream;
+    stream::Config {
+        name: format!("OBJ_{FILES_BUCKET}"),
+        subjects: vec![
+            format!("$O.{FILES_BUCKET}.C.>"),
+            format!("$O.{FILES_BUCKET}.M.>"),
+        ],
+        storage: stream::StorageType::File,
+        allow_rollup: true,
+        allow_direct: true,
+        discard: stream::DiscardPolicy::New,
+        ..Default::default()
+    }
+}
+
+/// Opens key-value bucket `bucket`, creating it when it is not there. Created here, not by
+/// the client's `create_key_value`, which first asks for the account's details in a shape that
+/// nats-server 2.9 (Debian 12's) does not send; the stream is the one that call would create.
+pub(crate) async fn kv_bucket(
+    js: &async_nats::jetstream::Context,
+    bucket: &str,
+    max_age: Duration,
+) -> Result<async_nats::jetstream::kv::Store, async_nats::Error> {
+    if let Ok(store) = js.get_key_value(bucket).await {
+        return Ok(store);
+    }
+    js.get_or_create_stream(kv_stream_config(bucket, max_age))
+        .await?;
     Ok(js.get_key_value(bucket).await?)
+}
+
+/// Creates every stream and bucket of the fleet with `replicas` copies each (a JetStream
+/// cluster keeps them on that many servers), or sets the copies of those that exist. Returns
+/// the streams' names. Without it, the first publisher or worker creates them with one copy.
+pub fn init(url: &str, replicas: usize) -> Result<Vec<String>, FleetError> {
+    check_url(url)?;
+    runtime()?.block_on(async {
+        let client = connect(url, "traffic-net fleet init", true).await?;
+        let js = async_nats::jetstream::new(client);
+        let mut names = Vec::new();
+        for mut config in [
+            traffic_stream_config(),
+            fleet_stream_config(),
+            kv_stream_config(CAMERAS_BUCKET, Duration::ZERO),
+            kv_stream_config(LEASES_BUCKET, camera::DEFAULT_LEASE),
+            kv_stream_config(TOTALS_BUCKET, Duration::ZERO),
+            files_stream_config(),
+        ] {
+            config.num_replicas = replicas.max(1);
+            let name = config.name.clone();
+            match js.get_stream(&name).await {
+                Ok(stream) => {
+                    let mut existing = stream.cached_info().config.clone();
+                    if existing.num_replicas != config.num_replicas {
+                        existing.num_replicas = config.num_replicas;
+                        js.update_stream(existing).await.map_err(|e| {
+                            nats_error(url, format!("setting the copies of {name}"), e)
+                        })?;
+                    }
+                }
+                Err(_) => {
+                    js.create_stream(config)
+                        .await
+                        .map_err(|e| nats_error(url, format!("creating {name}"), e))?;
+                }
+            }
+            names.push(name);
+        }
+        Ok(names)
+    })
 }
 
 /// A single-threaded runtime for the NATS client, on the calling thread.
