@@ -131,6 +131,8 @@ fn read_subject(url: &str, subject: &str) -> Result<Vec<Envelope>, Box<dyn std::
         let consumer: async_nats::jetstream::consumer::PullConsumer = stream
             .create_consumer(async_nats::jetstream::consumer::pull::Config {
                 filter_subject: subject.into(),
+                // Read, not worked off: no acknowledgements (and no cap on unacknowledged ones).
+                ack_policy: async_nats::jetstream::consumer::AckPolicy::None,
                 ..Default::default()
             })
             .await?;
@@ -158,10 +160,23 @@ fn read_subject(url: &str, subject: &str) -> Result<Vec<Envelope>, Box<dyn std::
 
 #[test]
 fn every_frame_is_stored_once_across_a_server_restart() -> TestResult {
+    stored_once_across_an_outage(300, Duration::from_secs(2))
+}
+
+/// A 30 s partition (the server stopped): the buffer holds it, everything is caught up after.
+/// `cargo test -p traffic-net --test fleet -- --ignored` (about a minute).
+#[test]
+#[ignore = "a minute of paced video"]
+fn every_frame_is_stored_once_across_a_30_s_outage() -> TestResult {
+    stored_once_across_an_outage(1500, Duration::from_secs(30))
+}
+
+/// A paced simulated camera of `frames` frames publishes while the server is killed 3 s in and
+/// restarted after `outage`.
+fn stored_once_across_an_outage(frames: u64, outage: Duration) -> TestResult {
     let Some(mut server) = NatsServer::start()? else {
         return Ok(());
     };
-    let frames = 300;
     let demo = live_demo(&DemoOptions {
         scene: DemoScene::UrbanStraight,
         image_size: Some([320, 180]),
@@ -193,7 +208,7 @@ fn every_frame_is_stored_once_across_a_server_restart() -> TestResult {
     let run = std::thread::spawn(move || pipeline.run());
     std::thread::sleep(Duration::from_secs(3));
     server.kill();
-    std::thread::sleep(Duration::from_secs(2));
+    std::thread::sleep(outage);
     server.restart()?;
     let summary = run.join().map_err(|_| "the run panicked")??;
     assert_eq!(summary.frames, frames);
@@ -232,15 +247,15 @@ fn every_frame_is_stored_once_across_a_server_restart() -> TestResult {
             }
         }
     }
-    // 300 frames at 30 fps = 10 s: five 2 s intervals.
-    assert_eq!(last.len(), 5, "{:?}", last.keys());
+    // 30 fps, 2 s intervals.
+    assert_eq!(last.len() as u64, frames.div_ceil(60), "{:?}", last.keys());
     let counted: u64 = last
         .values()
         .flat_map(|c| &c.rows)
         .filter(|r| r.class == "all")
         .map(|r| r.count)
         .sum();
-    assert!(crossings > 0, "no road user crossed the line in 10 s");
+    assert!(crossings > 0, "no road user crossed the line");
     assert_eq!(counted, crossings);
     assert!(last.values().all(|c| c.camera == "cam-1"));
     Ok(())
