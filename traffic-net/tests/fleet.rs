@@ -18,7 +18,7 @@ use traffic_net::fleet::aggregate::{AggregateOptions, run_aggregate};
 use traffic_net::fleet::{PublishOptions, Publisher};
 use traffic_net::messages::{CountsMessage, Envelope, Message};
 use traffic_net::pipeline::{Pipeline, Progress};
-use traffic_net::video::{self, Frame, FrameSource, VideoError, VideoInfo};
+use traffic_net::video;
 
 const BIN: &str = env!("CARGO_BIN_EXE_traffic-net");
 
@@ -97,28 +97,6 @@ impl Drop for NatsServer {
     }
 }
 
-/// The first `left` frames of a source.
-struct Take {
-    inner: Box<dyn FrameSource>,
-    left: u64,
-}
-
-impl FrameSource for Take {
-    fn info(&self) -> &VideoInfo {
-        self.inner.info()
-    }
-    fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
-        if self.left == 0 {
-            return Ok(None);
-        }
-        self.left -= 1;
-        self.inner.next_frame()
-    }
-    fn name(&self) -> String {
-        self.inner.name()
-    }
-}
-
 /// Every message on `subject` in the TRAFFIC stream, decoded.
 fn read_subject(url: &str, subject: &str) -> Result<Vec<Envelope>, Box<dyn std::error::Error>> {
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -194,10 +172,7 @@ fn stored_once_across_an_outage(frames: u64, outage: Duration) -> TestResult {
     let publisher = Publisher::start(options, Some(counting.clone()))?;
     let stats = publisher.stats();
     // At the scene's rate (30 fps), so the server is away for part of the run.
-    let source = video::paced(Box::new(Take {
-        inner: demo.source,
-        left: frames,
-    }));
+    let source = video::paced(video::first_frames(demo.source, frames));
     let pipeline = Pipeline::builder(source, demo.detector)
         .calibration(demo.calibration)
         .states(demo.states)
@@ -277,17 +252,11 @@ fn a_run_never_waits_for_an_absent_server() -> TestResult {
     let publisher = Publisher::start(options, None)?;
     let stats = publisher.stats();
     let frames = 200;
-    let pipeline = Pipeline::builder(
-        Box::new(Take {
-            inner: demo.source,
-            left: frames,
-        }),
-        demo.detector,
-    )
-    .calibration(demo.calibration)
-    .progress(Progress::Quiet)
-    .sink(Box::new(publisher))
-    .build()?;
+    let pipeline = Pipeline::builder(video::first_frames(demo.source, frames), demo.detector)
+        .calibration(demo.calibration)
+        .progress(Progress::Quiet)
+        .sink(Box::new(publisher))
+        .build()?;
     let summary = pipeline.run()?;
     assert_eq!(summary.frames, frames);
     let r = stats.report();
@@ -778,10 +747,7 @@ fn a_three_server_cluster_keeps_every_frame_when_one_server_dies() -> TestResult
     options.flush_timeout = Duration::from_secs(30);
     let publisher = Publisher::start(options, None)?;
     let stats = publisher.stats();
-    let source = video::paced(Box::new(Take {
-        inner: demo.source,
-        left: frames,
-    }));
+    let source = video::paced(video::first_frames(demo.source, frames));
     let pipeline = Pipeline::builder(source, demo.detector)
         .calibration(demo.calibration)
         .progress(Progress::Quiet)
@@ -797,7 +763,16 @@ fn a_three_server_cluster_keeps_every_frame_when_one_server_dies() -> TestResult
     let report = stats.report();
     assert_eq!((report.dropped, report.unsent), (0, 0), "{report:?}");
     let survivor = format!("nats://127.0.0.1:{}", cluster.ports[1]);
-    let mut seen: Vec<u64> = read_subject(&survivor, "traffic.cam-c.tracks")?
+    // The two left elect new leaders for what the dead one led; requests time out meanwhile.
+    let t0 = Instant::now();
+    let tracks = loop {
+        match read_subject(&survivor, "traffic.cam-c.tracks") {
+            Ok(t) => break t,
+            Err(e) if t0.elapsed() > Duration::from_secs(60) => return Err(e),
+            Err(_) => std::thread::sleep(Duration::from_millis(500)),
+        }
+    };
+    let mut seen: Vec<u64> = tracks
         .iter()
         .filter_map(|e| match &e.message {
             Message::Frame(f) => Some(f.frame),

@@ -10,9 +10,10 @@ use clap::{Args, Parser, Subcommand};
 use traffic_net::fleet::aggregate::{AggregateOptions, run_aggregate};
 use traffic_net::fleet::worker::{Assignment, CameraEnd, WorkerOptions, run_worker};
 use traffic_net::fleet::{
-    CameraFile, CameraSpec, Fleet, FleetError, PublishOptions, PublishReport, Publisher,
+    CameraFile, CameraSpec, Fleet, FleetError, PublishOptions, PublishReport, PublishStats,
+    Publisher,
 };
-use traffic_net::pipeline::{Pipeline, Progress};
+use traffic_net::pipeline::{Pipeline, PipelineBuilder, Progress};
 
 use super::run::{AnalysisArgs, Counting, Inputs};
 
@@ -35,8 +36,30 @@ pub struct PublishArgs {
 }
 
 impl PublishArgs {
-    /// The publisher sink, when `--publish` is given; checked before anything runs.
-    pub fn publisher(&self, counting: Option<&Counting>) -> Result<Option<Publisher>> {
+    /// Adds the publisher sink to `builder` when `--publish` is given (checked before anything
+    /// runs); the handle on its figures.
+    pub fn add_to(
+        &self,
+        builder: PipelineBuilder,
+        counting: Option<&Counting>,
+    ) -> Result<(PipelineBuilder, Option<PublishStats>)> {
+        Ok(match self.publisher(counting)? {
+            Some(publisher) => {
+                let stats = publisher.stats();
+                (builder.sink(Box::new(publisher)), Some(stats))
+            }
+            None => (builder, None),
+        })
+    }
+
+    /// Says what the publisher did (after the run), and warns when messages were lost.
+    pub fn report(&self, stats: Option<PublishStats>) {
+        if let (Some(stats), Some(url)) = (stats, &self.publish) {
+            print_publish_report(url, &stats.report());
+        }
+    }
+
+    fn publisher(&self, counting: Option<&Counting>) -> Result<Option<Publisher>> {
         let (Some(url), Some(camera)) = (&self.publish, &self.camera_id) else {
             return Ok(None);
         };
@@ -49,8 +72,7 @@ impl PublishArgs {
     }
 }
 
-/// Says what the publisher did, and warns when messages were lost.
-pub fn print_publish_report(url: &str, report: &PublishReport) {
+fn print_publish_report(url: &str, report: &PublishReport) {
     eprintln!(
         "traffic-net: published {} messages to {url} ({} retried)",
         report.published, report.retries

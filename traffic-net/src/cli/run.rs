@@ -12,7 +12,7 @@ use traffic_detect::RoadUserClass;
 use traffic_net::pipeline::{
     FrameDetector, Pipeline, PipelineBuilder, PrecomputedDetector, Progress, RunSummary,
 };
-use traffic_net::video::{self, FrameSource, VideoOptions};
+use traffic_net::video::{self, VideoOptions};
 
 /// Environment variable naming the default model.
 #[cfg(feature = "onnx")]
@@ -247,8 +247,9 @@ impl AnalysisArgs {
 }
 
 /// Everything a run needs, from a camera or from a simulated scene.
+#[cfg(any(feature = "serve", feature = "fleet"))]
 pub struct Inputs {
-    pub source: Box<dyn FrameSource>,
+    pub source: Box<dyn video::FrameSource>,
     pub detector: Box<dyn FrameDetector>,
     pub device: String,
     pub video_name: String,
@@ -258,6 +259,7 @@ pub struct Inputs {
 }
 
 /// The inputs of a camera (or video file): the source, the detector, the analysis inputs.
+#[cfg(any(feature = "serve", feature = "fleet"))]
 pub fn camera_inputs(video_arg: &str, a: &AnalysisArgs) -> Result<Inputs> {
     let source = video::open(video_arg, &a.video_options())?;
     // The page, the API, the bus and the logs name the camera without its password.
@@ -276,7 +278,7 @@ pub fn camera_inputs(video_arg: &str, a: &AnalysisArgs) -> Result<Inputs> {
 
 /// The inputs of a simulated scene (`serve --demo-scene`, fleet cameras `sim:<scene>`):
 /// its frames without end, its simulated detector, calibration and counting plan.
-#[cfg(feature = "demo")]
+#[cfg(all(feature = "demo", any(feature = "serve", feature = "fleet")))]
 pub fn scene_inputs(
     scene: super::demo::SceneArg,
     size: Option<&str>,
@@ -307,10 +309,7 @@ pub fn scene_inputs(
     })?;
     let mut source = demo.source;
     if let Some(n) = a.max_frames {
-        source = Box::new(FirstFrames {
-            inner: source,
-            left: n,
-        });
+        source = video::first_frames(source, n);
     }
     let interval = parse_interval(&a.interval)?;
     let clock = parse_clock(a.recorded_at.as_deref())?;
@@ -334,32 +333,6 @@ pub fn scene_inputs(
         },
         pace: true,
     })
-}
-
-/// `--max-frames` for the endless simulated scene.
-#[cfg(feature = "demo")]
-struct FirstFrames {
-    inner: Box<dyn FrameSource>,
-    left: u64,
-}
-
-#[cfg(feature = "demo")]
-impl FrameSource for FirstFrames {
-    fn info(&self) -> &video::VideoInfo {
-        self.inner.info()
-    }
-
-    fn next_frame(&mut self) -> Result<Option<video::Frame>, video::VideoError> {
-        if self.left == 0 {
-            return Ok(None);
-        }
-        self.left -= 1;
-        self.inner.next_frame()
-    }
-
-    fn name(&self) -> String {
-        self.inner.name()
-    }
 }
 
 /// Installs the handler of Ctrl-C and of SIGTERM / SIGHUP (what systemd, Docker and
@@ -470,25 +443,17 @@ pub fn run(args: RunArgs) -> Result<()> {
         .stop_flag(stop_on_ctrl_c(Some(args.out.clone())))
         .title(&format!("Traffic-Net report: {video_name}"))
         .report_line("video", &video_name);
-    let (mut builder, counting) = analysis.configure(builder);
+    let (builder, counting) = analysis.configure(builder);
     #[cfg(feature = "fleet")]
-    let published = match args.publish.publisher(counting.as_ref())? {
-        Some(publisher) => {
-            let stats = publisher.stats();
-            builder = builder.sink(Box::new(publisher));
-            Some(stats)
-        }
-        None => None,
-    };
+    let (builder, published) = args.publish.add_to(builder, counting.as_ref())?;
+    let mut builder = builder;
     if let Some((plan, config, clock)) = counting {
         builder = builder.counting(plan, config, clock);
     }
     let summary = builder.build()?.run()?;
     print_summary(&summary, args.json)?;
     #[cfg(feature = "fleet")]
-    if let (Some(stats), Some(url)) = (published, &args.publish.publish) {
-        super::fleet::print_publish_report(url, &stats.report());
-    }
+    args.publish.report(published);
     if let Some(e) = &summary.input_ended_early {
         eprintln!(
             "traffic-net: warning: {video_name}: the input ended early: {e}; the outputs cover the {} frames decoded",

@@ -128,16 +128,10 @@ pub fn run(args: ServeArgs) -> Result<()> {
         .frame_step(args.analysis.step)
         .stop_flag(Arc::clone(&stop))
         .sink(sink);
-    let (mut builder, counting) = inputs.analysis.configure(builder);
+    let (builder, counting) = inputs.analysis.configure(builder);
     #[cfg(feature = "fleet")]
-    let published = match args.publish.publisher(counting.as_ref())? {
-        Some(publisher) => {
-            let stats = publisher.stats();
-            builder = builder.sink(Box::new(publisher));
-            Some(stats)
-        }
-        None => None,
-    };
+    let (builder, published) = args.publish.add_to(builder, counting.as_ref())?;
+    let mut builder = builder;
     if let Some(out) = &args.out {
         builder = builder
             .output_dir(out)
@@ -170,9 +164,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
         super::run::print_summary(&summary, false)?;
     }
     #[cfg(feature = "fleet")]
-    if let (Some(stats), Some(url)) = (published, &args.publish.publish) {
-        super::fleet::print_publish_report(url, &stats.report());
-    }
+    args.publish.report(published);
     if let Some(e) = &summary.stream_lost {
         bail!("{e}");
     }

@@ -279,6 +279,41 @@ pub trait FrameSource: Send {
     }
 }
 
+/// The first `n` frames of `source` (an endless simulated scene cut to a length).
+pub fn first_frames(source: Box<dyn FrameSource>, n: u64) -> Box<dyn FrameSource> {
+    Box::new(FirstFrames {
+        inner: source,
+        left: n,
+    })
+}
+
+struct FirstFrames {
+    inner: Box<dyn FrameSource>,
+    left: u64,
+}
+
+impl FrameSource for FirstFrames {
+    fn info(&self) -> &VideoInfo {
+        self.inner.info()
+    }
+
+    fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
+        if self.left == 0 {
+            return Ok(None);
+        }
+        self.left -= 1;
+        self.inner.next_frame()
+    }
+
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+
+    fn reconnects(&self) -> u64 {
+        self.inner.reconnects()
+    }
+}
+
 /// `source` delivered at its own frame rate (the frames' times against the wall clock), as a
 /// camera would: for files and simulated scenes that stand in for live cameras.
 pub fn paced(source: Box<dyn FrameSource>) -> Box<dyn FrameSource> {
