@@ -215,6 +215,7 @@ impl TrackerBuilder {
             tracks: Vec::new(),
             finished: Vec::new(),
             frame_count: 0,
+            detector_runs: 0,
             next_id: 1,
             iou: Vec::new(),
             scratch: Default::default(),
@@ -236,12 +237,34 @@ struct TrackState {
     /// This frame's detection (index into the frame's slice), if one updated the track.
     detection: Option<usize>,
     confirmed: bool,
+    /// The latest detector run ([`Tracker::update`]) matched no detection to this track; frames
+    /// without a detector ([`Tracker::predict_only`]) leave it alone, so they break no streak.
+    missed_detector_run: bool,
+    /// The latest detector run reported this track; [`Tracker::predict_only`] reports the
+    /// same tracks.
+    reported: bool,
     /// The box predicted for the current frame.
     predicted: BBox,
     trajectory: Vec<TrajectoryPoint>,
 }
 
 impl TrackState {
+    /// The track as reported for this frame; `detections` is the slice its detection index
+    /// points into.
+    fn report(&self, class_vector: bool, detections: &[Detection]) -> Track {
+        Track {
+            id: self.id,
+            bbox: self.kalman.bbox(),
+            class: self.class,
+            class_probabilities: self.probabilities(class_vector),
+            hits: self.updates + 1,
+            age: self.age,
+            time_since_update: self.time_since_update,
+            detection: self.detection.and_then(|d| detections.get(d).copied()),
+            detection_index: self.detection,
+        }
+    }
+
     fn probabilities(&self, class_vector: bool) -> [f64; RoadUserClass::COUNT] {
         if class_vector {
             self.class_filter.probabilities()
@@ -263,6 +286,9 @@ pub struct Tracker {
     tracks: Vec<TrackState>,
     finished: Vec<Trajectory>,
     frame_count: u64,
+    /// Frames on which a detector ran (every [`Tracker::update`], and the empty frames of
+    /// [`Tracker::skip_empty_frames`]); equals `frame_count` without [`Tracker::predict_only`].
+    detector_runs: u64,
     next_id: u64,
     /// IoU matrix buffer (detections × tracks), reused across frames.
     iou: Vec<f64>,
@@ -308,6 +334,7 @@ impl Tracker {
             tracks: Vec::new(),
             finished: Vec::new(),
             frame_count: 0,
+            detector_runs: 0,
             next_id: 1,
             iou: Vec::new(),
             scratch: Default::default(),
@@ -337,39 +364,25 @@ impl Tracker {
             left -= 1;
         }
         self.frame_count += left;
+        self.detector_runs += left;
     }
 
     /// Processes one frame's detections and returns the tracks reported for it: those updated
     /// by a detection in this frame and confirmed (see [`TrackerBuilder::min_hits`]).
     ///
-    /// Call it once per frame, also with an empty slice for frames without detections, so
-    /// that tracks age correctly. A detection without area (a side under 0.001 px) starts no
+    /// Call it once per frame on which the detector ran, also with an empty slice when it
+    /// found nothing, so that tracks age correctly; frames it skipped go to
+    /// [`Tracker::predict_only`]. A detection without area (a side under 0.001 px) starts no
     /// track.
     pub fn update(&mut self, detections: &[Detection]) -> Vec<Track> {
         self.frame_count += 1;
+        self.detector_runs += 1;
         let class_vector = self.config.class_vector;
-
-        // Predict; a track whose predicted box is not a number is dropped (as SORT does).
-        let mut i = 0;
-        while i < self.tracks.len() {
-            let t = &mut self.tracks[i];
-            t.kalman.predict();
-            if class_vector {
-                t.class_filter.predict();
-            }
-            t.age += 1;
-            if t.time_since_update > 0 {
+        self.predict_tracks();
+        for t in &mut self.tracks {
+            // SORT's streak counts consecutive detector runs that matched the track.
+            if t.missed_detector_run {
                 t.hit_streak = 0;
-            }
-            t.time_since_update += 1;
-            t.detection = None;
-            let b = t.kalman.bbox();
-            t.predicted = b;
-            if [b.x1, b.y1, b.x2, b.y2].iter().any(|v| v.is_nan()) {
-                let dead = self.tracks.remove(i);
-                self.retire(dead);
-            } else {
-                i += 1;
             }
         }
 
@@ -426,6 +439,8 @@ impl Tracker {
                 time_since_update: 0,
                 detection: Some(d),
                 confirmed: false,
+                missed_detector_run: false,
+                reported: false,
                 predicted: det.bbox,
                 trajectory,
             });
@@ -433,28 +448,19 @@ impl Tracker {
         }
 
         let mut out = Vec::new();
-        let early = self.frame_count <= u64::from(self.config.min_hits);
+        let early = self.detector_runs <= u64::from(self.config.min_hits);
         let mut i = 0;
         while i < self.tracks.len() {
             let keep_confirmed = self.config.keep_confirmed;
             let t = &mut self.tracks[i];
-            let reportable = t.time_since_update == 0
+            t.missed_detector_run = t.time_since_update > 0;
+            t.reported = t.time_since_update == 0
                 && (t.hit_streak >= self.config.min_hits
                     || early
                     || (keep_confirmed && t.confirmed));
-            if reportable {
+            if t.reported {
                 t.confirmed = true;
-                out.push(Track {
-                    id: t.id,
-                    bbox: t.kalman.bbox(),
-                    class: t.class,
-                    class_probabilities: t.probabilities(class_vector),
-                    hits: t.updates + 1,
-                    age: t.age,
-                    time_since_update: t.time_since_update,
-                    detection: t.detection.map(|d| detections[d]),
-                    detection_index: t.detection,
-                });
+                out.push(t.report(class_vector, detections));
             }
             let [.., vx, vy, _] = t.kalman.state();
             let max_age = if t.confirmed && vx.hypot(vy) < STATIONARY_PX_PER_FRAME {
@@ -470,6 +476,66 @@ impl Tracker {
             }
         }
         out
+    }
+
+    /// Advances one frame on which no detector ran, e.g. between the detections of a
+    /// detection stride (detect every n-th frame): every track is predicted one frame, as by
+    /// [`Tracker::update`], but nothing is matched, started or deleted, since a frame nobody
+    /// looked at is no evidence that a road user is gone. Returns the tracks the latest
+    /// `update` reported, at their predicted boxes, with `detection: None` and
+    /// `time_since_update` counting the frames since that update.
+    ///
+    /// Such frames count towards a track's age and `time_since_update` (so
+    /// [`TrackerBuilder::max_age`] stays a time in frames), but deletion waits for the next
+    /// `update`, and they break no hit streak: with a stride `n`, a new track is reported
+    /// after `min_hits` more detector runs and a track survives `max_age / n` missed runs.
+    ///
+    /// ```
+    /// use traffic_detect::{BBox, Detection, RoadUserClass};
+    /// use traffic_track::Tracker;
+    /// let mut tracker = Tracker::new();
+    /// let car = |x: f64| Detection::new(BBox::new(x, 50.0, x + 40.0, 80.0), 0.9, RoadUserClass::Car);
+    /// // Detect every 2nd frame of a car moving 3 px per frame.
+    /// for frame in 0..10 {
+    ///     let x = 10.0 + 3.0 * frame as f64;
+    ///     let tracks = if frame % 2 == 0 { tracker.update(&[car(x)]) } else { tracker.predict_only() };
+    ///     assert_eq!(tracks.len(), 1, "frame {frame}");
+    /// }
+    /// ```
+    pub fn predict_only(&mut self) -> Vec<Track> {
+        self.frame_count += 1;
+        self.predict_tracks();
+        let class_vector = self.config.class_vector;
+        self.tracks
+            .iter()
+            .filter(|t| t.reported)
+            .map(|t| t.report(class_vector, &[]))
+            .collect()
+    }
+
+    /// One frame of prediction for every track; a track whose predicted box is not a number is
+    /// dropped (as SORT does).
+    fn predict_tracks(&mut self) {
+        let class_vector = self.config.class_vector;
+        let mut i = 0;
+        while i < self.tracks.len() {
+            let t = &mut self.tracks[i];
+            t.kalman.predict();
+            if class_vector {
+                t.class_filter.predict();
+            }
+            t.age += 1;
+            t.time_since_update += 1;
+            t.detection = None;
+            let b = t.kalman.bbox();
+            t.predicted = b;
+            if [b.x1, b.y1, b.x2, b.y2].iter().any(|v| v.is_nan()) {
+                let dead = self.tracks.remove(i);
+                self.retire(dead);
+            } else {
+                i += 1;
+            }
+        }
     }
 
     /// SORT's association: IoU between detections and predicted tracks; when every detection
@@ -856,5 +922,171 @@ mod tests {
         assert!(done[0].finished);
         assert_eq!(done[0].points.len(), 1);
         assert!(t.drain_trajectories().is_empty());
+    }
+
+    /// A car 40×80 px moving 3 px per frame to the right, at frame `f`.
+    fn moving_car(f: u64) -> Detection {
+        det(10.0 + 3.0 * f as f64, 10.0, RoadUserClass::Car)
+    }
+
+    /// Runs `frames` frames detecting every `stride`-th one; returns the reported ids per frame.
+    fn run_with_stride(
+        tracker: &mut Tracker,
+        stride: u64,
+        frames: u64,
+        detections: impl Fn(u64) -> Vec<Detection>,
+    ) -> Vec<Vec<u64>> {
+        (0..frames)
+            .map(|f| {
+                let out = if f % stride == 0 {
+                    tracker.update(&detections(f))
+                } else {
+                    tracker.predict_only()
+                };
+                out.iter().map(|t| t.id).collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_stride_keeps_tracks_reported_between_detections() {
+        // Car 1 from frame 0, car 2 from frame 20; detected every 4th frame.
+        let both = |f: u64| {
+            let mut d = vec![moving_car(f)];
+            if f >= 20 {
+                d.push(det(600.0 - 2.0 * f as f64, 300.0, RoadUserClass::Car));
+            }
+            d
+        };
+        let reported = run_with_stride(&mut Tracker::new(), 4, 48, both);
+        // Car 1 is reported on every frame (the first min_hits detector runs report all).
+        assert!(reported.iter().all(|ids| ids.first() == Some(&1)));
+        // Car 2 starts at frame 20 and needs 3 more detector runs (24, 28, 32): from frame 32
+        // on it is reported, on the predicted frames 33–35 too.
+        let first_with_2 = reported.iter().position(|ids| ids.contains(&2));
+        assert_eq!(first_with_2, Some(32));
+        assert!(reported[32..].iter().all(|ids| ids == &[1, 2]));
+        // The same detections with empty updates in between never confirm car 2: each empty
+        // frame breaks its hit streak.
+        let mut empty = Tracker::new();
+        let mut confirmed_2 = false;
+        for f in 0..48 {
+            let d = if f % 4 == 0 { both(f) } else { Vec::new() };
+            confirmed_2 |= empty.update(&d).iter().any(|t| t.id == 2);
+        }
+        assert!(!confirmed_2);
+    }
+
+    #[test]
+    fn predicted_frames_carry_the_prediction_and_no_detection() {
+        let mut t = Tracker::new();
+        let mut last = None;
+        for f in 0..40 {
+            let out = if f % 3 == 0 {
+                t.update(&[moving_car(f)])
+            } else {
+                t.predict_only()
+            };
+            assert_eq!(out.len(), 1);
+            let track = out[0];
+            if f % 3 == 0 {
+                assert_eq!(track.time_since_update, 0);
+                assert_eq!(track.detection, Some(moving_car(f)));
+            } else {
+                assert_eq!(u64::from(track.time_since_update), f % 3);
+                assert_eq!((track.detection, track.detection_index), (None, None));
+            }
+            assert_eq!(u64::from(track.age), f);
+            last = Some(track);
+        }
+        // Frame 39 is a predicted frame: after 13 detections 3 frames apart the constant
+        // velocity filter has the car's 3 px per frame, so the box is where the car is.
+        let track = last.unwrap();
+        let truth = moving_car(39).bbox;
+        assert!((track.bbox.x1 - truth.x1).abs() < 0.5, "{:?}", track.bbox);
+        assert!((track.bbox.y2 - truth.y2).abs() < 0.5, "{:?}", track.bbox);
+        // One id for the whole run, and the tracker's frame count includes predicted frames.
+        assert_eq!(t.frame_count(), 40);
+    }
+
+    #[test]
+    fn with_a_stride_tracks_are_deleted_on_detector_frames_after_max_age() {
+        // Stride 4, max_age 8: a car last detected at frame 20 misses the runs at frames 24 and
+        // 28 (8 frames unseen: kept) and is deleted at the run of frame 32 (12 > 8), not
+        // during the predicted frames in between.
+        let mut t = Tracker::builder().stationary_max_age(0).build().unwrap();
+        let live: Vec<usize> = (0..36)
+            .map(|f| {
+                if f % 4 == 0 {
+                    let d = if f <= 20 {
+                        vec![moving_car(f)]
+                    } else {
+                        Vec::new()
+                    };
+                    t.update(&d);
+                } else {
+                    t.predict_only();
+                }
+                t.live_tracks()
+            })
+            .collect();
+        assert!(live[..32].iter().all(|&n| n == 1), "{live:?}");
+        assert!(live[32..].iter().all(|&n| n == 0), "{live:?}");
+    }
+
+    proptest::proptest! {
+        /// A frame without a detector moves every filter exactly as an update with no
+        /// detections does: the detector frames of both runs report the same boxes and ids
+        /// (with deletion and confirmation out of the way: max_age and min_hits permissive).
+        #[test]
+        fn predict_only_moves_the_filters_as_an_empty_update(
+            frames in proptest::collection::vec(
+                (proptest::bool::ANY, proptest::collection::vec((0.0..300.0f64, 0.0..200.0f64), 0..4)),
+                1..40,
+            )
+        ) {
+            let config = || Tracker::builder().max_age(1000).min_hits(0).build().unwrap();
+            let (mut skipping, mut empty) = (config(), config());
+            for (detector_ran, boxes) in &frames {
+                let dets: Vec<Detection> = boxes
+                    .iter()
+                    .map(|&(x, y)| det(x, y, RoadUserClass::Car))
+                    .collect();
+                if *detector_ran {
+                    let a = skipping.update(&dets);
+                    let b = empty.update(&dets);
+                    let key = |v: &[Track]| v.iter().map(|t| (t.id, t.bbox)).collect::<Vec<_>>();
+                    proptest::prop_assert_eq!(key(&a), key(&b));
+                } else {
+                    let live = skipping.live_tracks();
+                    let out = skipping.predict_only();
+                    empty.update(&[]);
+                    // Nothing is started or deleted, and what is reported is a prediction.
+                    proptest::prop_assert_eq!(skipping.live_tracks(), live);
+                    proptest::prop_assert!(out.iter().all(|t| t.detection.is_none() && t.time_since_update > 0));
+                }
+                proptest::prop_assert_eq!(skipping.frame_count(), empty.frame_count());
+            }
+        }
+
+        /// `predict_only` reports exactly the tracks the latest `update` reported, however
+        /// many frames follow it without a detector.
+        #[test]
+        fn reported_tracks_of_predict_only_are_those_of_the_last_update(
+            boxes in proptest::collection::vec(proptest::collection::vec((0.0..300.0f64, 0.0..200.0f64), 0..5), 1..30),
+            gaps in 1usize..4,
+        ) {
+            let mut t = Tracker::new();
+            for frame in &boxes {
+                let dets: Vec<Detection> = frame.iter().map(|&(x, y)| det(x, y, RoadUserClass::Car)).collect();
+                let mut ids: Vec<u64> = t.update(&dets).iter().map(|t| t.id).collect();
+                ids.sort_unstable();
+                for _ in 0..gaps {
+                    let mut again: Vec<u64> = t.predict_only().iter().map(|t| t.id).collect();
+                    again.sort_unstable();
+                    proptest::prop_assert_eq!(&again, &ids);
+                }
+            }
+        }
     }
 }
