@@ -79,6 +79,9 @@ pub struct DemoOptions {
     /// Time at rest before a vehicle counts as parked, seconds. The demo clips last seconds, not
     /// minutes, so the default is 5 s instead of the 60 s of a real run.
     pub parked_after_s: f64,
+    /// Run the simulated detector on every n-th frame only (the tracker predicts in between),
+    /// as [`crate::pipeline::PipelineBuilder::detect_every`]; 1 detects every frame.
+    pub detect_every: u64,
 }
 
 impl Default for DemoOptions {
@@ -98,6 +101,7 @@ impl Default for DemoOptions {
             false_positives_per_frame: 0.05,
             calibration_point_noise_px: 0.5,
             parked_after_s: 5.0,
+            detect_every: 1,
         }
     }
 }
@@ -937,6 +941,7 @@ pub fn run_demo(options: &DemoOptions, stop: Arc<AtomicBool>) -> Result<DemoRepo
         .calibration_overlay(overlay)
         .videos(options.videos)
         .progress(options.progress)
+        .detect_every(options.detect_every)
         .stop_flag(stop)
         .sink(Box::new(scoring))
         .title(&format!(

@@ -81,6 +81,11 @@ pub struct AnalysisArgs {
     /// Frames per inference call.
     #[arg(long, default_value_t = 4, value_name = "N")]
     pub batch: usize,
+    /// Run the detector on every n-th frame only; the tracker and the motion filter predict
+    /// the frames in between. 2–3 lets one machine analyse 2–3 times the cameras at a small
+    /// accuracy cost (README: "Cameras per node"); 1 detects every frame.
+    #[arg(long, default_value_t = 1, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    pub detect_every: u64,
     /// Detector score threshold.
     #[arg(long, default_value_t = 0.3, value_name = "SCORE")]
     pub score_threshold: f32,
@@ -348,6 +353,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         .videos(!a.no_video)
         .progress(progress)
         .frame_step(a.step)
+        .detect_every(a.detect_every)
         .stop_flag(stop_on_ctrl_c(Some(args.out.clone())))
         .title(&format!("Traffic-Net report: {video_name}"))
         .report_line("video", &video_name);

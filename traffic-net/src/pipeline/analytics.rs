@@ -21,8 +21,12 @@ use traffic_track::{Track, Tracker};
 pub struct FrameAnalysis {
     /// The frame (with the source's ground truth, if it has any).
     pub frame: Frame,
-    /// The detector's output.
+    /// The detector's output (empty on a frame the detector skipped, see
+    /// [`FrameAnalysis::detector_ran`]).
     pub detections: Vec<Detection>,
+    /// Whether the detector looked at this frame (false between the frames of a detection
+    /// stride, [`super::PipelineBuilder::detect_every`]: the tracks are then predictions).
+    pub detector_ran: bool,
     /// The tracker's confirmed tracks, each with the detection that updated it.
     pub tracks: Vec<Track>,
     /// Metric state of each tracked road user (empty without a calibration).
@@ -148,9 +152,21 @@ impl Analytics {
         })
     }
 
-    pub(crate) fn process(&mut self, frame: Frame, detections: Vec<Detection>) -> FrameAnalysis {
+    /// One frame through the tracker and the BEV stage; `detections` is `None` on a frame the
+    /// detector skipped.
+    pub(crate) fn process(
+        &mut self,
+        frame: Frame,
+        detections: Option<Vec<Detection>>,
+    ) -> FrameAnalysis {
+        let detector_ran = detections.is_some();
+        let detections = detections.unwrap_or_default();
         self.detections += detections.len() as u64;
-        let tracks = self.tracker.update(&detections);
+        let tracks = if detector_ran {
+            self.tracker.update(&detections)
+        } else {
+            self.tracker.predict_only()
+        };
         // The BEV stage keeps what it needs of each track; trajectories a caller's tracker
         // records would only pile up over a long run.
         if self
@@ -205,6 +221,7 @@ impl Analytics {
         FrameAnalysis {
             frame,
             detections,
+            detector_ran,
             tracks,
             states,
             events,

@@ -6,6 +6,7 @@ mod analytics;
 mod detector;
 mod error;
 mod road;
+mod shared;
 mod sink;
 mod sinks;
 
@@ -16,6 +17,7 @@ pub(crate) use analytics::heat_samples;
 pub use detector::OnnxFrameDetector;
 pub use detector::{FnDetector, FrameDetector, PrecomputedDetector};
 pub use error::{DetectorError, PipelineError};
+pub use shared::{SharedDetector, SharedDetectorHandle, SharedDetectorStats};
 pub use sink::{Figure, RunArtifacts, Sink, SinkOutput};
 pub use sinks::OutputFiles;
 pub(crate) use sinks::figure_png;
@@ -116,6 +118,7 @@ pub struct PipelineBuilder {
     road_mask: Option<traffic_bev::RoadMask>,
     road_segmentation: bool,
     step: u64,
+    detect_every: u64,
     sinks: Vec<Box<dyn Sink>>,
     title: String,
     extra_report: Vec<(String, String)>,
@@ -200,6 +203,16 @@ impl PipelineBuilder {
     /// The source's frame step (every n-th frame is delivered), so motion uses the right dt.
     pub fn frame_step(mut self, step: u64) -> Self {
         self.step = step.max(1);
+        self
+    }
+    /// Runs the detector on every n-th frame only (default 1: every frame); on the frames in
+    /// between the tracker predicts ([`Tracker::predict_only`]) and the BEV stage's motion
+    /// filter predicts with the frame's true time step, so speeds and positions go on. A
+    /// stride of 2–3 frees most of the detector's time for more cameras at a small accuracy
+    /// cost (see the README's "Cameras per node"). Give the tracker a `max_age` of at least a
+    /// few strides so a single missed detection does not end a track.
+    pub fn detect_every(mut self, frames: u64) -> Self {
+        self.detect_every = frames.max(1);
         self
     }
     /// An output of its own (a live view, a publisher, an evaluation against ground truth):
@@ -346,6 +359,7 @@ impl PipelineBuilder {
         Ok(Pipeline {
             source: self.source,
             detector: self.detector,
+            detect_every: self.detect_every,
             analytics,
             sinks,
             progress: self.progress,
@@ -370,6 +384,7 @@ impl PipelineBuilder {
 pub struct Pipeline {
     source: Box<dyn FrameSource>,
     detector: Box<dyn FrameDetector>,
+    detect_every: u64,
     analytics: analytics::Analytics,
     sinks: Vec<Box<dyn Sink>>,
     progress: Progress,
@@ -385,7 +400,9 @@ enum Decoded {
 }
 
 enum Detected {
-    Frames(Vec<(Frame, Vec<Detection>)>, Duration),
+    /// Consecutive frames, each with its detections (`None`: the detector skipped it), and
+    /// the detector's time for them.
+    Frames(Vec<(Frame, Option<Vec<Detection>>)>, Duration),
     VideoFailed(VideoError),
     DetectorFailed(DetectorError),
 }
@@ -415,6 +432,7 @@ impl Pipeline {
             road_mask: None,
             road_segmentation: true,
             step: 1,
+            detect_every: 1,
             sinks: Vec::new(),
             title: "Traffic-Net report".into(),
             extra_report: Vec::new(),
@@ -435,6 +453,7 @@ impl Pipeline {
         let Pipeline {
             mut source,
             mut detector,
+            detect_every,
             mut analytics,
             mut sinks,
             progress,
@@ -470,7 +489,7 @@ impl Pipeline {
             })?;
         let detect_thread = std::thread::Builder::new()
             .name("detect".into())
-            .spawn(move || detect_loop(detector.as_mut(), &frame_rx, &det_tx))
+            .spawn(move || detect_loop(detector.as_mut(), detect_every, &frame_rx, &det_tx))
             .map_err(|e| PipelineError::Stage {
                 stage: "detect thread",
                 reason: e.to_string(),
@@ -631,13 +650,18 @@ fn decode_loop(
     Ok(None)
 }
 
+/// Feeds the detector batches of up to `batch_size` frames to detect, the `detect_every`-th
+/// frames of the source (counted from its first delivered frame); the frames in between travel
+/// with them undetected.
 fn detect_loop(
     detector: &mut dyn FrameDetector,
+    detect_every: u64,
     rx: &Receiver<Decoded>,
     tx: &SyncSender<Detected>,
 ) {
     let batch_size = detector.batch_size().max(1);
     let mut pending_error: Option<VideoError> = None;
+    let mut position = 0u64;
     loop {
         // Block for the first frame of a batch, then take what is already decoded.
         let first = match rx.recv() {
@@ -648,10 +672,18 @@ fn detect_loop(
             }
             Err(_) => break,
         };
-        let mut batch = vec![first];
-        while batch.len() < batch_size {
+        // (frame, whether the detector looks at it)
+        let mut batch = vec![(first, position.is_multiple_of(detect_every))];
+        position += 1;
+        let mut to_detect = usize::from(batch[0].1);
+        while to_detect < batch_size {
             match rx.try_recv() {
-                Ok(Decoded::Frame(f)) => batch.push(f),
+                Ok(Decoded::Frame(f)) => {
+                    let detect = position.is_multiple_of(detect_every);
+                    position += 1;
+                    to_detect += usize::from(detect);
+                    batch.push((f, detect));
+                }
                 Ok(Decoded::Failed(e)) => {
                     pending_error = Some(e);
                     break;
@@ -659,12 +691,28 @@ fn detect_loop(
                 Err(_) => break,
             }
         }
+        let frames: Vec<Frame> = batch
+            .iter()
+            .filter(|(_, detect)| *detect)
+            .map(|(f, _)| f.clone())
+            .collect();
         let t0 = Instant::now();
-        let result = detector.detect_batch(&batch);
+        let result = if frames.is_empty() {
+            Ok(Vec::new())
+        } else {
+            detector.detect_batch(&frames)
+        };
         let took = t0.elapsed();
         match result {
-            Ok(dets) if dets.len() == batch.len() => {
-                let out = batch.into_iter().zip(dets).collect();
+            Ok(dets) if dets.len() == frames.len() => {
+                let mut dets = dets.into_iter();
+                let out = batch
+                    .into_iter()
+                    .map(|(f, detect)| {
+                        let d = if detect { dets.next() } else { None };
+                        (f, d)
+                    })
+                    .collect();
                 if tx.send(Detected::Frames(out, took)).is_err() {
                     return;
                 }
@@ -672,7 +720,7 @@ fn detect_loop(
             Ok(dets) => {
                 let _ = tx.send(Detected::DetectorFailed(DetectorError::ResultCount {
                     results: dets.len(),
-                    frames: batch.len(),
+                    frames: frames.len(),
                 }));
                 return;
             }

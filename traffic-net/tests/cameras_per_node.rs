@@ -1,0 +1,209 @@
+//! Several cameras per node: a detection stride (the detector sees every n-th frame, the
+//! tracker predicts the others) and one shared detector serving several pipelines at once.
+
+use std::sync::mpsc::{Sender, channel};
+use std::sync::{Arc, Mutex};
+use traffic_detect::{BBox, Detection, RoadUserClass};
+use traffic_net::pipeline::{
+    DetectorError, FnDetector, FrameAnalysis, FrameDetector, Pipeline, PipelineError, Progress,
+    RunArtifacts, SharedDetector, Sink, SinkOutput,
+};
+use traffic_net::video::{Frame, FrameSource, VideoError, VideoInfo};
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+/// Blank frames of one camera; a car crosses it at `speed_px` pixels per frame.
+struct Camera {
+    info: VideoInfo,
+    next: u64,
+    speed_px: f64,
+}
+
+impl Camera {
+    fn new(frames: u64, speed_px: f64) -> Self {
+        let info = VideoInfo {
+            width: 320,
+            height: 96,
+            fps: 25.0,
+            frame_count: Some(frames),
+            duration_s: None,
+        };
+        Self {
+            info,
+            next: 0,
+            speed_px,
+        }
+    }
+}
+
+fn car_box(speed_px: f64, frame: u64) -> BBox {
+    let x = 5.0 + speed_px * frame as f64;
+    BBox::new(x, 30.0, x + 24.0, 48.0)
+}
+
+impl FrameSource for Camera {
+    fn info(&self) -> &VideoInfo {
+        &self.info
+    }
+    fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
+        if Some(self.next) == self.info.frame_count {
+            return Ok(None);
+        }
+        let i = self.next;
+        self.next += 1;
+        let image = Arc::new(image::RgbImage::new(self.info.width, self.info.height));
+        Ok(Some(
+            Frame::new(i, i as f64 / self.info.fps, image)
+                .with_ground_truth(Arc::new(car_box(self.speed_px, i))),
+        ))
+    }
+    fn name(&self) -> String {
+        "camera".into()
+    }
+}
+
+/// Detects the frame's true box and records which frames it was asked about.
+fn truth_detector(seen: Arc<Mutex<Vec<u64>>>) -> Box<dyn FrameDetector> {
+    Box::new(FnDetector::new("truth", move |frame: &Frame| {
+        if let Ok(mut s) = seen.lock() {
+            s.push(frame.index);
+        }
+        let b = frame
+            .ground_truth_as::<BBox>()
+            .ok_or_else(|| DetectorError::other("no truth"))?;
+        Ok(vec![Detection::new(*b, 0.9, RoadUserClass::Car)])
+    }))
+}
+
+/// One frame as a sink saw it: index, whether the detector ran, the reported tracks' ids and
+/// boxes, and their frames since a detection.
+type Seen = (u64, bool, Vec<(u64, [i64; 4], u32)>);
+
+struct Recorder {
+    frames: Vec<Seen>,
+    done: Sender<Vec<Seen>>,
+}
+
+impl Sink for Recorder {
+    fn frame(&mut self, a: &FrameAnalysis) -> Result<(), PipelineError> {
+        // Boxes to 1/1000 px, so two runs compare exactly without float noise in the assert.
+        let tracks = a
+            .tracks
+            .iter()
+            .map(|t| {
+                let b = t.bbox;
+                let q = |v: f64| (v * 1000.0).round() as i64;
+                (
+                    t.id,
+                    [q(b.x1), q(b.y1), q(b.x2), q(b.y2)],
+                    t.time_since_update,
+                )
+            })
+            .collect();
+        self.frames.push((a.frame.index, a.detector_ran, tracks));
+        Ok(())
+    }
+    fn finish(&mut self, _: &RunArtifacts) -> Result<SinkOutput, PipelineError> {
+        let _ = self.done.send(std::mem::take(&mut self.frames));
+        Ok(SinkOutput::default())
+    }
+}
+
+/// Runs one camera to the end with `detector`; returns what its sink saw.
+fn run(
+    camera: Camera,
+    detector: Box<dyn FrameDetector>,
+    detect_every: u64,
+) -> Result<Vec<Seen>, Box<dyn std::error::Error + Send + Sync>> {
+    let (tx, rx) = channel();
+    Pipeline::builder(Box::new(camera), detector)
+        .progress(Progress::Quiet)
+        .detect_every(detect_every)
+        .sink(Box::new(Recorder {
+            frames: Vec::new(),
+            done: tx,
+        }))
+        .build()?
+        .run()?;
+    Ok(rx.recv()?)
+}
+
+#[test]
+fn with_a_stride_the_detector_sees_every_nth_frame_and_tracks_go_on_between() -> TestResult {
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let frames = run(Camera::new(30, 4.0), truth_detector(Arc::clone(&seen)), 3)
+        .map_err(|e| e.to_string())?;
+    let detected: Vec<u64> = seen.lock().map_err(|e| e.to_string())?.clone();
+    assert_eq!(detected, (0..30).step_by(3).collect::<Vec<u64>>());
+    assert_eq!(frames.len(), 30);
+    for (index, ran, tracks) in &frames {
+        assert_eq!(*ran, index % 3 == 0, "frame {index}");
+        // One car, one id, reported on every frame: detected, or predicted 1–2 frames on.
+        assert_eq!(tracks.len(), 1, "frame {index}");
+        let (id, bbox, since) = tracks[0];
+        assert_eq!((id, u64::from(since)), (1, index % 3), "frame {index}");
+        // From the 4th detection on the filter has the car's velocity: a predicted box is
+        // within a pixel of where the car truly is.
+        if *index >= 10 {
+            let truth = car_box(4.0, *index);
+            assert!(
+                (bbox[0] as f64 / 1000.0 - truth.x1).abs() < 1.0,
+                "frame {index}: {bbox:?} vs {truth:?}"
+            );
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn a_stride_of_one_is_the_plain_pipeline() -> TestResult {
+    let (a, b) = (Arc::default(), Arc::default());
+    let plain = run(Camera::new(20, 3.0), truth_detector(a), 1).map_err(|e| e.to_string())?;
+    let default = {
+        let (tx, rx) = channel();
+        Pipeline::builder(Box::new(Camera::new(20, 3.0)), truth_detector(b))
+            .progress(Progress::Quiet)
+            .sink(Box::new(Recorder {
+                frames: Vec::new(),
+                done: tx,
+            }))
+            .build()?
+            .run()?;
+        rx.recv()?
+    };
+    assert_eq!(plain, default);
+    assert!(plain.iter().all(|(_, ran, t)| *ran && t.len() == 1));
+    Ok(())
+}
+
+#[test]
+fn cameras_on_one_shared_detector_see_what_they_would_see_alone() -> TestResult {
+    // Four cameras with cars of different speeds, each alone on its own detector, then all
+    // at once on one shared detector (in threads, so their requests meet in batches).
+    let speeds = [2.0, 3.0, 5.0, 7.0];
+    let alone: Vec<Vec<Seen>> = speeds
+        .iter()
+        .map(|&v| run(Camera::new(40, v), truth_detector(Arc::default()), 2))
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
+    let calls = Arc::new(Mutex::new(Vec::new()));
+    let shared = SharedDetector::new(truth_detector(Arc::clone(&calls)), 8)?;
+    let threads: Vec<_> = speeds
+        .iter()
+        .map(|&v| {
+            let handle = shared.handle();
+            std::thread::spawn(move || run(Camera::new(40, v), Box::new(handle), 2))
+        })
+        .collect();
+    let together: Vec<Vec<Seen>> = threads
+        .into_iter()
+        .map(|t| t.join().map_err(|_| "camera thread panicked")?)
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
+    assert_eq!(together, alone);
+    let stats = shared.finish();
+    // 4 cameras × 20 detected frames (stride 2 of 40), in whatever batches they met.
+    assert_eq!(stats.frames, 80);
+    assert_eq!(calls.lock().map_err(|e| e.to_string())?.len(), 80);
+    Ok(())
+}
