@@ -236,6 +236,24 @@ impl BevAnalyser {
     /// tracks absent from the list are predicted for up to `max_predicted_frames` and then
     /// dropped. Returns the state of every live road user, sorted by id.
     pub fn update(&mut self, observations: &[TrackObservation]) -> Vec<RoadUserState> {
+        self.step(observations, true)
+    }
+
+    /// Processes one frame on which no detector ran (between the detections of a detection
+    /// stride): `observations` are the tracker's predictions (`observed: false`). Motion is
+    /// predicted with the frame's time step as in [`BevAnalyser::update`], but the traffic
+    /// states hold: a frame nobody looked at neither advances nor resets the frames an entry
+    /// or exit condition has held, so a stride delays a state by at most one stride instead of
+    /// never letting `enter_frames` consecutive frames come together.
+    pub fn predict_only(&mut self, observations: &[TrackObservation]) -> Vec<RoadUserState> {
+        self.step(observations, false)
+    }
+
+    fn step(
+        &mut self,
+        observations: &[TrackObservation],
+        detector_ran: bool,
+    ) -> Vec<RoadUserState> {
         let frame = self.frame;
         self.frame += 1;
         let time_s = frame as f64 / self.settings.fps;
@@ -306,8 +324,7 @@ impl BevAnalyser {
             &mut out,
             &mut self.tracks,
             states,
-            priors,
-            road_known,
+            (priors, road_known, detector_ran),
             clock,
             events,
         );

@@ -33,7 +33,7 @@ impl StateRule for Parked {
                 k.filter.position_m(),
                 k.observed,
                 k.bbox,
-                frame.time_s,
+                (frame.time_s, frame.detector_ran),
                 cfg,
             );
             let long_enough = t
@@ -94,6 +94,38 @@ mod tests {
                 .iter()
                 .any(|e| e.state == TrafficState::Parked && e.transition == Transition::Left)
         );
+    }
+
+    #[test]
+    fn with_a_detection_stride_a_car_still_parks_and_leaves() {
+        // The car of the test above, detected on every 3rd frame only; in between the tracker's
+        // prediction (not observed). Through `predict_only` those frames hold the parked
+        // state's count; through `update` they reset it, and the car never parks.
+        let run = |hold: bool| {
+            let mut bev = parked_after_3s();
+            let mut step = |k: u64, x: f64| {
+                let mut obs = car(1, x, 49.5);
+                obs.observed = k.is_multiple_of(3);
+                let out = if hold && !obs.observed {
+                    bev.predict_only(&[obs])
+                } else {
+                    bev.update(&[obs])
+                };
+                out[0].states.parked
+            };
+            let entered = (0..80u64).find(|&k| step(k, 20.0));
+            let left = entered
+                .and_then(|_| (80..110u64).find(|&k| !step(k, 20.0 + 0.5 * (k - 79) as f64)));
+            (entered, left)
+        };
+        let (entered, left) = run(true);
+        // The speed is reported from the 10th fix, frame 27 (not 9); 3 s later (frame 57) plus
+        // 3 confirming detector frames (57, 60, 63). Driving off at frame 80 it leaves within
+        // 2.5 s: 0.5 s moving, then the 5 exit frames are 5 detector frames, 1.5 s.
+        let entered = entered.expect("parked");
+        assert!((60..=66).contains(&entered), "entered at frame {entered}");
+        assert!(left.is_some_and(|k| (95..105).contains(&k)), "{left:?}");
+        assert_eq!(run(false), (None, None));
     }
 
     #[test]

@@ -51,14 +51,16 @@ impl RestMemory {
     /// Updates the memory from this frame's state of a vehicle; `position_m` is the filter's own
     /// reference point (the reported position gains the box centre offset once it is known, a
     /// jump of half a length that is no motion), `observed` whether the filter absorbed an
-    /// observation and `bbox` its box. Returns whether the vehicle is stationary this frame.
+    /// observation and `bbox` its box; `detector_ran` is false between the detections of a
+    /// stride, whose predicted frames do not interrupt a moving spell. Returns whether the
+    /// vehicle is stationary this frame.
     pub(super) fn observe(
         &mut self,
         s: &RoadUserState,
         position_m: [f64; 2],
         observed: bool,
         bbox: BBox,
-        time_s: f64,
+        (time_s, detector_ran): (f64, bool),
         cfg: &StateConfig,
     ) -> bool {
         if s.speed.is_some() && !s.predicted && !self.has_moved {
@@ -83,7 +85,7 @@ impl RestMemory {
                 self.stationary_since_s = None;
                 self.continues_parked = None;
             }
-        } else {
+        } else if detector_ran {
             self.moving_since_s = None;
         }
         stationary

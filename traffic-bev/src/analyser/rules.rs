@@ -31,6 +31,9 @@ pub(super) struct Frame<'a> {
     pub(super) priors: &'a SizePriors,
     /// Whether a road mask is set (without one, every place counts as next to the border).
     pub(super) road_known: bool,
+    /// Whether a detector looked at this frame (false between the detections of a stride:
+    /// every track is a prediction, and time-based memories hold instead of resetting).
+    pub(super) detector_ran: bool,
     /// Footprint polygons, BEV metres.
     pub(super) prints: &'a [[[f64; 2]; 4]],
     /// Half the footprint diagonal of the road user's class, metres.
@@ -82,15 +85,14 @@ pub(super) struct TrafficStates {
 
 impl TrafficStates {
     /// Decides the traffic states of all road users of this frame, sets their flags and
-    /// records transitions in `events`.
-    #[allow(clippy::too_many_arguments)]
+    /// records transitions in `events`; on a frame without a detector
+    /// (`detector_ran` false) every state holds, with its debouncing count.
     pub(super) fn classify(
         &mut self,
         users: &mut [RoadUserState],
         tracks: &mut IdMap<TrackMemory>,
         cfg: &StateConfig,
-        priors: &SizePriors,
-        road_known: bool,
+        (priors, road_known, detector_ran): (&SizePriors, bool, bool),
         (frame, time_s): (u64, f64),
         events: &mut Vec<TrafficEvent>,
     ) {
@@ -121,6 +123,7 @@ impl TrafficStates {
             cfg,
             priors,
             road_known,
+            detector_ran,
             prints: &self.prints,
             radius: &self.radius,
             parked_now: &[],
@@ -148,6 +151,11 @@ impl TrafficStates {
             };
             for state in TrafficState::ALL {
                 let i = state.index();
+                if !detector_ran {
+                    // Nothing was seen: neither evidence for a change nor against one.
+                    s.states.set(state, t.states.0[i].active);
+                    continue;
+                }
                 let v = self.verdicts[i][k];
                 // A frame without an observation can keep a state but not start one.
                 let enter = v.enter && !s.predicted;

@@ -182,7 +182,11 @@ impl Analytics {
                 // box's edges (the tracker's box blends prediction and detection).
                 let observations: Vec<TrackObservation> =
                     tracks.iter().map(TrackObservation::from).collect();
-                let states = bev.update(&observations);
+                let states = if detector_ran {
+                    bev.update(&observations)
+                } else {
+                    bev.predict_only(&observations)
+                };
                 if let Some(road) = self.road.as_mut() {
                     road.collect(bev, frame.time_s, false);
                     if road.due(bev.road_seeds().len(), frame.time_s) {
