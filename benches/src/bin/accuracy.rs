@@ -6,7 +6,12 @@
 //! ```text
 //! cargo run --release -p benches --bin accuracy -- --seeds 10 --out accuracy
 //! cargo run --release -p benches --bin accuracy -- --seed-list 7,11 --scenes curved --noise demo
+//! cargo run --release -p benches --bin accuracy -- --seeds 3 --resolutions 640x360 --noise demo --detect-every 1,2,3,4
 //! ```
+//!
+//! With several `--detect-every` strides a second table gives each stride's cost against
+//! stride 1: per-seed differences of speed MAE and MOTA (the same scene and seed, so the
+//! difference is the stride's, not the traffic's), medians and worst over seeds.
 //!
 //! Seeds are drawn at random per run unless given (`--seed-list`), and printed so a table can be
 //! reproduced. Every change to tracking, BEV or the states is judged by this table.
@@ -49,6 +54,10 @@ struct Args {
     /// Detector noise levels: demo (the demo's), hard (more jitter, misses, false positives).
     #[arg(long, value_delimiter = ',', default_value = "demo,hard")]
     noise: Vec<String>,
+    /// Detection strides (comma-separated): the detector sees every n-th frame, the tracker
+    /// predicts the others (`traffic-net run --detect-every`).
+    #[arg(long, value_delimiter = ',', default_value = "1")]
+    detect_every: Vec<u64>,
     /// Frames per run (default 900 = 30 s at 30 fps, 36 s of the 25 fps motorway).
     #[arg(long, default_value_t = 900)]
     frames: u64,
@@ -94,6 +103,7 @@ struct Case {
     size: [u32; 2],
     noise: Noise,
     seed: u64,
+    detect_every: u64,
 }
 
 struct Outcome {
@@ -154,17 +164,19 @@ fn run_case(case: &Case, frames: u64) -> Result<Outcome> {
         jitter_px,
         class_confusion,
         false_positives_per_frame,
+        detect_every: case.detect_every,
         ..DemoOptions::default()
     };
     let start = Instant::now();
     let report = run_demo(&options, Arc::new(AtomicBool::new(false))).with_context(|| {
         format!(
-            "{} seed {} {}x{} noise {}",
+            "{} seed {} {}x{} noise {} stride {}",
             case.scene_name,
             case.seed,
             case.size[0],
             case.size[1],
-            case.noise.name()
+            case.noise.name(),
+            case.detect_every
         )
     })?;
     Ok(Outcome {
@@ -269,13 +281,19 @@ fn main() -> Result<()> {
             for level in &args.noise {
                 let n = noise(level)?;
                 for &seed in &seeds {
-                    cases.push(Case {
-                        scene_name: name.clone(),
-                        scene: s,
-                        size,
-                        noise: n,
-                        seed,
-                    });
+                    for &detect_every in &args.detect_every {
+                        if detect_every == 0 {
+                            bail!("--detect-every 0: give strides of at least 1 frame");
+                        }
+                        cases.push(Case {
+                            scene_name: name.clone(),
+                            scene: s,
+                            size,
+                            noise: n,
+                            seed,
+                            detect_every,
+                        });
+                    }
                 }
             }
         }
@@ -303,13 +321,14 @@ fn main() -> Result<()> {
                 let o = run_case(c, args.frames)?;
                 let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
                 eprintln!(
-                    "[{n}/{}] {} {}x{} {} seed {}: MAE {:.2} p95 {:.2} km/h, MOTA {:.3} ({:.1} s)",
+                    "[{n}/{}] {} {}x{} {} seed {} stride {}: MAE {:.2} p95 {:.2} km/h, MOTA {:.3} ({:.1} s)",
                     cases.len(),
                     c.scene_name,
                     c.size[0],
                     c.size[1],
                     c.noise.name(),
                     c.seed,
+                    c.detect_every,
                     o.report.speed_mae_kmh,
                     o.report.speed_p95_kmh,
                     o.report.mota,
@@ -323,7 +342,13 @@ fn main() -> Result<()> {
         .with_context(|| format!("creating the output folder {}", args.out.display()))?;
     write_runs(&args.out.join("runs.csv"), &outcomes)?;
     write_samples(&args.out.join("samples.csv"), &outcomes)?;
-    let (md, csv) = table(&outcomes, &seed_text, args.frames);
+    let (mut md, csv) = table(&outcomes, &seed_text, args.frames);
+    if args.detect_every.len() > 1 {
+        let (stride_md, stride_csv) = stride_cost(&outcomes);
+        md.push('\n');
+        md.push_str(&stride_md);
+        std::fs::write(args.out.join("stride_cost.csv"), stride_csv)?;
+    }
     std::fs::write(args.out.join("accuracy.md"), &md)?;
     std::fs::write(args.out.join("accuracy.csv"), csv)?;
     println!("{md}");
@@ -336,14 +361,19 @@ fn main() -> Result<()> {
     Ok(())
 }
 
-type GroupKey = (String, [u32; 2], Noise);
+type GroupKey = (String, [u32; 2], Noise, u64);
 
 fn groups(outcomes: &[Outcome]) -> BTreeMap<GroupKey, Vec<&Outcome>> {
     let mut g: BTreeMap<GroupKey, Vec<&Outcome>> = BTreeMap::new();
     for o in outcomes {
-        g.entry((o.case.scene_name.clone(), o.case.size, o.case.noise))
-            .or_default()
-            .push(o);
+        g.entry((
+            o.case.scene_name.clone(),
+            o.case.size,
+            o.case.noise,
+            o.case.detect_every,
+        ))
+        .or_default()
+        .push(o);
     }
     // Largest resolution first within a scene.
     g
@@ -360,25 +390,26 @@ fn table(outcomes: &[Outcome], seeds: &str, frames: u64) -> (String, String) {
          seeds.\n"
     );
     md.push_str(
-        "| scene | res | noise | speed cover | speed MAE med / worst | speed p95 med / worst | heading ° | \
+        "| scene | res | noise | stride | speed cover | speed MAE med / worst | speed p95 med / worst | heading ° | \
          position m | MOTA | IDF1 | ID sw (ped) | parked P/R | speeding P/R | risk P/R | counts err |\n",
     );
-    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     let mut csv = String::from(
-        "scene,width,height,noise,runs,speed_coverage_median,speed_mae_median,speed_mae_worst,speed_p95_median,\
+        "scene,width,height,noise,detect_every,runs,speed_coverage_median,speed_mae_median,speed_mae_worst,speed_p95_median,\
          speed_p95_worst,heading_median_deg,position_median_m,mota_median,idf1_median,id_switches,\
          id_switches_pedestrian,parked_precision,parked_recall,speeding_precision,speeding_recall,\
          risk_precision,risk_recall,count_abs_error,count_truth\n",
     );
     let mut keys: Vec<_> = groups(outcomes).into_iter().collect();
     keys.sort_by(|a, b| {
-        (&a.0.0, std::cmp::Reverse(a.0.1[0]), a.0.2).cmp(&(
+        (&a.0.0, std::cmp::Reverse(a.0.1[0]), a.0.2, a.0.3).cmp(&(
             &b.0.0,
             std::cmp::Reverse(b.0.1[0]),
             b.0.2,
+            b.0.3,
         ))
     });
-    for ((scene, size, noise), runs) in keys {
+    for ((scene, size, noise, stride), runs) in keys {
         let col = |f: &dyn Fn(&DemoReport) -> f64| -> Vec<f64> {
             runs.iter().map(|o| f(&o.report)).collect()
         };
@@ -413,7 +444,7 @@ fn table(outcomes: &[Outcome], seeds: &str, frames: u64) -> (String, String) {
         }
         let _ = writeln!(
             md,
-            "| {scene} | {}x{} | {} | {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} | {:.2} | {:.3} | \
+            "| {scene} | {}x{} | {} | {stride} | {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} | {:.2} | {:.3} | \
              {:.3} | {switches} ({ped}) | {} | {} | {} | {count_err}/{count_truth} |",
             size[0],
             size[1],
@@ -433,7 +464,7 @@ fn table(outcomes: &[Outcome], seeds: &str, frames: u64) -> (String, String) {
         );
         let _ = writeln!(
             csv,
-            "{scene},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{switches},{ped},\
+            "{scene},{},{},{},{stride},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{switches},{ped},\
              {:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{count_err},{count_truth}",
             size[0],
             size[1],
@@ -461,7 +492,7 @@ fn table(outcomes: &[Outcome], seeds: &str, frames: u64) -> (String, String) {
 
 fn write_runs(path: &std::path::Path, outcomes: &[Outcome]) -> Result<()> {
     let mut s = String::from(
-        "scene,width,height,noise,seed,seconds,speed_samples,speed_mae,speed_p95,heading_median_deg,\
+        "scene,width,height,noise,detect_every,seed,seconds,speed_samples,speed_mae,speed_p95,heading_median_deg,\
          position_median_m,calibration_median_m,mota,idf1,id_switches",
     );
     // Every class some scene has, in the reports' order.
@@ -482,11 +513,12 @@ fn write_runs(path: &std::path::Path, outcomes: &[Outcome]) -> Result<()> {
         let c = &o.case;
         let _ = write!(
             s,
-            "{},{},{},{},{},{:.1},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{}",
+            "{},{},{},{},{},{},{:.1},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{}",
             c.scene_name,
             c.size[0],
             c.size[1],
             c.noise.name(),
+            c.detect_every,
             c.seed,
             o.seconds,
             r.speed_samples,
@@ -521,7 +553,7 @@ fn write_runs(path: &std::path::Path, outcomes: &[Outcome]) -> Result<()> {
 
 fn write_samples(path: &std::path::Path, outcomes: &[Outcome]) -> Result<()> {
     let mut s = String::from(
-        "scene,width,height,noise,seed,frame,track,truth,class,truth_kmh,estimate_kmh,sigma_kmh,\
+        "scene,width,height,noise,detect_every,seed,frame,track,truth,class,truth_kmh,estimate_kmh,sigma_kmh,\
          age_frames,heading_error_deg,truth_x_m,truth_y_m,position_error_m,predicted\n",
     );
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.3}"));
@@ -530,11 +562,12 @@ fn write_samples(path: &std::path::Path, outcomes: &[Outcome]) -> Result<()> {
         for x in &o.report.samples {
             let _ = writeln!(
                 s,
-                "{},{},{},{},{},{},{},{},{},{:.3},{},{},{},{},{:.3},{:.3},{:.3},{}",
+                "{},{},{},{},{},{},{},{},{},{},{:.3},{},{},{},{},{:.3},{:.3},{:.3},{}",
                 c.scene_name,
                 c.size[0],
                 c.size[1],
                 c.noise.name(),
+                c.detect_every,
                 c.seed,
                 x.frame,
                 x.track_id,
@@ -553,4 +586,74 @@ fn write_samples(path: &std::path::Path, outcomes: &[Outcome]) -> Result<()> {
         }
     }
     std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Each stride's cost against stride 1 of the same scene, resolution, noise and seed: per-seed
+/// differences of speed MAE (km/h) and MOTA, median and worst over seeds, and the counting
+/// error; one row per scene group and stride, then one per stride over every group.
+fn stride_cost(outcomes: &[Outcome]) -> (String, String) {
+    let base: BTreeMap<(String, [u32; 2], Noise, u64), &DemoReport> = outcomes
+        .iter()
+        .filter(|o| o.case.detect_every == 1)
+        .map(|o| {
+            let c = &o.case;
+            ((c.scene_name.clone(), c.size, c.noise, c.seed), &o.report)
+        })
+        .collect();
+    // (group or "all", stride) -> (ΔMAE per seed, ΔMOTA per seed, count error, count truth)
+    type Cost = (Vec<f64>, Vec<f64>, u64, u64);
+    let mut costs: BTreeMap<(String, u64), Cost> = BTreeMap::new();
+    for o in outcomes {
+        let c = &o.case;
+        let Some(b) = base.get(&(c.scene_name.clone(), c.size, c.noise, c.seed)) else {
+            continue;
+        };
+        let group = format!(
+            "{} {}x{} {}",
+            c.scene_name,
+            c.size[0],
+            c.size[1],
+            c.noise.name()
+        );
+        let (e, t) = count_error(&o.report);
+        for key in [group, "all".to_string()] {
+            let entry = costs.entry((key, c.detect_every)).or_default();
+            entry.0.push(o.report.speed_mae_kmh - b.speed_mae_kmh);
+            entry.1.push(o.report.mota - b.mota);
+            entry.2 += e;
+            entry.3 += t;
+        }
+    }
+    let mut md = String::from(
+        "Stride cost against stride 1, paired by seed (Δ = stride n − stride 1; MOTA loss is −ΔMOTA):\n\n\
+         | group | stride | runs | Δ speed MAE km/h med / worst | Δ MOTA med / worst | counts err |\n\
+         |---|---|---|---|---|---|\n",
+    );
+    let mut csv = String::from(
+        "group,detect_every,runs,delta_speed_mae_median,delta_speed_mae_worst,delta_mota_median,\
+         delta_mota_worst,count_abs_error,count_truth\n",
+    );
+    // The pooled rows last.
+    let mut rows: Vec<_> = costs.into_iter().collect();
+    rows.sort_by(|a, b| ((a.0.0 == "all"), &a.0.0, a.0.1).cmp(&((b.0.0 == "all"), &b.0.0, b.0.1)));
+    for ((group, stride), (mut mae, mut mota, err, truth)) in rows {
+        let mae_worst = max(&mae);
+        let mota_worst = mota
+            .iter()
+            .copied()
+            .filter(|x| x.is_finite())
+            .fold(f64::NAN, f64::min);
+        let (mae_med, mota_med) = (median(&mut mae), median(&mut mota));
+        let _ = writeln!(
+            md,
+            "| {group} | {stride} | {} | {mae_med:+.2} / {mae_worst:+.2} | {mota_med:+.3} / {mota_worst:+.3} | {err}/{truth} |",
+            mae.len()
+        );
+        let _ = writeln!(
+            csv,
+            "{group},{stride},{},{mae_med:.4},{mae_worst:.4},{mota_med:.4},{mota_worst:.4},{err},{truth}",
+            mae.len()
+        );
+    }
+    (md, csv)
 }
