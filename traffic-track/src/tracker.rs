@@ -162,7 +162,9 @@ impl TrackerBuilder {
     /// the detection has the track's class.
     /// It keeps a track through the box changes that drop the IoU below the threshold while the
     /// road user is still in the same place: a box cut by the image border or by an occluder, or a
-    /// Kalman box lagging behind a fast change of size or aspect ratio. Default 0.5.
+    /// Kalman box lagging behind a fast change of size or aspect ratio. Default 0.5. With a
+    /// detection stride of n frames ([`Tracker::predict_only`] between the updates) the gate is
+    /// n times as wide, as a road user moves n times as far.
     pub fn centre_gate(mut self, gate: f64) -> Self {
         self.centre_gate = gate;
         self
@@ -216,6 +218,7 @@ impl TrackerBuilder {
             finished: Vec::new(),
             frame_count: 0,
             detector_runs: 0,
+            skipped_since_run: 0,
             next_id: 1,
             iou: Vec::new(),
             scratch: Default::default(),
@@ -287,8 +290,11 @@ pub struct Tracker {
     finished: Vec<Trajectory>,
     frame_count: u64,
     /// Frames on which a detector ran (every [`Tracker::update`], and the empty frames of
-    /// [`Tracker::skip_empty_frames`]); equals `frame_count` without [`Tracker::predict_only`].
-    detector_runs: u64,
+    /// [`Tracker::skip_empty_frames`]), saturating: only compared with `min_hits`. (Both
+    /// counters are `u32` so a `Tracker` stays small enough to sit unboxed in enums.)
+    detector_runs: u32,
+    /// Frames predicted by [`Tracker::predict_only`] since the latest detector run.
+    skipped_since_run: u32,
     next_id: u64,
     /// IoU matrix buffer (detections × tracks), reused across frames.
     iou: Vec<f64>,
@@ -335,6 +341,7 @@ impl Tracker {
             finished: Vec::new(),
             frame_count: 0,
             detector_runs: 0,
+            skipped_since_run: 0,
             next_id: 1,
             iou: Vec::new(),
             scratch: Default::default(),
@@ -364,7 +371,9 @@ impl Tracker {
             left -= 1;
         }
         self.frame_count += left;
-        self.detector_runs += left;
+        let runs = u32::try_from(left).unwrap_or(u32::MAX);
+        self.detector_runs = self.detector_runs.saturating_add(runs);
+        self.skipped_since_run = 0;
     }
 
     /// Processes one frame's detections and returns the tracks reported for it: those updated
@@ -376,7 +385,9 @@ impl Tracker {
     /// track.
     pub fn update(&mut self, detections: &[Detection]) -> Vec<Track> {
         self.frame_count += 1;
-        self.detector_runs += 1;
+        self.detector_runs = self.detector_runs.saturating_add(1);
+        let frames_since_run = f64::from(self.skipped_since_run) + 1.0;
+        self.skipped_since_run = 0;
         let class_vector = self.config.class_vector;
         self.predict_tracks();
         for t in &mut self.tracks {
@@ -386,7 +397,7 @@ impl Tracker {
             }
         }
 
-        let (matches, unmatched) = self.associate(detections);
+        let (matches, unmatched) = self.associate(detections, frames_since_run);
         for &(d, t) in &matches {
             let det = &detections[d];
             let frame = self.frame_count;
@@ -448,7 +459,7 @@ impl Tracker {
         }
 
         let mut out = Vec::new();
-        let early = self.detector_runs <= u64::from(self.config.min_hits);
+        let early = self.detector_runs <= self.config.min_hits;
         let mut i = 0;
         while i < self.tracks.len() {
             let keep_confirmed = self.config.keep_confirmed;
@@ -504,6 +515,7 @@ impl Tracker {
     /// ```
     pub fn predict_only(&mut self) -> Vec<Track> {
         self.frame_count += 1;
+        self.skipped_since_run = self.skipped_since_run.saturating_add(1);
         self.predict_tracks();
         let class_vector = self.config.class_vector;
         self.tracks
@@ -542,8 +554,12 @@ impl Tracker {
     /// and every track has at most one candidate above the threshold those pairs are taken
     /// directly, otherwise the assignment maximising total IoU; pairs below the threshold are
     /// then undone. Returns matched `(detection, track)` pairs and the unmatched detections in
-    /// the order SORT creates their tracks.
-    fn associate(&mut self, detections: &[Detection]) -> (Vec<(usize, usize)>, Vec<usize>) {
+    /// the order SORT creates their tracks. `frames_since_run` widens the centre gate.
+    fn associate(
+        &mut self,
+        detections: &[Detection],
+        frames_since_run: f64,
+    ) -> (Vec<(usize, usize)>, Vec<usize>) {
         let (nd, nt) = (detections.len(), self.tracks.len());
         if nd == 0 || nt == 0 {
             return (Vec::new(), (0..nd).collect());
@@ -607,7 +623,11 @@ impl Tracker {
             }
         }
         if self.config.centre_gate > 0.0 && !unmatched.is_empty() {
-            self.associate_by_centre(detections, &mut matches, &mut unmatched);
+            // A road user moves up to n times as far in the n frames of a detection stride, and
+            // a young track's velocity is not known yet: the gate widens with the frames since
+            // the previous detector run (1 without a stride, so the gate is as configured).
+            let gate = self.config.centre_gate * frames_since_run;
+            self.associate_by_centre(detections, gate, &mut matches, &mut unmatched);
         }
         (matches, unmatched)
     }
@@ -618,10 +638,10 @@ impl Tracker {
     fn associate_by_centre(
         &mut self,
         detections: &[Detection],
+        gate: f64,
         matches: &mut Vec<(usize, usize)>,
         unmatched: &mut Vec<usize>,
     ) {
-        let gate = self.config.centre_gate;
         let mut track_used = vec![false; self.tracks.len()];
         for &(_, t) in matches.iter() {
             track_used[t] = true;
@@ -1010,6 +1030,19 @@ mod tests {
     }
 
     #[test]
+    fn with_a_stride_a_fast_new_track_is_continued_by_the_widened_centre_gate() {
+        // 20 px per frame, a 40×80 box, detected every 3rd frame: the second detection is 60 px
+        // from where the new track (no velocity yet) predicts it, no overlap, beyond the
+        // 0.5 × 80 = 40 px gate of one frame but within the 3 × 40 = 120 px of three.
+        let fast = |f: u64| det(10.0 + 20.0 * f as f64, 10.0, RoadUserClass::Car);
+        let reported = run_with_stride(&mut Tracker::new(), 3, 30, |f| vec![fast(f)]);
+        assert!(reported.iter().all(|ids| ids == &[1]), "{reported:?}");
+        // Detected on every frame it needs no widening (20 px < 40 px) and keeps its id too.
+        let every = run_with_stride(&mut Tracker::new(), 1, 30, |f| vec![fast(f)]);
+        assert!(every.iter().all(|ids| ids == &[1]), "{every:?}");
+    }
+
+    #[test]
     fn with_a_stride_tracks_are_deleted_on_detector_frames_after_max_age() {
         // Stride 4, max_age 8: a car last detected at frame 20 misses the runs at frames 24 and
         // 28 (8 frames unseen: kept) and is deleted at the run of frame 32 (12 > 8), not
@@ -1037,7 +1070,8 @@ mod tests {
     proptest::proptest! {
         /// A frame without a detector moves every filter exactly as an update with no
         /// detections does: the detector frames of both runs report the same boxes and ids
-        /// (with deletion and confirmation out of the way: max_age and min_hits permissive).
+        /// (with deletion and confirmation out of the way: max_age and min_hits permissive;
+        /// and the IoU stage only, as the centre gate widens over skipped frames by design).
         #[test]
         fn predict_only_moves_the_filters_as_an_empty_update(
             frames in proptest::collection::vec(
@@ -1045,7 +1079,14 @@ mod tests {
                 1..40,
             )
         ) {
-            let config = || Tracker::builder().max_age(1000).min_hits(0).build().unwrap();
+            let config = || {
+                Tracker::builder()
+                    .max_age(1000)
+                    .min_hits(0)
+                    .centre_gate(0.0)
+                    .build()
+                    .unwrap()
+            };
             let (mut skipping, mut empty) = (config(), config());
             for (detector_ran, boxes) in &frames {
                 let dets: Vec<Detection> = boxes
