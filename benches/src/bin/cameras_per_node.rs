@@ -1,12 +1,13 @@
 //! Cameras per node: how many 25 fps camera streams one machine analyses in real time with the
-//! ONNX detector, as one process per camera (each its own detector session, every frame
-//! detected) against one process whose cameras share one detector session
-//! ([`traffic_net::pipeline::SharedDetector`]) with a detection stride, in the same run.
+//! ONNX detector, as one process per camera (each its own detector session) against one
+//! process whose cameras share one detector session
+//! ([`traffic_net::pipeline::SharedDetector`]), each at stride 1 (every frame detected) and at
+//! the given detection stride, in the same run.
 //!
 //! ```text
 //! cargo run --release -p benches --bin cameras_per_node -- \
 //!     --video ../shared/data/video/street_pole_640x352.mp4 --model ../shared/models/yolox_nano.onnx \
-//!     --stride 3 --repeats 2
+//!     --stride 2 --repeats 2
 //! ```
 //!
 //! Every camera plays the video (from its own start time, so the cameras see different
@@ -48,12 +49,18 @@ struct Args {
     /// Detection stride of the shared setup.
     #[arg(long, default_value_t = 3)]
     stride: u64,
-    /// Most frames per inference call of the shared detector.
-    #[arg(long, default_value_t = 8)]
+    /// Most frames per inference call of the shared detector (and per camera). 1 by default:
+    /// on the 2-core build machine a batch costs more per frame than single frames, and a
+    /// detector that has fallen behind then slows down as its batches grow.
+    #[arg(long, default_value_t = 1)]
     max_batch: usize,
     /// Most cameras tried per setup.
     #[arg(long, default_value_t = 16)]
     max_cameras: usize,
+    /// Camera counts tried after the first that fell behind (their summed rate shows what a
+    /// setup does with more cameras than it keeps up with: shares the machine or thrashes).
+    #[arg(long, default_value_t = 1)]
+    beyond: usize,
     /// Times the whole comparison is repeated.
     #[arg(long, default_value_t = 2)]
     repeats: usize,
@@ -64,6 +71,9 @@ struct Args {
     /// Internal: run one camera in this process and print its rate (one process per camera).
     #[arg(long, hide = true)]
     child_start_s: Option<f64>,
+    /// Internal: the detection stride of that camera.
+    #[arg(long, hide = true, default_value_t = 1)]
+    child_stride: u64,
 }
 
 /// A source that hands out its frames no faster than a live camera at `fps` would.
@@ -142,8 +152,8 @@ fn start_of(k: usize, video_s: f64, trial_s: f64) -> f64 {
     }
 }
 
-/// `n` cameras as `n` processes, each with its own detector, every frame detected.
-fn per_process(args: &Args, n: usize, video_s: f64) -> Result<Vec<f64>> {
+/// `n` cameras as `n` processes, each with its own detector.
+fn per_process(args: &Args, n: usize, stride: u64, video_s: f64) -> Result<Vec<f64>> {
     let exe = std::env::current_exe().context("own executable")?;
     let trial_s = args.frames as f64 / args.fps;
     let children = (0..n)
@@ -159,6 +169,8 @@ fn per_process(args: &Args, n: usize, video_s: f64) -> Result<Vec<f64>> {
                 .arg(args.frames.to_string())
                 .arg("--child-start-s")
                 .arg(start_of(k, video_s, trial_s).to_string())
+                .arg("--child-stride")
+                .arg(stride.to_string())
                 .stdout(Stdio::piped())
                 .spawn()
                 .context("starting a camera process")
@@ -223,14 +235,14 @@ fn load_average() -> String {
 
 #[derive(Clone, Copy, PartialEq)]
 enum Setup {
-    PerProcess,
+    PerProcess(u64),
     Shared(u64),
 }
 
 impl Setup {
     fn name(self) -> String {
         match self {
-            Setup::PerProcess => "one process per camera, stride 1".into(),
+            Setup::PerProcess(s) => format!("one process per camera, stride {s}"),
             Setup::Shared(s) => format!("one process, shared detector, stride {s}"),
         }
     }
@@ -241,7 +253,8 @@ fn main() -> Result<()> {
     if let Some(start_s) = args.child_start_s {
         // A camera process of the per-process setup: its own session, up to 4 frames per call
         // as `traffic-net run` (--batch 4) takes them when it has fallen behind.
-        let rate = run_camera(&args, start_s, Box::new(onnx_detector(&args.model, 4)?), 1)?;
+        let detector = Box::new(onnx_detector(&args.model, 4)?);
+        let rate = run_camera(&args, start_s, detector, args.child_stride)?;
         println!("{rate:.3}");
         return Ok(());
     }
@@ -256,9 +269,9 @@ fn main() -> Result<()> {
         .or(info.frame_count.map(|n| n as f64 / info.fps))
         .unwrap_or(0.0);
     let need = args.fps * args.keep_up;
-    let mut setups = vec![Setup::PerProcess, Setup::Shared(1)];
+    let mut setups = vec![Setup::PerProcess(1), Setup::Shared(1)];
     if args.stride > 1 {
-        setups.push(Setup::Shared(args.stride));
+        setups.extend([Setup::PerProcess(args.stride), Setup::Shared(args.stride)]);
     }
     println!(
         "{} frames per camera at {} fps; a camera keeps real time at >= {need:.2} fps; {} cores",
@@ -270,10 +283,11 @@ fn main() -> Result<()> {
     for repeat in 1..=args.repeats {
         for (i, &setup) in setups.iter().enumerate() {
             let mut kept = 0;
+            let mut behind = 0;
             for n in 1..=args.max_cameras {
                 let load_before = load_average();
                 let (rates, batch) = match setup {
-                    Setup::PerProcess => (per_process(&args, n, video_s)?, None),
+                    Setup::PerProcess(stride) => (per_process(&args, n, stride, video_s)?, None),
                     Setup::Shared(stride) => {
                         let (rates, batch) = shared(&args, n, stride, video_s)?;
                         (rates, Some(batch))
@@ -282,19 +296,25 @@ fn main() -> Result<()> {
                 let batch = batch.map_or("-".into(), |b| format!("{b:.1}"));
                 let slowest = rates.iter().copied().fold(f64::INFINITY, f64::min);
                 let ok = slowest >= need;
+                let total: f64 = rates.iter().sum();
                 println!(
-                    "repeat {repeat} | {} | {n} cameras | slowest {slowest:.1} fps, mean {:.1} | \
-                     mean batch {batch} | load {load_before} -> {} | {}",
+                    "repeat {repeat} | {} | {n} cameras | slowest {slowest:.1} fps, mean {:.1}, \
+                     sum {total:.1} ({:.2} cameras' worth) | mean batch {batch} | load {load_before} -> {} | {}",
                     setup.name(),
-                    rates.iter().sum::<f64>() / rates.len() as f64,
+                    total / rates.len() as f64,
+                    total / args.fps,
                     load_average(),
                     if ok { "real time" } else { "behind" }
                 );
                 std::io::stdout().flush()?;
-                if !ok {
-                    break;
+                if ok && behind == 0 {
+                    kept = n;
+                } else {
+                    behind += 1;
+                    if behind > args.beyond {
+                        break;
+                    }
                 }
-                kept = n;
             }
             best[i].push(kept);
         }
