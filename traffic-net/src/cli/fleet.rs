@@ -13,7 +13,7 @@ use traffic_net::fleet::{
     CameraFile, CameraSpec, Fleet, FleetError, PublishOptions, PublishReport, PublishStats,
     Publisher,
 };
-use traffic_net::pipeline::{Pipeline, PipelineBuilder, Progress};
+use traffic_net::pipeline::{FrameDetector, Pipeline, PipelineBuilder, Progress, SharedDetector};
 
 use super::run::{AnalysisArgs, Counting, Inputs};
 
@@ -182,6 +182,17 @@ struct WorkerArgs {
     /// Messages each camera holds while the server is away.
     #[arg(long, default_value_t = 10_000, value_name = "N")]
     publish_buffer: usize,
+    /// Run the detector on every n-th frame of the cameras whose options do not say (the
+    /// tracker predicts between): more cameras per node, at the cost measured in README
+    /// ("Cameras per node").
+    #[arg(long, default_value_t = 1, value_name = "N",
+          value_parser = clap::value_parser!(u64).range(1..=30))]
+    detect_every: u64,
+    /// Frames of different cameras in one inference call at most (the cameras share one
+    /// detector session).
+    #[arg(long, default_value_t = 4, value_name = "N",
+          value_parser = clap::value_parser!(u32).range(1..=64))]
+    camera_batch: u32,
 }
 
 #[derive(Debug, Args)]
@@ -330,16 +341,22 @@ fn worker(url: &str, w: WorkerArgs) -> Result<()> {
     options.max_cameras = w.max_cameras as usize;
     options.lease = Duration::from_secs_f64(w.lease_s);
     let stop = stop_on_signal();
-    let (model, out, buffer) = (w.model.clone(), w.out.clone(), w.publish_buffer);
-    let url_owned = url.to_string();
+    let settings = CameraSettings {
+        url: url.to_string(),
+        model: w.model.clone(),
+        out: w.out.clone(),
+        buffer: w.publish_buffer,
+        detect_every: w.detect_every,
+        camera_batch: w.camera_batch as usize,
+        shared: std::sync::Mutex::new(None),
+    };
     let start = move |a: Assignment| -> Result<std::thread::JoinHandle<CameraEnd>, FleetError> {
         let camera = a.spec.id.clone();
         let bad = |e: anyhow::Error| FleetError::Camera {
             camera: camera.clone(),
             reason: format!("{e:#}"),
         };
-        let pipeline =
-            camera_pipeline(&a, &url_owned, model.clone(), out.as_ref(), buffer).map_err(bad)?;
+        let pipeline = camera_pipeline(&a, &settings).map_err(bad)?;
         std::thread::Builder::new()
             .name(format!("camera {camera}"))
             .spawn(move || match pipeline.run() {
@@ -360,15 +377,47 @@ fn worker(url: &str, w: WorkerArgs) -> Result<()> {
     Ok(())
 }
 
-/// The pipeline of an assigned camera: its files and options parsed as `run` parses them,
-/// publishing as the camera.
-fn camera_pipeline(
-    a: &Assignment,
-    url: &str,
+/// What a worker gives every camera it runs.
+struct CameraSettings {
+    url: String,
     model: Option<PathBuf>,
-    out: Option<&PathBuf>,
+    out: Option<PathBuf>,
     buffer: usize,
-) -> Result<Pipeline> {
+    detect_every: u64,
+    camera_batch: usize,
+    /// The one detector session of the worker's cameras, loaded with the first camera that
+    /// needs the model.
+    shared: std::sync::Mutex<Option<SharedDetector>>,
+}
+
+impl CameraSettings {
+    /// A handle on the worker's detector session (loaded now if it is the first).
+    fn detector(&self, a: &AnalysisArgs) -> Result<(Box<dyn FrameDetector>, String)> {
+        let mut shared = self
+            .shared
+            .lock()
+            .map_err(|_| anyhow::anyhow!("the shared detector's lock was poisoned"))?;
+        if shared.is_none() {
+            let (detector, _) =
+                super::run::model_detector_on_device(a.model.clone(), a.score_threshold, 1)?;
+            *shared = Some(SharedDetector::new(detector, self.camera_batch)?);
+        }
+        let handle = shared
+            .as_ref()
+            .map(SharedDetector::handle)
+            .ok_or_else(|| anyhow::anyhow!("no shared detector"))?;
+        Ok((Box::new(handle), "shared".into()))
+    }
+}
+
+/// The pipeline of an assigned camera: its files and options parsed as `run` parses them,
+/// publishing as the camera; a camera with a model uses the worker's shared session.
+fn camera_pipeline(a: &Assignment, settings: &CameraSettings) -> Result<Pipeline> {
+    let (url, out, buffer) = (
+        settings.url.as_str(),
+        settings.out.as_ref(),
+        settings.buffer,
+    );
     let mut argv: Vec<String> = a
         .files
         .iter()
@@ -378,7 +427,10 @@ fn camera_pipeline(
     let mut parsed =
         CameraRun::try_parse_from(&argv).map_err(|e| anyhow::anyhow!("its run options: {e}"))?;
     if parsed.analysis.model.is_none() && parsed.analysis.detections.is_none() {
-        parsed.analysis.model = model;
+        parsed.analysis.model.clone_from(&settings.model);
+    }
+    if parsed.analysis.detect_every == 1 {
+        parsed.analysis.detect_every = settings.detect_every;
     }
     let inputs: Inputs = match a.spec.video.strip_prefix("sim:") {
         #[cfg(feature = "demo")]
@@ -394,7 +446,13 @@ fn camera_pipeline(
             scene_arg(scene)?;
             unreachable!()
         }
-        None => super::run::camera_inputs(&a.spec.video, &parsed.analysis)?,
+        None => {
+            let detector = match parsed.analysis.detections {
+                Some(_) => None,
+                None => Some(settings.detector(&parsed.analysis)?),
+            };
+            super::run::camera_inputs(&a.spec.video, &parsed.analysis, detector)?
+        }
     };
     let mut publish = PublishOptions::new(url, a.spec.id.as_str());
     publish.buffer = buffer;
@@ -414,6 +472,7 @@ fn camera_pipeline(
     let builder = Pipeline::builder(source, inputs.detector)
         .progress(Progress::Quiet)
         .frame_step(parsed.analysis.step)
+        .detect_every(parsed.analysis.detect_every)
         .stop_flag(Arc::clone(&a.stop))
         .sink(Box::new(publisher));
     let (mut builder, counting) = inputs.analysis.configure(builder);

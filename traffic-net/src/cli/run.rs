@@ -263,14 +263,22 @@ pub struct Inputs {
     pub pace: bool,
 }
 
-/// The inputs of a camera (or video file): the source, the detector, the analysis inputs.
+/// The inputs of a camera (or video file): the source, the detector (`detector`, or the one
+/// the options name), the analysis inputs.
 #[cfg(any(feature = "serve", feature = "fleet"))]
-pub fn camera_inputs(video_arg: &str, a: &AnalysisArgs) -> Result<Inputs> {
+pub fn camera_inputs(
+    video_arg: &str,
+    a: &AnalysisArgs,
+    detector: Option<(Box<dyn FrameDetector>, String)>,
+) -> Result<Inputs> {
     let source = video::open(video_arg, &a.video_options())?;
     // The page, the API, the bus and the logs name the camera without its password.
     let video_name = video::redact_credentials(video_arg);
     let analysis = a.load()?;
-    let (detector, device) = a.detector()?;
+    let (detector, device) = match detector {
+        Some(d) => d,
+        None => a.detector()?,
+    };
     Ok(Inputs {
         source,
         detector,

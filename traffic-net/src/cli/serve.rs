@@ -126,6 +126,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
     let builder = Pipeline::builder(source, detector)
         .progress(Progress::Quiet)
         .frame_step(args.analysis.step)
+        .detect_every(args.analysis.detect_every)
         .stop_flag(Arc::clone(&stop))
         .sink(sink);
     let (builder, counting) = inputs.analysis.configure(builder);
@@ -186,5 +187,5 @@ fn inputs(args: &ServeArgs) -> Result<Inputs> {
     let Some(video_arg) = &args.video else {
         bail!("give --video (or --demo-scene for a simulated scene)");
     };
-    super::run::camera_inputs(video_arg, &args.analysis)
+    super::run::camera_inputs(video_arg, &args.analysis, None)
 }
