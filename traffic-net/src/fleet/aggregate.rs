@@ -317,7 +317,8 @@ mod tests {
         };
         assert_eq!(interval_key(&m).as_deref(), Some("north.1777879860000"));
         assert_eq!(csv("a,b"), "\"a,b\"");
-        assert_eq!(csv("say \"hi\""), "say \"hi\"");
+        assert_eq!(csv("say \"hi\""), "\"say \"\"hi\"\"\"");
+        assert_eq!(csv("north"), "north");
     }
 
     #[test]

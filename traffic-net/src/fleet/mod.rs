@@ -135,12 +135,18 @@ pub fn check_url(url: &str) -> Result<(), FleetError> {
         });
     }
     for part in url.split(',') {
-        part.trim()
-            .parse::<ServerAddr>()
-            .map_err(|e| FleetError::BadUrl {
+        let part = part.trim();
+        let host = part.split_once("://").map_or(part, |(_, rest)| rest);
+        if host.is_empty() || host.starts_with(':') {
+            return Err(FleetError::BadUrl {
                 url: url.into(),
-                reason: e.to_string(),
-            })?;
+                reason: format!("`{part}` names no host"),
+            });
+        }
+        part.parse::<ServerAddr>().map_err(|e| FleetError::BadUrl {
+            url: url.into(),
+            reason: e.to_string(),
+        })?;
     }
     Ok(())
 }
