@@ -783,3 +783,48 @@ fn a_three_server_cluster_keeps_every_frame_when_one_server_dies() -> TestResult
     assert_eq!(seen, (0..frames).collect::<Vec<_>>());
     Ok(())
 }
+
+/// `serve --publish`: the live view's run publishes like `run` does.
+#[cfg(feature = "serve")]
+#[test]
+fn serve_publishes_what_it_shows() -> TestResult {
+    use std::io::{BufRead, BufReader};
+    let Some(server) = NatsServer::start()? else {
+        return Ok(());
+    };
+    let url = server.url();
+    let mut child = Command::new(BIN)
+        .args([
+            "serve",
+            "--demo-scene",
+            "urban-straight",
+            "--demo-size",
+            "320x180",
+        ])
+        .args(["--max-frames", "90", "--no-pace", "--listen", "127.0.0.1:0"])
+        .args(["--publish", &url, "--camera-id", "live-1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()?;
+    let stderr = child.stderr.take().ok_or("no stderr")?;
+    let mut lines = BufReader::new(stderr).lines();
+    let t0 = Instant::now();
+    // The video ends after 90 frames; serve then keeps the view until SIGTERM.
+    loop {
+        let line = lines.next().ok_or("serve ended before its video did")??;
+        if line.contains("the video ended") {
+            break;
+        }
+        if t0.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            return Err("the 90 frames took over 2 minutes".into());
+        }
+    }
+    let status = terminate(&mut child)?;
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(status.success(), "serve: {status}: {rest:?}");
+    assert!(rest.iter().any(|l| l.contains("published")), "{rest:?}");
+    let frames = read_subject(&url, "traffic.live-1.tracks")?;
+    assert_eq!(frames.len(), 90);
+    Ok(())
+}
