@@ -233,6 +233,21 @@ fn stored_once_across_an_outage(frames: u64, outage: Duration) -> TestResult {
     assert!(crossings > 0, "no road user crossed the line");
     assert_eq!(counted, crossings);
     assert!(last.values().all(|c| c.camera == "cam-1"));
+
+    // The run's heat maps were stored once; the aggregate merges them per camera.
+    let out = tempfile::tempdir()?;
+    let mut options = AggregateOptions::new(server.url());
+    options.out = Some(out.path().into());
+    options.idle_exit = Some(Duration::from_secs(1));
+    run_aggregate(&options, &AtomicBool::new(false))?;
+    let heat = traffic_heatmap::HeatMap::load(out.path().join("heatmap_cam-1.bin"))?;
+    assert_eq!(heat.frames(), frames);
+    assert!(heat.total(traffic_heatmap::Layer::MovingVehicles) > 0.0);
+    assert!(
+        out.path()
+            .join("heatmap_cam-1_moving_vehicles.png")
+            .exists()
+    );
     Ok(())
 }
 

@@ -143,6 +143,13 @@ async fn aggregate_loop(
         }
     }
     if let Some(dir) = &options.out {
+        let heat_maps = merged_heat_maps(&js, dir).await.map_err(|e| match e {
+            TableError::Nats(e) => nats_error(url, "reading the heat maps", e),
+            TableError::Io(path, e) => FleetError::Camera {
+                camera: "(aggregate)".into(),
+                reason: format!("writing {}: {e}", path.display()),
+            },
+        })?;
         report.files = write_tables(&totals, dir, options.bin_s)
             .await
             .map_err(|e| match e {
@@ -152,6 +159,7 @@ async fn aggregate_loop(
                     reason: format!("writing {}: {e}", path.display()),
                 },
             })?;
+        report.files.extend(heat_maps);
     }
     Ok(report)
 }
@@ -285,6 +293,77 @@ async fn write_tables(
         f.commit()
             .map_err(|e| TableError::Io(path.clone(), std::io::Error::other(e.to_string())))?;
         files.push(path);
+    }
+    Ok(files)
+}
+
+/// Every run's heat maps merged per camera (runs of one camera share its grid; merging is
+/// exact): `heatmap_<camera>.bin` and a PNG per layer with anything in it.
+async fn merged_heat_maps(js: &jetstream::Context, dir: &Path) -> Result<Vec<PathBuf>, TableError> {
+    use tokio::io::AsyncReadExt;
+    let Ok(store) = js.get_object_store(super::HEATMAPS_BUCKET).await else {
+        return Ok(Vec::new());
+    };
+    let mut list = store.list().await.map_err(|e| TableError::Nats(e.into()))?;
+    let mut names = Vec::new();
+    while let Some(info) = list.next().await {
+        if let Ok(info) = info
+            && !info.deleted
+        {
+            names.push(info.name);
+        }
+    }
+    names.sort();
+    let mut merged: BTreeMap<String, traffic_heatmap::HeatMap> = BTreeMap::new();
+    for name in names {
+        let camera = name.split('.').next().unwrap_or_default().to_string();
+        let mut bytes = Vec::new();
+        let Ok(mut object) = store.get(&name).await else {
+            continue;
+        };
+        if object.read_to_end(&mut bytes).await.is_err() {
+            continue;
+        }
+        let Ok(heat) = traffic_heatmap::HeatMap::read_from(&mut bytes.as_slice(), Path::new(&name))
+        else {
+            log::warn!("aggregate: heat map {name} is unreadable; left out");
+            continue;
+        };
+        match merged.get_mut(&camera) {
+            Some(total) => {
+                if let Err(e) = total.merge(&heat) {
+                    log::warn!("aggregate: heat map {name} left out: {e}");
+                }
+            }
+            None => {
+                merged.insert(camera, heat);
+            }
+        }
+    }
+    std::fs::create_dir_all(dir).map_err(|e| TableError::Io(dir.into(), e))?;
+    let mut files = Vec::new();
+    let io = |path: &Path, e: String| TableError::Io(path.into(), std::io::Error::other(e));
+    for (camera, heat) in &merged {
+        let path = dir.join(format!("heatmap_{camera}.bin"));
+        heat.save(&path).map_err(|e| io(&path, e.to_string()))?;
+        files.push(path);
+        for layer in traffic_heatmap::Layer::ALL {
+            if heat.total(layer) <= 0.0 {
+                continue;
+            }
+            let path = dir.join(format!("heatmap_{camera}_{}.png", layer.name()));
+            let image = traffic_heatmap::render::render_rgba(heat, layer, &Default::default())
+                .map_err(|e| io(&path, e.to_string()))?;
+            let mut png = Vec::new();
+            image::DynamicImage::ImageRgba8(image)
+                .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                .map_err(|e| io(&path, e.to_string()))?;
+            let mut f =
+                crate::output::AtomicFile::create(&path).map_err(|e| io(&path, e.to_string()))?;
+            f.write_all(&png).map_err(|e| io(&path, e.to_string()))?;
+            f.commit().map_err(|e| io(&path, e.to_string()))?;
+            files.push(path);
+        }
     }
     Ok(files)
 }

@@ -138,7 +138,7 @@ impl Fleet {
         }
         // The store's stream is made here for the same reason as the buckets' (see
         // `kv_bucket`).
-        js.get_or_create_stream(super::files_stream_config())
+        js.get_or_create_stream(super::object_stream_config(FILES_BUCKET))
             .await
             .map_err(|err| nats_error(url, "opening the file store", err))?;
         let files = js

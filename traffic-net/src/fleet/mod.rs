@@ -43,6 +43,8 @@ pub const FILES_BUCKET: &str = "traffic_camera_files";
 pub const LEASES_BUCKET: &str = "traffic_leases";
 /// The aggregator's totals.
 pub const TOTALS_BUCKET: &str = "traffic_totals";
+/// Each run's heat maps (`<camera>.<run>`), merged per camera by the aggregator.
+pub const HEATMAPS_BUCKET: &str = "traffic_heatmaps";
 
 /// Subject of a camera's per-frame road users.
 pub fn tracks_subject(camera: &str) -> String {
@@ -240,15 +242,12 @@ pub(crate) fn kv_stream_config(
     }
 }
 
-/// The stream behind the object store of camera files.
-pub(crate) fn files_stream_config() -> async_nats::jetstream::stream::Config {
+/// The stream behind object store `bucket` (as the client's `create_object_store` makes it).
+pub(crate) fn object_stream_config(bucket: &str) -> async_nats::jetstream::stream::Config {
     use async_nats::jetstream::stream;
     stream::Config {
-        name: format!("OBJ_{FILES_BUCKET}"),
-        subjects: vec![
-            format!("$O.{FILES_BUCKET}.C.>"),
-            format!("$O.{FILES_BUCKET}.M.>"),
-        ],
+        name: format!("OBJ_{bucket}"),
+        subjects: vec![format!("$O.{bucket}.C.>"), format!("$O.{bucket}.M.>")],
         storage: stream::StorageType::File,
         allow_rollup: true,
         allow_direct: true,
@@ -288,7 +287,8 @@ pub fn init(url: &str, replicas: usize) -> Result<Vec<String>, FleetError> {
             kv_stream_config(CAMERAS_BUCKET, Duration::ZERO),
             kv_stream_config(LEASES_BUCKET, camera::DEFAULT_LEASE),
             kv_stream_config(TOTALS_BUCKET, Duration::ZERO),
-            files_stream_config(),
+            object_stream_config(FILES_BUCKET),
+            object_stream_config(HEATMAPS_BUCKET),
         ] {
             config.num_replicas = replicas.max(1);
             let name = config.name.clone();

@@ -267,7 +267,7 @@ impl Sink for Publisher {
         Ok(())
     }
 
-    fn finish(&mut self, _run: &RunArtifacts) -> Result<SinkOutput, PipelineError> {
+    fn finish(&mut self, run: &RunArtifacts) -> Result<SinkOutput, PipelineError> {
         let news = self.maker.finish();
         self.send_news(u64::MAX, news);
         let end_s = self.last_time_s;
@@ -275,6 +275,16 @@ impl Sink for Publisher {
             self.send_counts(due);
         }
         let report = self.close();
+        // The run's heat maps, once, under the run's name: the aggregator merges a camera's runs.
+        let heat = run.heat_map.as_ref().map(|heat| {
+            let name = format!("{}.{}", self.camera, self.run);
+            put_heat_map(
+                &self.url,
+                &name,
+                heat,
+                self.flush_timeout.max(Duration::from_secs(2)),
+            )
+        });
         let mut line = format!(
             "{} messages to {} as camera {} (schema {SCHEMA_VERSION})",
             report.published, self.url, self.camera
@@ -285,8 +295,50 @@ impl Sink for Publisher {
                 report.dropped, report.unsent
             ));
         }
+        match heat {
+            Some(Ok(())) => line.push_str("; heat maps stored"),
+            Some(Err(e)) => line.push_str(&format!("; heat maps not stored: {e}")),
+            None => {}
+        }
         Ok(SinkOutput::default().summary_line("published", line))
     }
+}
+
+/// Stores `heat` as object `name` of the heat-map store, giving up after `timeout`.
+fn put_heat_map(
+    url: &str,
+    name: &str,
+    heat: &traffic_heatmap::HeatMap,
+    timeout: Duration,
+) -> Result<(), FleetError> {
+    let mut bytes = Vec::new();
+    heat.write_to(&mut bytes)
+        .map_err(|e| super::nats_error(url, "encoding the heat maps", e))?;
+    let put = async {
+        let client = super::connect(url, "traffic-net heat maps", true).await?;
+        let js = jetstream::new(client.clone());
+        js.get_or_create_stream(super::object_stream_config(super::HEATMAPS_BUCKET))
+            .await
+            .map_err(|e| super::nats_error(url, "opening the heat-map store", e))?;
+        let store = js
+            .get_object_store(super::HEATMAPS_BUCKET)
+            .await
+            .map_err(|e| super::nats_error(url, "opening the heat-map store", e))?;
+        let mut data: &[u8] = &bytes;
+        store
+            .put(name, &mut data)
+            .await
+            .map_err(|e| super::nats_error(url, "storing the heat maps", e))?;
+        let _ = client.flush().await;
+        Ok::<(), FleetError>(())
+    };
+    super::runtime()?
+        .block_on(async { tokio::time::timeout(timeout, put).await })
+        .map_err(|_| FleetError::Nats {
+            url: url.into(),
+            what: "storing the heat maps".into(),
+            source: format!("no answer within {timeout:?}").into(),
+        })?
 }
 
 impl Publisher {
