@@ -1,8 +1,8 @@
 //! Many cameras on NATS JetStream: only facts travel, frames never do. Each camera is
 //! processed on the node that reads it; what it measures is published on the bus
 //! ([`Publisher`], `run/serve --publish`), cameras are handed out to workers from a work
-//! queue with a lease each ([`fleet`](crate::fleet) subjects and buckets below), and an
-//! aggregator keeps city-wide totals in a key-value bucket ([`aggregate`]).
+//! queue with a lease each ([`worker`]; subjects and buckets below), and an aggregator keeps
+//! city-wide totals in a key-value bucket and merges each camera's heat maps ([`aggregate`]).
 //!
 //! What lives on the server (created on first use, JetStream file storage):
 //!
@@ -14,6 +14,7 @@
 //! | `traffic_camera_files` | object store | the cameras' calibration, satellite image, zones… |
 //! | `traffic_leases` | key-value, entries expire | camera id → the worker running it |
 //! | `traffic_totals` | key-value | the aggregator's counts per camera and interval |
+//! | `traffic_heatmaps` | object store | each run's heat maps, `<camera>.<run>` |
 //!
 //! Every message is JSON in the schema of [`crate::messages`] (`version`, `type`), and carries a
 //! `Nats-Msg-Id` made of the camera, the run and the frame or interval, so a message sent again
