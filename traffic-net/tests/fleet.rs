@@ -34,12 +34,7 @@ struct NatsServer {
 impl NatsServer {
     /// `None` (with a message) where nats-server is not installed.
     fn start() -> Result<Option<Self>, Box<dyn std::error::Error>> {
-        if Command::new("nats-server")
-            .arg("--version")
-            .output()
-            .is_err()
-        {
-            eprintln!("SKIPPED: nats-server is not installed (apt-get install nats-server)");
+        if !have_nats() {
             return Ok(None);
         }
         let port = TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
@@ -89,6 +84,30 @@ impl NatsServer {
             let _ = c.wait();
         }
     }
+}
+
+/// Whether nats-server is installed (said when it is not: the test is skipped).
+fn have_nats() -> bool {
+    let ok = Command::new("nats-server")
+        .arg("--version")
+        .output()
+        .is_ok();
+    if !ok {
+        eprintln!("SKIPPED: nats-server is not installed (apt-get install nats-server)");
+    }
+    ok
+}
+
+/// `nats-server -js` on loopback port `port` with its store in `store`, and `extra` options.
+fn spawn_nats(port: u16, store: &Path, extra: &[&str]) -> std::io::Result<Child> {
+    Command::new("nats-server")
+        .args(["-js", "-a", "127.0.0.1", "-p", &port.to_string()])
+        .args(extra)
+        .arg("-sd")
+        .arg(store)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
 }
 
 impl Drop for NatsServer {
@@ -669,12 +688,7 @@ struct Cluster {
 
 impl Cluster {
     fn start() -> Result<Option<Self>, Box<dyn std::error::Error>> {
-        if Command::new("nats-server")
-            .arg("--version")
-            .output()
-            .is_err()
-        {
-            eprintln!("SKIPPED: nats-server is not installed (apt-get install nats-server)");
+        if !have_nats() {
             return Ok(None);
         }
         let free = || -> std::io::Result<u16> {
@@ -694,20 +708,21 @@ impl Cluster {
         };
         for i in 0..3 {
             let store = tempfile::tempdir()?;
-            let child = Command::new("nats-server")
-                .args(["-js", "-a", "127.0.0.1", "-p", &ports[i].to_string()])
-                .args([
+            let (name, route) = (format!("s{i}"), format!("nats://127.0.0.1:{}", routes[i]));
+            let child = spawn_nats(
+                ports[i],
+                store.path(),
+                &[
                     "--server_name",
-                    &format!("s{i}"),
+                    &name,
                     "--cluster_name",
                     "traffic",
-                ])
-                .args(["--cluster", &format!("nats://127.0.0.1:{}", routes[i])])
-                .args(["--routes", &route_urls, "-sd"])
-                .arg(store.path())
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .spawn()?;
+                    "--cluster",
+                    &route,
+                    "--routes",
+                    &route_urls,
+                ],
+            )?;
             cluster.servers.push(child);
             cluster._stores.push(store);
         }

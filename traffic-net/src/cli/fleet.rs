@@ -2,7 +2,6 @@
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
@@ -340,7 +339,8 @@ fn worker(url: &str, w: WorkerArgs) -> Result<()> {
     let mut options = WorkerOptions::new(url, worker_id.as_str());
     options.max_cameras = w.max_cameras as usize;
     options.lease = Duration::from_secs_f64(w.lease_s);
-    let stop = stop_on_signal();
+    // The first signal drains (the worker hands its cameras back); a second leaves at once.
+    let stop = super::run::stop_on_ctrl_c(None);
     let settings = CameraSettings {
         url: url.to_string(),
         model: w.model.clone(),
@@ -499,7 +499,7 @@ fn aggregate(url: &str, a: AggregateArgs) -> Result<()> {
         }
         options.idle_exit = Some(Duration::from_secs_f64(s));
     }
-    let stop = stop_on_signal();
+    let stop = super::run::stop_on_ctrl_c(None);
     let report = run_aggregate(&options, &stop)?;
     println!(
         "aggregate: {} counts messages, {} intervals written, {} seen before, {} write conflicts retried, {} ignored",
@@ -509,20 +509,4 @@ fn aggregate(url: &str, a: AggregateArgs) -> Result<()> {
         println!("wrote {}", f.display());
     }
     Ok(())
-}
-
-/// A flag raised by Ctrl-C / SIGTERM (a worker then hands its cameras back; a second signal
-/// leaves at once).
-fn stop_on_signal() -> Arc<AtomicBool> {
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = Arc::clone(&stop);
-    if let Err(e) = ctrlc::set_handler(move || {
-        if flag.swap(true, Ordering::SeqCst) {
-            std::process::exit(130);
-        }
-        eprintln!("traffic-net fleet: stopping (Ctrl-C again to leave at once)");
-    }) {
-        log::warn!("no Ctrl-C handler: {e}");
-    }
-    stop
 }

@@ -143,22 +143,12 @@ async fn aggregate_loop(
         }
     }
     if let Some(dir) = &options.out {
-        let heat_maps = merged_heat_maps(&js, dir).await.map_err(|e| match e {
-            TableError::Nats(e) => nats_error(url, "reading the heat maps", e),
-            TableError::Io(path, e) => FleetError::Camera {
-                camera: "(aggregate)".into(),
-                reason: format!("writing {}: {e}", path.display()),
-            },
-        })?;
+        let heat_maps = merged_heat_maps(&js, dir)
+            .await
+            .map_err(|e| e.into_fleet(url, "reading the heat maps"))?;
         report.files = write_tables(&totals, dir, options.bin_s)
             .await
-            .map_err(|e| match e {
-                TableError::Nats(e) => nats_error(url, "reading the totals", e),
-                TableError::Io(path, e) => FleetError::Camera {
-                    camera: "(aggregate)".into(),
-                    reason: format!("writing {}: {e}", path.display()),
-                },
-            })?;
+            .map_err(|e| e.into_fleet(url, "reading the totals"))?;
         report.files.extend(heat_maps);
     }
     Ok(report)
@@ -208,6 +198,15 @@ async fn apply(totals: &kv::Store, counts: &CountsMessage) -> Result<Applied, St
 enum TableError {
     Nats(async_nats::Error),
     Io(PathBuf, std::io::Error),
+}
+
+impl TableError {
+    fn into_fleet(self, url: &str, reading: &str) -> FleetError {
+        match self {
+            TableError::Nats(e) => nats_error(url, reading, e),
+            TableError::Io(path, source) => FleetError::Output { path, source },
+        }
+    }
 }
 
 /// Every camera's counts (`counts.csv`) and the city-wide totals per bin and class

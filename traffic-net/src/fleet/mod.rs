@@ -103,6 +103,15 @@ pub enum FleetError {
         /// What is wrong, and what to do.
         reason: String,
     },
+    /// An output file of the aggregate could not be written.
+    #[error("writing {}: {source}; choose another --out folder", path.display())]
+    Output {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The error.
+        #[source]
+        source: std::io::Error,
+    },
     /// A thread or runtime could not be started.
     #[error("{what}: {source}")]
     Runtime {
