@@ -472,6 +472,88 @@ fn terminate(child: &mut Child) -> Result<std::process::ExitStatus, Box<dyn std:
     }
 }
 
+/// `cam`'s entry of `fleet list --json`.
+fn listed(url: &str, camera: &str) -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+    let out = fleet(url, &["list", "--json"])?;
+    if !out.status.success() {
+        return Err(String::from_utf8_lossy(&out.stderr).into_owned().into());
+    }
+    let list: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+    list.as_array()
+        .into_iter()
+        .flatten()
+        .find(|c| c["spec"]["id"] == camera)
+        .cloned()
+        .ok_or_else(|| format!("{camera} is not listed: {list}").into())
+}
+
+/// Waits up to 60 s for `camera`'s last run to be finished with a specification revision above
+/// `after`; returns that revision.
+fn wait_for_finish(url: &str, camera: &str, after: u64) -> Result<u64, Box<dyn std::error::Error>> {
+    let t0 = Instant::now();
+    loop {
+        let c = listed(url, camera)?;
+        let run = &c["last_run"];
+        if run["end"] == "finished"
+            && let Some(revision) = run["spec_revision"].as_u64().filter(|&r| r > after)
+        {
+            assert!(c["worker"].is_null(), "finished but still held: {c}");
+            assert_eq!(run["worker"], "W", "{c}");
+            return Ok(revision);
+        }
+        if t0.elapsed() > Duration::from_secs(60) {
+            return Err(format!("{camera} has not finished after 60 s: {c}").into());
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+#[test]
+fn a_finished_camera_is_listed_finished_and_runs_again_when_added_again() -> TestResult {
+    let Some(server) = NatsServer::start()? else {
+        return Ok(());
+    };
+    let url = server.url();
+    let logs = tempfile::tempdir()?;
+    let add_args = [
+        "add",
+        "--camera-id",
+        "cam-f",
+        "--video",
+        "sim:urban-straight",
+        "--",
+        "--max-frames",
+        "40",
+    ];
+    let add = fleet(&url, &add_args)?;
+    assert!(
+        add.status.success(),
+        "{}",
+        String::from_utf8_lossy(&add.stderr)
+    );
+    assert!(listed(&url, "cam-f")?["last_run"].is_null());
+    let mut w = worker(&url, "W", &logs.path().join("w.log"))?;
+    let first = wait_for_finish(&url, "cam-f", 0)?;
+    let text = fleet(&url, &["list"])?;
+    let text = String::from_utf8_lossy(&text.stdout);
+    assert!(text.contains("finished") && text.contains("on W"), "{text}");
+    // Its assignment is acknowledged: only adding it again runs it again.
+    let again = fleet(&url, &add_args)?;
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let second = wait_for_finish(&url, "cam-f", first)?;
+    assert!(second > first);
+    assert!(fleet(&url, &["remove", "cam-f"])?.status.success());
+    let status = terminate(&mut w)?;
+    assert!(status.success(), "W: {status}");
+    let log = std::fs::read_to_string(logs.path().join("w.log"))?;
+    assert!(log.contains("2 runs started, 2 ended, 0 failed"), "{log}");
+    Ok(())
+}
+
 #[test]
 fn cameras_move_from_a_dead_worker_and_a_draining_one_and_stop_when_removed() -> TestResult {
     let Some(server) = NatsServer::start()? else {

@@ -244,18 +244,31 @@ pub fn run(args: FleetArgs) -> Result<()> {
                 println!("no cameras (add one with `traffic-net fleet add`)");
             } else {
                 for c in cameras {
-                    println!(
-                        "{}\t{}\t{}",
-                        c.spec.id,
-                        c.worker.as_deref().unwrap_or("(waiting for a worker)"),
-                        c.spec.video
-                    );
+                    println!("{}\t{}\t{}", c.spec.id, camera_state(&c), c.spec.video);
                 }
             }
             Ok(())
         }
         FleetCommand::Worker(w) => worker(url, w),
         FleetCommand::Aggregate(a) => aggregate(url, a),
+    }
+}
+
+/// A camera's state for `fleet list`: running, finished, failed (and retried) or waiting.
+fn camera_state(c: &traffic_net::fleet::CameraStatus) -> String {
+    use traffic_net::fleet::RunEnd;
+    match (&c.worker, &c.last_run) {
+        (Some(worker), _) => format!("running on {worker}"),
+        (None, Some(r)) if r.end == RunEnd::Finished => {
+            format!("finished {} on {} (add it again to rerun)", r.at, r.worker)
+        }
+        (None, Some(r)) => format!(
+            "failed {} on {}: {} (waiting for a worker to retry)",
+            r.at,
+            r.worker,
+            r.detail.as_deref().unwrap_or("no reason recorded")
+        ),
+        (None, None) => "waiting for a worker".into(),
     }
 }
 

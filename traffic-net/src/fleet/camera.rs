@@ -2,8 +2,8 @@
 //! object store, and one assignment message each in the work queue.
 
 use super::{
-    CAMERAS_BUCKET, FILES_BUCKET, FleetError, LEASES_BUCKET, WORKERS_CONSUMER, assign_subject,
-    check_camera_id, nats_error,
+    CAMERAS_BUCKET, FILES_BUCKET, FleetError, LEASES_BUCKET, RUNS_BUCKET, WORKERS_CONSUMER,
+    assign_subject, check_camera_id, nats_error,
 };
 use async_nats::jetstream::{self, consumer, kv, object_store};
 use serde::{Deserialize, Serialize};
@@ -57,8 +57,36 @@ pub struct CameraStatus {
     pub spec: CameraSpec,
     /// The worker running it now, if any.
     pub worker: Option<String>,
+    /// How its last run of this specification ended, if one did.
+    pub last_run: Option<LastRun>,
 }
 
+/// How a camera's run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunEnd {
+    /// Its video ended; the outputs are complete. The camera runs again only when it is added
+    /// again.
+    Finished,
+    /// It failed; the assignment went back to the queue and a worker retries it.
+    Failed,
+}
+
+/// How a camera's last run ended, as its worker recorded it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LastRun {
+    /// Finished or failed.
+    pub end: RunEnd,
+    /// The worker that ran it.
+    pub worker: String,
+    /// When it ended, RFC 3339.
+    pub at: String,
+    /// Why it failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+    /// The revision of the specification it ran (a newer specification makes it stale).
+    pub spec_revision: u64,
+}
 /// The lease of a camera: the worker that runs it and the assignment message it holds.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub(crate) struct Lease {
@@ -72,6 +100,7 @@ pub struct Fleet {
     pub(crate) js: jetstream::Context,
     pub(crate) cameras: kv::Store,
     pub(crate) leases: kv::Store,
+    pub(crate) runs: kv::Store,
     pub(crate) files: object_store::ObjectStore,
     rt: Option<tokio::runtime::Runtime>,
 }
@@ -119,6 +148,9 @@ impl Fleet {
         let leases = super::kv_bucket(&js, LEASES_BUCKET, lease.unwrap_or(DEFAULT_LEASE))
             .await
             .map_err(|err| nats_error(url, "opening the lease bucket", err))?;
+        let runs = super::kv_bucket(&js, RUNS_BUCKET, Duration::ZERO)
+            .await
+            .map_err(|err| nats_error(url, "opening the run bucket", err))?;
         if let Some(lease) = lease {
             let name = format!("KV_{LEASES_BUCKET}");
             let mut config = js
@@ -150,6 +182,7 @@ impl Fleet {
             js,
             cameras,
             leases,
+            runs,
             files,
             rt: None,
         })
@@ -204,12 +237,22 @@ impl Fleet {
             .block_on(self.cameras.get(&spec.id))?
             .map_err(|e| nats_error(&self.url, "reading the camera bucket", e))?
             .is_some();
-        self.block_on(self.cameras.put(&spec.id, value.into()))?
+        // A camera whose video ended holds no assignment any more: adding it again queues one.
+        let finished = existed
+            && matches!(
+                self.block_on(self.last_run(&spec.id))??,
+                Some(LastRun {
+                    end: RunEnd::Finished,
+                    ..
+                })
+            );
+        let revision = self
+            .block_on(self.cameras.put(&spec.id, value.into()))?
             .map_err(|e| nats_error(&self.url, "writing the camera bucket", e))?;
-        if !existed {
+        if !existed || finished {
             let publish = jetstream::message::PublishMessage::build()
                 .payload(spec.id.clone().into_bytes().into())
-                .message_id(format!("assign.{}", spec.id));
+                .message_id(format!("assign.{}.{revision}", spec.id));
             self.block_on(async {
                 self.js
                     .send_publish(assign_subject(&spec.id), publish)
@@ -238,6 +281,7 @@ impl Fleet {
         }
         self.block_on(self.cameras.delete(id))?
             .map_err(|e| nats_error(&self.url, "writing the camera bucket", e))?;
+        let _ = self.block_on(self.runs.delete(id));
         Ok(true)
     }
 
@@ -267,10 +311,45 @@ impl Fleet {
                 Ok(Some(v)) => serde_json::from_slice::<Lease>(&v).ok().map(|l| l.worker),
                 _ => None,
             };
-            out.push(CameraStatus { spec, worker });
+            let revision = match self.cameras.entry(&key).await {
+                Ok(Some(e)) => e.revision,
+                _ => 0,
+            };
+            let last_run = self
+                .last_run(&key)
+                .await?
+                .filter(|r| r.spec_revision == revision);
+            out.push(CameraStatus {
+                spec,
+                worker,
+                last_run,
+            });
         }
         out.sort_by(|a, b| a.spec.id.cmp(&b.spec.id));
         Ok(out)
+    }
+
+    /// How the camera's last run ended, as recorded (of any specification revision).
+    async fn last_run(&self, id: &str) -> Result<Option<LastRun>, FleetError> {
+        let value = self
+            .runs
+            .get(id)
+            .await
+            .map_err(|e| nats_error(&self.url, "reading the run bucket", e))?;
+        Ok(value.and_then(|v| serde_json::from_slice(&v).ok()))
+    }
+
+    /// Records how a run of the camera ended.
+    pub(crate) async fn record_run(&self, id: &str, run: &LastRun) -> Result<(), FleetError> {
+        let value = serde_json::to_vec(run).map_err(|e| FleetError::Camera {
+            camera: id.into(),
+            reason: e.to_string(),
+        })?;
+        self.runs
+            .put(id, value.into())
+            .await
+            .map_err(|e| nats_error(&self.url, "writing the run bucket", e))?;
+        Ok(())
     }
 
     /// The camera's specification and its revision, if it is there.

@@ -25,7 +25,9 @@ mod camera;
 mod publish;
 pub mod worker;
 
-pub use camera::{CameraFile, CameraSpec, CameraStatus, DEFAULT_LEASE, FILE_OPTIONS, Fleet};
+pub use camera::{
+    CameraFile, CameraSpec, CameraStatus, DEFAULT_LEASE, FILE_OPTIONS, Fleet, LastRun, RunEnd,
+};
 pub use publish::{PublishOptions, PublishReport, PublishStats, Publisher};
 
 use std::time::Duration;
@@ -42,6 +44,8 @@ pub const CAMERAS_BUCKET: &str = "traffic_cameras";
 pub const FILES_BUCKET: &str = "traffic_camera_files";
 /// Who runs which camera.
 pub const LEASES_BUCKET: &str = "traffic_leases";
+/// How each camera's last run ended (finished or failed, by which worker, when).
+pub const RUNS_BUCKET: &str = "traffic_camera_runs";
 /// The aggregator's totals.
 pub const TOTALS_BUCKET: &str = "traffic_totals";
 /// Each run's heat maps (`<camera>.<run>`), merged per camera by the aggregator.
@@ -296,6 +300,7 @@ pub fn init(url: &str, replicas: usize) -> Result<Vec<String>, FleetError> {
             fleet_stream_config(),
             kv_stream_config(CAMERAS_BUCKET, Duration::ZERO),
             kv_stream_config(LEASES_BUCKET, camera::DEFAULT_LEASE),
+            kv_stream_config(RUNS_BUCKET, Duration::ZERO),
             kv_stream_config(TOTALS_BUCKET, Duration::ZERO),
             object_stream_config(FILES_BUCKET),
             object_stream_config(HEATMAPS_BUCKET),

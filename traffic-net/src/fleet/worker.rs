@@ -16,7 +16,9 @@
 //!   specification restarts it; a camera whose video ended is done (its message acknowledged).
 
 use super::camera::Lease;
-use super::{CameraSpec, FLEET_STREAM, Fleet, FleetError, WORKERS_CONSUMER, nats_error};
+use super::{
+    CameraSpec, FLEET_STREAM, Fleet, FleetError, LastRun, RunEnd, WORKERS_CONSUMER, nats_error,
+};
 use async_nats::jetstream::{AckKind, Message};
 use futures_util::StreamExt;
 use std::collections::BTreeMap;
@@ -312,17 +314,38 @@ async fn supervise(
                 .join()
                 .unwrap_or_else(|_| CameraEnd::Failed("the camera's thread panicked".into()));
             let _ = fleet.leases.delete(&camera).await;
+            let record = |end, detail| LastRun {
+                end,
+                worker: options.worker_id.clone(),
+                at: jiff::Timestamp::now().to_string(),
+                detail,
+                spec_revision: r.spec_revision,
+            };
             match end {
                 // Stopped from here: handled where the stop was raised.
                 CameraEnd::Finished if r.stop.load(Ordering::SeqCst) => {}
                 CameraEnd::Finished => {
                     log::info!("camera {camera}: its video ended");
                     report.finished += 1;
+                    // Recorded before the acknowledgement: `fleet add` of a finished camera
+                    // queues a new assignment only when it sees the record.
+                    if let Err(e) = fleet
+                        .record_run(&camera, &record(RunEnd::Finished, None))
+                        .await
+                    {
+                        log::warn!("camera {camera}: {e}");
+                    }
                     let _ = r.message.ack().await;
                 }
                 CameraEnd::Failed(why) => {
                     eprintln!("traffic-net fleet worker: camera {camera}: {why}");
                     report.failed += 1;
+                    if let Err(e) = fleet
+                        .record_run(&camera, &record(RunEnd::Failed, Some(why)))
+                        .await
+                    {
+                        log::warn!("camera {camera}: {e}");
+                    }
                     let _ = r.message.ack_with(AckKind::Nak(Some(options.lease))).await;
                 }
             }
