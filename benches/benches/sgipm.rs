@@ -1,6 +1,7 @@
 //! SG-IPM benchmarks: SIFT on 1280×720 and on the 1024×1024 satellite image, the coarse ASIFT
 //! of stage 1, ASIFT matching of a 1280×720 camera view against a 1024×1024 satellite image,
-//! descriptor NN search, and the whole `auto_calibrate` (stage 1 + IPM + dense). Before timing,
+//! descriptor NN search, and the whole `auto_calibrate` (stage 1 + IPM + dense; XFeat on the
+//! motorway preset at 1920×1080 and on montreal_c103). Before timing,
 //! one run prints its inlier figures and writes the image pair and its true G (continuous pixel
 //! coordinates) to `target/sgipm_bench/` for `benches/scripts/sgipm_opencv.py` (the OpenCV
 //! AffineFeature + USAC_MAGSAC side-by-side).
@@ -200,6 +201,29 @@ fn learned(c: &mut Criterion) {
     });
     g.bench_function("xfeat_1280x720", |b| {
         b.iter(|| xfeat.detect_grey(&cam, 4096).expect("xfeat"))
+    });
+    // The budget (10 s on 2 cores at 1920×1080) on a pair that calibrates: the motorway
+    // preset, where SIFT finds too little and `auto` falls back to XFeat's view synthesis; the
+    // passes as `calibrate` makes them.
+    let mut motorway = traffic_sim::SceneConfig::motorway();
+    motorway.camera.image_size = [1920, 1080];
+    let sim = traffic_sim::Simulation::new(motorway, 7).expect("motorway scene");
+    let options = AutoCalibOptions::builder()
+        .features(traffic_calib::auto::FeatureMethod::Auto(xfeat.clone()))
+        .distortion(sim.distortion())
+        .metres_per_pixel(sim.metres_per_pixel())
+        .ipm_passes(8)
+        .build()
+        .expect("options");
+    g.bench_function("auto_calibrate_motorway_1920x1080_auto", |b| {
+        b.iter(|| {
+            auto_calibrate_detailed(
+                CameraInput::Background(sim.background_image()),
+                sim.satellite_image(),
+                &options,
+            )
+            .expect("the motorway calibrates")
+        })
     });
     let dir = traffic_testkit::montreal_dir();
     let camera = image::open(dir.join("original.jpg"))

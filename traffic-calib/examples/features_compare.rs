@@ -6,7 +6,8 @@
 //! ```text
 //! cargo run --release -p traffic-calib --example features_compare [-- SEED ...]
 //! ```
-//! `HINT=camera`: `auto` alone, with the camera-position hint (`calibrate --camera-at
+//! `METHOD=sift|xfeat|auto` runs one method only, `FULLHD=1` renders the cameras at
+//! 1920×1080, `PASSES=n` sets the IPM passes (8, as `calibrate`). `HINT=camera`: `auto` alone, with the camera-position hint (`calibrate --camera-at
 //! --facing`, 120 m) taken from the truth: the camera's spot and the heading from the image's
 //! bottom centre to its centre on the ground, both rounded.
 
@@ -52,11 +53,22 @@ fn main() {
         .filter(|s| only.as_deref().is_none_or(|o| o == s.0))
     {
         for &seed in &seeds {
-            let sim = Simulation::new(config.clone(), seed).expect("scene");
+            let mut config = config.clone();
+            if std::env::var("FULLHD").is_ok() {
+                config.camera.image_size = [1920, 1080];
+            }
+            let sim = Simulation::new(config, seed).expect("scene");
             let hint = std::env::var("HINT").is_ok_and(|h| h == "camera");
-            for (name, method) in methods.iter().filter(|m| !hint || m.0 == "auto") {
+            for (name, method) in methods
+                .iter()
+                .filter(|m| !hint || m.0 == "auto")
+                .filter(|m| std::env::var("METHOD").map_or(true, |x| x == m.0))
+            {
                 {
-                    let passes = 4;
+                    let passes = std::env::var("PASSES")
+                        .ok()
+                        .and_then(|v| v.parse().ok())
+                        .unwrap_or(8);
                     let mut builder = AutoCalibOptions::builder()
                         .features(method.clone())
                         .distortion(sim.distortion())

@@ -66,6 +66,10 @@ pub(super) fn ipm(
 ) -> Result<Refined, AutoCalibError> {
     let mut last_warp = None;
     let mut ipm_matches = 0;
+    // How far the previous pass moved G: while G still moves by pixels, the next pass searches
+    // as far as the first (a first G from a weaker view is off by more than the narrow radius
+    // in parts of the image, which would then never match).
+    let mut moved = f64::INFINITY;
     for pass in 0..options.ipm_passes {
         let radius = if pass == 0 && coarse.seeded && !options.start_from_manual_pairs {
             // A fallback seed is only as good as the clicks: search as far as it is trusted.
@@ -73,7 +77,7 @@ pub(super) fn ipm(
             options
                 .ipm_search_radius_px
                 .max(options.manual_seed_radius_px)
-        } else if pass == 0 {
+        } else if pass == 0 || moved > WIDE_SEARCH_MOVED_PX {
             options.ipm_search_radius_px
         } else {
             options
@@ -106,7 +110,7 @@ pub(super) fn ipm(
             last_warp = Some(warp);
             break;
         }
-        let moved = movement_px(fit.g(), refined.g(), prepared);
+        moved = movement_px(fit.g(), refined.g(), prepared);
         fit = refined;
         ipm_matches = found;
         // G has stopped moving: another warp would show the same.
@@ -131,6 +135,10 @@ fn is_hint(m: &PointMatch, prepared: &Prepared, options: &AutoCalibOptions) -> b
             .iter()
             .any(|(c, s)| *c == m.camera_undistorted && *s == m.satellite)
 }
+
+/// After a pass that moved `G` by more than this (median, satellite pixels), the next pass
+/// searches with the first pass's radius.
+const WIDE_SEARCH_MOVED_PX: f64 = 1.0;
 
 /// An IPM pass that moves `G` by less than this (median over the camera image, satellite
 /// pixels) ends the passes.

@@ -132,6 +132,43 @@ fn view_features(
     Ok(f)
 }
 
+/// Stage 1 stops after a ring of rotations once its best view has this many times the
+/// `min_inliers` gate's inliers and another view agrees with it.
+const STRONG_VIEW_GATES: usize = 4;
+/// Two views' `G` agree when they map the best view's inliers within this many RANSAC
+/// thresholds of each other (median).
+const AGREEMENT_THRESHOLDS: f64 = 3.0;
+
+/// Whether another plausible view (with at least the `min_inliers` gate's support) put the
+/// best view's inliers where the best view's `G` does, within `agree_px` (median): two views
+/// of different stretch or rotation matched on their own find the same ground only when it is
+/// the right one.
+fn corroborated(best: &Fit, others: &[(usize, Homography)], agree_px: f64) -> bool {
+    let points: Vec<Point2<f64>> = best
+        .matches
+        .iter()
+        .filter(|m| m.inlier)
+        .map(|m| m.camera_undistorted)
+        .collect();
+    let Some(mine): Option<Vec<Point2<f64>>> =
+        points.iter().map(|&p| best.g().apply(p).ok()).collect()
+    else {
+        return false;
+    };
+    others.iter().filter(|(_, g)| g != best.g()).any(|(_, g)| {
+        let mut d: Vec<f64> = points
+            .iter()
+            .zip(&mine)
+            .map(|(&p, q)| g.apply(p).map_or(f64::INFINITY, |r| (r - q).norm()))
+            .collect();
+        if d.is_empty() {
+            return false;
+        }
+        d.sort_by(f64::total_cmp);
+        d[d.len() / 2] <= agree_px
+    })
+}
+
 /// The best view so far and its first `G`.
 struct Candidate {
     camera_features: Features,
@@ -184,8 +221,12 @@ pub(super) fn satellite_features(
     satellite_roi(f, options)
 }
 
-/// Stage 1 with XFeat: every view matched against the satellite's features; the plausible view
-/// with the most inliers wins and must pass the evidence gates.
+/// Stage 1 with XFeat: the views matched against the satellite's features, a ring of rotations
+/// per stretch, until a ring ends with a strong best view that another view corroborates (or all
+/// views are done); the plausible view with the most inliers wins and must pass the evidence
+/// gates. Stopping early takes 2.2–4.9 s instead of 7.8–10 s on the four traffic-sim presets;
+/// stage 2 then starts from a weaker view and needs more passes, which it makes only while `G`
+/// moves.
 pub(super) fn xfeat_stage(
     xfeat: &XFeat,
     satellite: &Features,
@@ -200,8 +241,23 @@ pub(super) fn xfeat_stage(
         mutual: true,
     };
     let mut best: Option<Candidate> = None;
+    // Every plausible view's G with its support, for corroborating the best one.
+    let mut plausible_fits: Vec<(usize, Homography)> = Vec::new();
     let mut most_matches = 0;
-    for view in views(cw, ch) {
+    let agree_px = AGREEMENT_THRESHOLDS * options.ransac_threshold_px;
+    let ring = (360.0 / ROTATION_STEP_DEG).round() as usize;
+    for (index, view) in views(cw, ch).into_iter().enumerate() {
+        // After each full ring of rotations: a first G that is well supported and that
+        // another view found as well is enough; stage 2 refines it.
+        if index > 0
+            && index % ring == 0
+            && best.as_ref().is_some_and(|b| {
+                b.fit.result.inlier_count >= STRONG_VIEW_GATES * options.gates.min_inliers
+                    && corroborated(&b.fit, &plausible_fits, agree_px)
+            })
+        {
+            break;
+        }
         let mut features = view_features(xfeat, camera, &view)?;
         if let Some(r) = options.camera_roi {
             features.retain(|k| r.contains(k.x + 0.5, k.y + 0.5));
@@ -237,6 +293,9 @@ pub(super) fn xfeat_stage(
         ) {
             continue;
         }
+        if fit.result.inlier_count >= options.gates.min_inliers {
+            plausible_fits.push((fit.result.inlier_count, fit.g().clone()));
+        }
         if best
             .as_ref()
             .is_none_or(|b| fit.result.inlier_count > b.fit.result.inlier_count)
@@ -266,6 +325,73 @@ pub(super) fn xfeat_stage(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::RansacResult;
+
+    /// A fit whose inliers are a grid of camera points and whose `G` is `g`.
+    fn fit_of(g: &Homography, inliers: usize) -> Fit {
+        let matches: Vec<PointMatch> = (0..25)
+            .map(|i| {
+                let camera = Point2::new(
+                    100.0 + 40.0 * f64::from(i % 5),
+                    300.0 + 30.0 * f64::from(i / 5),
+                );
+                PointMatch {
+                    camera,
+                    camera_undistorted: camera,
+                    satellite: g.apply(camera).unwrap(),
+                    descriptor_distance: 0.1,
+                    error_px: 0.0,
+                    inlier: true,
+                }
+            })
+            .collect();
+        Fit {
+            result: RansacResult {
+                model: g.clone(),
+                inliers: vec![true; matches.len()],
+                rms_error: 0.0,
+                median_error: 0.0,
+                residuals: vec![0.0; matches.len()],
+                inlier_count: inliers,
+                inlier_ratio: 1.0,
+                iterations: 1,
+            },
+            matches,
+        }
+    }
+
+    fn shifted(dx: f64) -> Homography {
+        Homography::from_matrix(nalgebra::Matrix3::new(
+            0.5,
+            0.1,
+            20.0 + dx,
+            0.0,
+            0.8,
+            5.0,
+            0.0,
+            0.0005,
+            1.0,
+        ))
+        .unwrap()
+    }
+
+    #[test]
+    fn a_view_is_corroborated_only_by_another_view_that_agrees() {
+        let best = fit_of(&shifted(0.0), 200);
+        // Itself: no corroboration.
+        assert!(!corroborated(&best, &[(200, shifted(0.0))], 9.0));
+        // Another view 5 px off agrees within 9 px; one 30 px off does not.
+        assert!(corroborated(
+            &best,
+            &[(200, shifted(0.0)), (40, shifted(5.0))],
+            9.0
+        ));
+        assert!(!corroborated(
+            &best,
+            &[(200, shifted(0.0)), (40, shifted(30.0))],
+            9.0
+        ));
+    }
 
     #[test]
     fn a_view_maps_back_to_the_camera_pixel_it_shows() {

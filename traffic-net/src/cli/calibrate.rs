@@ -595,7 +595,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
                 .seed(args.seed)
                 .distortion(distortion)
                 .features(feature_method(&args)?)
-                .ipm_passes(4)
+                .ipm_passes(8)
                 .background(background.build()?);
             if let Some(path) = &args.hint_points {
                 b = b.hint_pairs(hint_pairs(path, camera_size, sat_size)?);
