@@ -9,8 +9,8 @@
 use proptest::prelude::*;
 use traffic_bev::BevError;
 use traffic_bev::counting::{
-    CountObservation, Counter, CountingConfig, CountingLine, Journey, LaneShape, Zone, count_rows,
-    od_rows, zone_rows,
+    CountObservation, Counter, CountingConfig, CountingLine, Intervals, Journey, LaneShape, Zone,
+    count_rows, od_rows, zone_rows,
 };
 use traffic_detect::RoadUserClass;
 
@@ -271,7 +271,7 @@ fn reverse_direction_and_lanes_from_the_sub_lines() -> Result<(), Error> {
     // x = 0.5k − 0.25 reaches 10 half-way from frame 20 to 21.
     assert!(close(border[0].time_s, 20.5 / FPS));
 
-    let rows = count_rows(&[line], &journeys, 60.0, 60.0);
+    let rows = count_rows(&[line], &journeys, Intervals::new(60.0), 60.0);
     let row = |lane: &str, dir: &str| {
         rows.iter()
             .find(|r| r.class.is_none() && r.lane.as_deref() == Some(lane) && r.direction == dir)
@@ -549,7 +549,13 @@ fn a_zone_visit_is_timed_at_the_border_crossings() -> Result<(), Error> {
     assert!(close(v.dwell_s(), 4.8));
     assert!(!v.inside_when_first_seen && !v.inside_when_last_seen);
 
-    let rows = zone_rows(&[zone], &journeys, &intervals, 900.0, t(160));
+    let rows = zone_rows(
+        &[zone],
+        &journeys,
+        &intervals,
+        Intervals::new(900.0),
+        t(160),
+    );
     assert_eq!(rows.len(), 1);
     let r = &rows[0];
     assert_eq!(r.entries, 1);
@@ -715,7 +721,7 @@ fn count_rows_by_hand() -> Result<(), Error> {
         journey(7, Car, 4.0, None),
     ];
     // Intervals of 60 s up to 170 s: [0, 60), [60, 120), [120, 170).
-    let rows = count_rows(&[line_x10()?], &journeys, 60.0, 170.0);
+    let rows = count_rows(&[line_x10()?], &journeys, Intervals::new(60.0), 170.0);
     // 0: forward all + bus + car, reverse all + car; 1: forward all, reverse all;
     // 2: forward all + car, reverse all.
     assert_eq!(rows.len(), 10);
@@ -812,7 +818,7 @@ fn the_85th_percentile_is_the_nearest_rank() -> Result<(), Error> {
             )
         })
         .collect();
-    let rows = count_rows(&[line_x10()?], &journeys, 60.0, 60.0);
+    let rows = count_rows(&[line_x10()?], &journeys, Intervals::new(60.0), 60.0);
     let all = rows
         .iter()
         .find(|r| r.class.is_none() && r.direction == "forward")
@@ -862,7 +868,7 @@ fn od_rows_from_the_first_and_last_zone() -> Result<(), Error> {
         // The same zone twice in a row is one zone: no movement.
         with_visits(8, Car, &[(2, 90.0), (2, 95.0)]),
     ];
-    let rows = od_rows(&zones, &journeys, 60.0);
+    let rows = od_rows(&zones, &journeys, Intervals::new(60.0));
     let mut got: Vec<(f64, f64, &str, &str, RoadUserClass, u64)> = rows
         .iter()
         .map(|r| {

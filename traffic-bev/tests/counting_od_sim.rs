@@ -4,7 +4,7 @@
 //! trajectories, and each matched vehicle's time in its zones.
 
 use std::collections::BTreeMap;
-use traffic_bev::counting::{CountObservation, Counter, CountingConfig, Zone, od_rows};
+use traffic_bev::counting::{CountObservation, Counter, CountingConfig, Intervals, Zone, od_rows};
 use traffic_detect::RoadUserClass;
 use traffic_sim::{SceneConfig, Simulation};
 use traffic_testkit::SimChain;
@@ -76,7 +76,7 @@ fn junction_turning_movements_and_dwell_match_the_script() -> Result<(), Error> 
     let journeys = counter.finish();
     let chain_sim = chain.into_sim();
     let mut counted_od: BTreeMap<(usize, usize), u32> = BTreeMap::new();
-    for r in od_rows(&zones, &journeys, 1e6) {
+    for r in od_rows(&zones, &journeys, Intervals::new(1e6)) {
         if r.class == RoadUserClass::Pedestrian {
             continue;
         }

@@ -117,6 +117,74 @@ fn camera_pixel_zones_count_a_car_once_eastbound() -> TestResult {
     Ok(())
 }
 
+/// With a recording time the intervals go on the clock's boundaries: 0.6 s past a second, the
+/// first 1 s interval is the 0.4 s up to the next whole second.
+#[test]
+fn intervals_follow_the_recording_clock() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    clip(dir.path())?;
+    let zones = dir.path().join("zones.geojson");
+    std::fs::write(&zones, LINE_AT_160)?;
+    let out = dir.path().join("out");
+    let p = |x: &Path| x.to_string_lossy().to_string();
+    let result = run_clip(
+        dir.path(),
+        &zones,
+        &[
+            "--interval",
+            "1s",
+            "--recorded-at",
+            "2026-05-04T07:30:00.600Z",
+            "--out",
+            &p(&out),
+            "--no-video",
+            "--quiet",
+        ],
+    )?;
+    assert!(result.status.success(), "{}", text(&result.stderr));
+    let counts = std::fs::read_to_string(out.join("counts.csv"))?;
+    let all: Vec<Vec<String>> = counts
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .filter(|r: &Vec<String>| r[7] == "all" && r[6] == "eastbound")
+        .collect();
+    let intervals: Vec<[&str; 5]> = all
+        .iter()
+        .map(|r| [&*r[0], &*r[1], &*r[2], &*r[3], &*r[8]])
+        .collect();
+    // 2.4 s of video from 07:30:00.6; the crossing at 1.3 s is in the interval that ends at
+    // 07:30:02.
+    assert_eq!(
+        intervals,
+        vec![
+            [
+                "0.000",
+                "0.400",
+                "2026-05-04T07:30:00.600Z",
+                "2026-05-04T07:30:01.000Z",
+                "0"
+            ],
+            [
+                "0.400",
+                "1.400",
+                "2026-05-04T07:30:01.000Z",
+                "2026-05-04T07:30:02.000Z",
+                "1"
+            ],
+            [
+                "1.400",
+                "2.400",
+                "2026-05-04T07:30:02.000Z",
+                "2026-05-04T07:30:03.000Z",
+                "0"
+            ],
+        ],
+        "{counts}"
+    );
+    Ok(())
+}
+
 #[test]
 fn a_bad_zones_file_fails_before_the_output_folder_is_touched() -> TestResult {
     let dir = tempfile::tempdir()?;

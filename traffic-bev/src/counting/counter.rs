@@ -2,6 +2,7 @@
 //! zone its occupancy and queue, frame by frame.
 
 use super::geometry::{CountingLine, Grid, GridCache, Zone, boxes_meet, grown_bounds, step_near};
+use super::table::Intervals;
 use crate::error::{check_non_negative, check_positive};
 use crate::{BevError, RoadUserState, SizePriors};
 use rustc_hash::{FxHashMap, FxHashSet};
@@ -33,6 +34,9 @@ pub struct CountingConfig {
     pub queue_gap_m: f64,
     /// Length of the report intervals, seconds. Default 15 minutes.
     pub interval_s: f64,
+    /// Where an interval boundary falls, seconds since the first frame (see
+    /// [`Intervals::aligned`]). Default 0: the first interval starts at the first frame.
+    pub interval_origin_s: f64,
     /// Class lengths for road users without a measured one (occupancy, gaps, queues).
     pub sizes: SizePriors,
 }
@@ -47,6 +51,7 @@ impl Default for CountingConfig {
             queue_speed_mps: 5.0 / 3.6,
             queue_gap_m: 8.0,
             interval_s: 900.0,
+            interval_origin_s: 0.0,
             sizes: SizePriors::default(),
         }
     }
@@ -69,7 +74,27 @@ impl CountingConfig {
         self
     }
 
+    /// The same settings with interval boundaries at `origin_s` seconds since the first frame
+    /// (modulo the length), e.g. `−(clock seconds past 07:30 at the first frame)` for
+    /// boundaries on the quarter hours.
+    pub fn with_interval_origin_s(mut self, origin_s: f64) -> Self {
+        self.interval_origin_s = origin_s;
+        self
+    }
+
+    /// The report intervals these settings give.
+    pub fn intervals(&self) -> Intervals {
+        Intervals::aligned(self.interval_s, self.interval_origin_s)
+    }
+
     fn validate(&self) -> Result<(), BevError> {
+        if !self.interval_origin_s.is_finite() {
+            return Err(BevError::InvalidConfig {
+                name: "interval_origin_s",
+                value: self.interval_origin_s,
+                reason: "must be finite",
+            });
+        }
         check_non_negative("hysteresis", self.hysteresis)?;
         check_non_negative("confirm_s", self.confirm_s)?;
         check_non_negative("stitch_gap_s", self.stitch_gap_s)?;
@@ -614,8 +639,8 @@ impl Counter {
         std::mem::take(&mut self.closed)
     }
 
-    /// Per zone, its occupancy and queue figures per interval with frames (key `k` covers
-    /// `[k·interval_s, (k+1)·interval_s)`).
+    /// Per zone, its occupancy and queue figures per interval with frames (key `k` is interval
+    /// `k` of [`CountingConfig::intervals`]).
     pub fn zone_intervals(&self) -> &[BTreeMap<usize, ZoneInterval>] {
         &self.zone_intervals
     }
@@ -810,7 +835,7 @@ impl Counter {
     }
 
     fn zone_frame(&mut self, time_s: f64) {
-        let bin = (time_s / self.config.interval_s).floor().max(0.0) as usize;
+        let bin = self.config.intervals().index(time_s);
         if self.zones.is_empty() {
             return;
         }

@@ -17,4 +17,4 @@ pub use counter::{
     ZoneVisit,
 };
 pub use geometry::{CountingLine, LaneShape, Zone};
-pub use table::{CountRow, OdRow, ZoneRow, count_rows, od_rows, zone_rows};
+pub use table::{CountRow, Intervals, OdRow, ZoneRow, count_rows, od_rows, zone_rows};

@@ -81,22 +81,81 @@ pub struct ZoneRow {
     pub max_queue_m: Option<f64>,
 }
 
-/// The intervals `[k·interval_s, (k+1)·interval_s)` up to `end_s` (the last one cut at
-/// `end_s`).
-fn intervals(interval_s: f64, end_s: f64) -> Vec<(f64, f64)> {
-    let n = (end_s / interval_s).ceil().max(1.0) as usize;
-    (0..n)
-        .map(|k| {
-            (
-                k as f64 * interval_s,
-                ((k + 1) as f64 * interval_s).min(end_s),
-            )
-        })
-        .collect()
+/// Where the report intervals fall, in seconds since the first frame: interval `k` covers
+/// `[origin + k·length, origin + (k+1)·length)`, cut to the run (`[0, end]`). With origin 0 the
+/// first interval starts at the first frame; a negative origin (the clock's time past an
+/// interval boundary at the first frame) puts the boundaries on the clock's multiples of the
+/// length (07:30, 07:45, …), so cameras started at different times report the same intervals
+/// and the first one is partial.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Intervals {
+    length_s: f64,
+    origin_s: f64,
 }
 
-fn bin(t: f64, interval_s: f64) -> usize {
-    (t / interval_s).floor().max(0.0) as usize
+impl Intervals {
+    /// Intervals of `length_s` seconds from the first frame.
+    pub fn new(length_s: f64) -> Self {
+        Self {
+            length_s,
+            origin_s: 0.0,
+        }
+    }
+
+    /// Intervals of `length_s` seconds with a boundary at `origin_s` (taken modulo the length
+    /// into `(−length_s, 0]`).
+    pub fn aligned(length_s: f64, origin_s: f64) -> Self {
+        let mut origin = origin_s.rem_euclid(length_s);
+        if origin > 0.0 {
+            origin -= length_s;
+        }
+        if !origin.is_finite() {
+            origin = 0.0;
+        }
+        Self {
+            length_s,
+            origin_s: origin,
+        }
+    }
+
+    /// The length, seconds.
+    pub fn length_s(&self) -> f64 {
+        self.length_s
+    }
+
+    /// The boundary at or before the first frame, seconds (`(−length, 0]`).
+    pub fn origin_s(&self) -> f64 {
+        self.origin_s
+    }
+
+    /// The interval `t` (seconds since the first frame) falls in.
+    pub fn index(&self, t: f64) -> usize {
+        ((t - self.origin_s) / self.length_s).floor().max(0.0) as usize
+    }
+
+    /// Interval `k`'s start, cut to the first frame.
+    pub fn start_s(&self, k: usize) -> f64 {
+        (self.origin_s + k as f64 * self.length_s).max(0.0)
+    }
+
+    /// Interval `k`'s end, cut to `end_s` (and never before its start).
+    pub fn end_s(&self, k: usize, end_s: f64) -> f64 {
+        (self.origin_s + (k + 1) as f64 * self.length_s)
+            .min(end_s)
+            .max(self.start_s(k))
+    }
+
+    /// How many intervals a run of `end_s` seconds touches (at least one).
+    pub fn count(&self, end_s: f64) -> usize {
+        ((end_s - self.origin_s) / self.length_s).ceil().max(1.0) as usize
+    }
+
+    /// Every interval of a run of `end_s` seconds, `(start, end)`.
+    fn upto(&self, end_s: f64) -> Vec<(f64, f64)> {
+        (0..self.count(end_s))
+            .map(|k| (self.start_s(k), self.end_s(k, end_s)))
+            .collect()
+    }
 }
 
 fn mean(v: &[f64]) -> Option<f64> {
@@ -128,7 +187,7 @@ struct Cell {
 pub fn count_rows(
     lines: &[CountingLine],
     journeys: &[Journey],
-    interval_s: f64,
+    intervals: Intervals,
     end_s: f64,
 ) -> Vec<CountRow> {
     // (line, lane, forward) → crossings in time order: (time, speed, length, class, occupancy).
@@ -151,7 +210,7 @@ pub fn count_rows(
             let leader = i.checked_sub(1).map(|k| stream[k]);
             for class_key in [None, Some(class)] {
                 let cell = cells
-                    .entry((bin(t, interval_s), *key, class_key))
+                    .entry((intervals.index(t), *key, class_key))
                     .or_default();
                 cell.count += 1;
                 cell.occupancy_s += occ;
@@ -170,7 +229,7 @@ pub fn count_rows(
         }
     }
     let mut rows = Vec::new();
-    for (k, (start, end)) in intervals(interval_s, end_s).into_iter().enumerate() {
+    for (k, (start, end)) in intervals.upto(end_s).into_iter().enumerate() {
         for (li, line) in lines.iter().enumerate() {
             let lanes: Vec<Option<usize>> = if line.lanes.is_empty() {
                 vec![None]
@@ -222,7 +281,7 @@ pub fn count_rows(
 
 /// The origin–destination matrix per interval and class: road users that entered at least
 /// two zones, from the first to the last.
-pub fn od_rows(zones: &[Zone], journeys: &[Journey], interval_s: f64) -> Vec<OdRow> {
+pub fn od_rows(zones: &[Zone], journeys: &[Journey], intervals: Intervals) -> Vec<OdRow> {
     let mut cells: BTreeMap<(usize, usize, usize, RoadUserClass), u64> = BTreeMap::new();
     for j in journeys {
         let seq = j.zone_sequence();
@@ -238,14 +297,14 @@ pub fn od_rows(zones: &[Zone], journeys: &[Journey], interval_s: f64) -> Vec<OdR
             .find(|v| v.zone == o)
             .map_or(j.first_s, |v| v.entered_s);
         *cells
-            .entry((bin(entered, interval_s), o, d, j.class))
+            .entry((intervals.index(entered), o, d, j.class))
             .or_default() += 1;
     }
     cells
         .into_iter()
         .map(|((k, o, d, class), count)| OdRow {
-            interval_start_s: k as f64 * interval_s,
-            interval_end_s: (k + 1) as f64 * interval_s,
+            interval_start_s: intervals.start_s(k),
+            interval_end_s: intervals.end_s(k, f64::INFINITY),
             origin: zones[o].name.clone(),
             destination: zones[d].name.clone(),
             class,
@@ -259,20 +318,20 @@ pub fn zone_rows(
     zones: &[Zone],
     journeys: &[Journey],
     intervals_by_zone: &[BTreeMap<usize, ZoneInterval>],
-    interval_s: f64,
+    intervals: Intervals,
     end_s: f64,
 ) -> Vec<ZoneRow> {
     let mut dwell: BTreeMap<(usize, usize), Vec<f64>> = BTreeMap::new();
     for j in journeys {
         for v in &j.visits {
             dwell
-                .entry((bin(v.entered_s, interval_s), v.zone))
+                .entry((intervals.index(v.entered_s), v.zone))
                 .or_default()
                 .push(v.dwell_s());
         }
     }
     let mut rows = Vec::new();
-    for (k, (start, end)) in intervals(interval_s, end_s).into_iter().enumerate() {
+    for (k, (start, end)) in intervals.upto(end_s).into_iter().enumerate() {
         for (z, zone) in zones.iter().enumerate() {
             let d = dwell.get(&(k, z)).map(Vec::as_slice).unwrap_or(&[]);
             let fig = intervals_by_zone
@@ -297,4 +356,26 @@ pub fn zone_rows(
         }
     }
     rows
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Intervals;
+
+    #[test]
+    fn aligned_intervals_start_partial_and_follow_the_clock() {
+        // The first frame 80 s past a boundary of 900 s intervals.
+        let i = Intervals::aligned(900.0, -80.0);
+        assert_eq!(i.origin_s(), -80.0);
+        assert_eq!((i.index(0.0), i.index(819.9), i.index(820.0)), (0, 0, 1));
+        assert_eq!((i.start_s(0), i.end_s(0, 5000.0)), (0.0, 820.0));
+        assert_eq!((i.start_s(1), i.end_s(1, 1000.0)), (820.0, 1000.0));
+        assert_eq!((i.count(820.0), i.count(820.5)), (1, 2));
+        // Any origin is taken modulo the length: +820 s is the same boundary.
+        assert_eq!(Intervals::aligned(900.0, 820.0), i);
+        // On a boundary: the intervals of the first frame.
+        let plain = Intervals::aligned(60.0, -120.0);
+        assert_eq!(plain, Intervals::new(60.0));
+        assert_eq!((plain.start_s(2), plain.end_s(2, 1e9)), (120.0, 180.0));
+    }
 }

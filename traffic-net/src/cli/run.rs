@@ -274,7 +274,8 @@ pub fn camera_inputs(
     let source = video::open(video_arg, &a.video_options())?;
     // The page, the API, the bus and the logs name the camera without its password.
     let video_name = video::redact_credentials(video_arg);
-    let analysis = a.load()?;
+    let mut analysis = a.load()?;
+    align_live_intervals(&mut analysis, video_arg);
     let (detector, device) = match detector {
         Some(d) => d,
         None => a.detector()?,
@@ -439,7 +440,8 @@ pub fn run(args: RunArgs) -> Result<()> {
     let source = video::open(&args.video, &a.video_options())?;
     // The report names the video without the password a camera URL may carry.
     let video_name = video::redact_credentials(&args.video);
-    let analysis = a.load()?;
+    let mut analysis = a.load()?;
+    align_live_intervals(&mut analysis, &args.video);
     let (detector, _) = a.detector()?;
     let progress = if args.quiet {
         Progress::Quiet
@@ -505,7 +507,28 @@ pub fn load_counting(
         traffic_net::counting::CountSpace::CameraPixels => CountingConfig::camera_pixels(),
     }
     .with_interval_s(interval);
-    Ok((plan, config, parse_clock(recorded_at)?))
+    let clock = parse_clock(recorded_at)?;
+    // A known recording time puts the intervals on the clock's quarter hours (or whatever the
+    // interval divides); without one the intervals start at the first frame.
+    let config = if recorded_at.is_some() {
+        config.with_interval_origin_s(clock.interval_origin_s(interval))
+    } else {
+        config
+    };
+    Ok((plan, config, clock))
+}
+
+/// A live stream's frames are seen as they are recorded: the run's start is their clock, so
+/// the counting intervals go on its quarter hours (or whatever the interval divides), the same
+/// for every camera of a fleet, however they were started.
+fn align_live_intervals(analysis: &mut Analysis, video_arg: &str) {
+    if !video::is_stream_url(video_arg) {
+        return;
+    }
+    if let Some((_, config, clock)) = &mut analysis.counting {
+        let origin = clock.interval_origin_s(config.interval_s);
+        *config = config.clone().with_interval_origin_s(origin);
+    }
 }
 
 /// `--interval`: `900`, `900s`, `15min`, `1h`.

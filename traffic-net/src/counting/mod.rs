@@ -66,6 +66,17 @@ impl Clock {
         }
     }
 
+    /// The interval origin (seconds since the first frame, in `(−interval, 0]`) that puts the
+    /// report intervals' boundaries on this clock's multiples of `interval_s` since 1970 (the
+    /// quarter hours for 15 min): see [`CountingConfig::with_interval_origin_s`].
+    pub fn interval_origin_s(&self, interval_s: f64) -> f64 {
+        let length_ms = (interval_s * 1000.0).round() as i64;
+        if length_ms <= 0 {
+            return 0.0;
+        }
+        -(self.start.as_millisecond().rem_euclid(length_ms) as f64 / 1000.0)
+    }
+
     /// The date-time `seconds` after the first frame (RFC 3339, UTC, milliseconds).
     pub fn at(&self, seconds: f64) -> String {
         let ms = (seconds * 1000.0).round() as i64;
@@ -237,7 +248,7 @@ impl CountsSink {
     }
 
     fn write_tables(&self, end_s: f64) -> Result<(Vec<PathBuf>, Vec<CountRow>), OutputError> {
-        let interval = self.counter.config().interval_s;
+        let interval = self.counter.config().intervals();
         let metric = self.plan.space == CountSpace::Metres;
         let rows = count_rows(&self.plan.lines, &self.journeys, interval, end_s);
         let mut files = Vec::new();
@@ -414,7 +425,7 @@ impl Sink for CountsSink {
         for r in od_rows(
             &self.plan.zones,
             &self.journeys,
-            self.counter.config().interval_s,
+            self.counter.config().intervals(),
         ) {
             *movements.entry((r.origin, r.destination)).or_default() += r.count;
         }

@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
-use traffic_bev::counting::{CountingConfig, CountingLine, Journey, count_rows};
+use traffic_bev::counting::{CountingConfig, CountingLine, Intervals, Journey, count_rows};
 
 /// Where and how to publish.
 #[derive(Debug, Clone)]
@@ -146,7 +146,7 @@ impl Publisher {
         let intervals = counting.as_ref().map(|(plan, config, clock)| {
             IntervalCounts::new(
                 plan.lines.clone(),
-                config.interval_s,
+                config.intervals(),
                 *clock,
                 options.counts_delay_s,
             )
@@ -495,7 +495,7 @@ fn count_unsent(rx: &mut mpsc::Receiver<Outgoing>, queue: &VecDeque<Outgoing>, s
 /// crossed in an interval already sent ends later.
 struct IntervalCounts {
     lines: Vec<CountingLine>,
-    interval_s: f64,
+    intervals: Intervals,
     clock: Clock,
     delay_s: f64,
     /// Finished passages (without their paths) that may still be counted in an interval.
@@ -509,10 +509,10 @@ struct IntervalCounts {
 }
 
 impl IntervalCounts {
-    fn new(lines: Vec<CountingLine>, interval_s: f64, clock: Clock, delay_s: f64) -> Self {
+    fn new(lines: Vec<CountingLine>, intervals: Intervals, clock: Clock, delay_s: f64) -> Self {
         Self {
             lines,
-            interval_s,
+            intervals,
             clock,
             delay_s,
             journeys: Vec::new(),
@@ -523,7 +523,7 @@ impl IntervalCounts {
     }
 
     fn bin(&self, t: f64) -> usize {
-        (t / self.interval_s).floor().max(0.0) as usize
+        self.intervals.index(t)
     }
 
     fn add(&mut self, finished: Vec<Journey>) {
@@ -545,7 +545,7 @@ impl IntervalCounts {
     /// earlier ones; at the run's end (`last`) every interval up to `now_s`.
     fn due(&mut self, now_s: f64, last: bool) -> Vec<CountsMessage> {
         let closed = if last {
-            ((now_s / self.interval_s).ceil().max(1.0)) as usize
+            self.intervals.count(now_s)
         } else {
             self.bin((now_s - self.delay_s).max(0.0))
         };
@@ -560,12 +560,12 @@ impl IntervalCounts {
         let end_s = if last {
             now_s.max(f64::MIN_POSITIVE)
         } else {
-            closed as f64 * self.interval_s
+            self.intervals.start_s(closed)
         };
-        let rows = count_rows(&self.lines, &self.journeys, self.interval_s, end_s);
+        let rows = count_rows(&self.lines, &self.journeys, self.intervals, end_s);
         let mut by_interval: BTreeMap<usize, Vec<CountRowMessage>> = BTreeMap::new();
         for r in &rows {
-            let k = self.bin(r.interval_start_s + 1e-9 * self.interval_s);
+            let k = self.bin(r.interval_start_s + 1e-9 * self.intervals.length_s());
             if ks.contains(&k) {
                 by_interval.entry(k).or_default().push(r.into());
             }
@@ -573,8 +573,8 @@ impl IntervalCounts {
         let run_start = self.clock.at(0.0);
         let mut out = Vec::new();
         for k in ks {
-            let start = k as f64 * self.interval_s;
-            let end = ((k + 1) as f64 * self.interval_s).min(end_s.max(start));
+            let start = self.intervals.start_s(k);
+            let end = self.intervals.end_s(k, end_s);
             let revision = match self.revisions.get(&k) {
                 Some(r) => r + 1,
                 None => 0,
@@ -595,7 +595,7 @@ impl IntervalCounts {
         self.next = self.next.max(closed);
         self.dirty.clear();
         // Headways look one road user back: keep the passages of the last two intervals sent.
-        let keep_from = self.next.saturating_sub(2) as f64 * self.interval_s;
+        let keep_from = self.intervals.start_s(self.next.saturating_sub(2));
         self.journeys
             .retain(|j| j.crossings.iter().any(|c| c.time_s >= keep_from));
         let keep_k = self.next.saturating_sub(64);
