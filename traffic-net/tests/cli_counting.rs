@@ -52,8 +52,11 @@ const LINE_AT_160: &str = r#"{"type": "FeatureCollection", "units": "camera_px",
   {"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [[[200, 0], [260, 0], [260, 120], [200, 120], [200, 0]]]},
    "properties": {"name": "east"}}]}"#;
 
-#[test]
-fn camera_pixel_zones_count_a_car_once_eastbound() -> TestResult {
+/// `run` over the clip with [`LINE_AT_160`], 1 s intervals and the recording time `recorded_at`;
+/// the folder (kept alive), the output folder and the process's output.
+fn run_line_at_160(
+    recorded_at: &str,
+) -> Result<(tempfile::TempDir, std::path::PathBuf, Output), Box<dyn std::error::Error>> {
     let dir = tempfile::tempdir()?;
     clip(dir.path())?;
     let zones = dir.path().join("zones.geojson");
@@ -67,13 +70,19 @@ fn camera_pixel_zones_count_a_car_once_eastbound() -> TestResult {
             "--interval",
             "1s",
             "--recorded-at",
-            "2026-05-04T07:30:00Z",
+            recorded_at,
             "--out",
             &p(&out),
             "--no-video",
             "--quiet",
         ],
     )?;
+    Ok((dir, out, result))
+}
+
+#[test]
+fn camera_pixel_zones_count_a_car_once_eastbound() -> TestResult {
+    let (_dir, out, result) = run_line_at_160("2026-05-04T07:30:00Z")?;
     assert!(
         result.status.success(),
         "run failed: {}",
@@ -121,26 +130,7 @@ fn camera_pixel_zones_count_a_car_once_eastbound() -> TestResult {
 /// first 1 s interval is the 0.4 s up to the next whole second.
 #[test]
 fn intervals_follow_the_recording_clock() -> TestResult {
-    let dir = tempfile::tempdir()?;
-    clip(dir.path())?;
-    let zones = dir.path().join("zones.geojson");
-    std::fs::write(&zones, LINE_AT_160)?;
-    let out = dir.path().join("out");
-    let p = |x: &Path| x.to_string_lossy().to_string();
-    let result = run_clip(
-        dir.path(),
-        &zones,
-        &[
-            "--interval",
-            "1s",
-            "--recorded-at",
-            "2026-05-04T07:30:00.600Z",
-            "--out",
-            &p(&out),
-            "--no-video",
-            "--quiet",
-        ],
-    )?;
+    let (_dir, out, result) = run_line_at_160("2026-05-04T07:30:00.600Z")?;
     assert!(result.status.success(), "{}", text(&result.stderr));
     let counts = std::fs::read_to_string(out.join("counts.csv"))?;
     let all: Vec<Vec<String>> = counts
