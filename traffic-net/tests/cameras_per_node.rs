@@ -155,6 +155,40 @@ fn with_a_stride_the_detector_sees_every_nth_frame_and_tracks_go_on_between() ->
     Ok(())
 }
 
+/// At a stride longer than the tracker's default `max_age` (8 frames), one missed detection
+/// must not end a track: the default tracker keeps it for two strides.
+#[test]
+fn at_a_long_stride_a_track_survives_one_missed_detection() -> TestResult {
+    let detector = Box::new(FnDetector::new(
+        "truth, missing frame 30",
+        |frame: &Frame| {
+            let b = frame
+                .ground_truth_as::<BBox>()
+                .ok_or_else(|| DetectorError::other("no truth"))?;
+            Ok(if frame.index == 30 {
+                Vec::new()
+            } else {
+                vec![Detection::new(*b, 0.9, RoadUserClass::Car)]
+            })
+        },
+    ));
+    let frames = run(Camera::new(60, 2.0), detector, 10).map_err(|e| e.to_string())?;
+    let ids: std::collections::BTreeSet<u64> = frames
+        .iter()
+        .filter(|(index, _, _)| *index >= 20)
+        .flat_map(|(_, _, tracks)| tracks.iter().map(|t| t.0))
+        .collect();
+    assert_eq!(ids, [1].into(), "{frames:?}");
+    // Detected again at frame 40, 20 frames after its last detection, as the same road user.
+    let (_, ran, at_40) = &frames[40];
+    assert!(*ran);
+    assert_eq!(
+        at_40.iter().map(|t| (t.0, t.2)).collect::<Vec<_>>(),
+        [(1, 0)]
+    );
+    Ok(())
+}
+
 #[test]
 fn a_stride_of_one_is_the_plain_pipeline() -> TestResult {
     let (a, b) = (Arc::default(), Arc::default());

@@ -209,8 +209,9 @@ impl PipelineBuilder {
     /// between the tracker predicts ([`Tracker::predict_only`]) and the BEV stage's motion
     /// filter predicts with the frame's true time step, so speeds and positions go on. A
     /// stride of 2–3 frees most of the detector's time for more cameras at a small accuracy
-    /// cost (see the README's "Cameras per node"). Give the tracker a `max_age` of at least a
-    /// few strides so a single missed detection does not end a track.
+    /// cost (see the README's "Cameras per node"). The default tracker's `max_age` is at least
+    /// two strides (8 frames, or 2 × the stride above 4), so one missed detection never ends a
+    /// track; a tracker given with [`PipelineBuilder::tracker`] keeps its own, in frames.
     pub fn detect_every(mut self, frames: u64) -> Self {
         self.detect_every = frames.max(1);
         self
@@ -290,8 +291,16 @@ impl PipelineBuilder {
         };
         let analytics = analytics::Analytics::new(
             self.tracker.unwrap_or_else(|| {
+                // `max_age` counts frames: at a stride above 4 the default 8 frames would end a
+                // track at its first missed detection. It is made two strides there (one miss
+                // survived); up to 4 it stays 8 (longer coasting measured no better there).
+                let max_age = u32::try_from(
+                    DEFAULT_MAX_AGE_FRAMES.max(MISSED_RUNS_SURVIVED_PLUS_ONE * self.detect_every),
+                )
+                .unwrap_or(u32::MAX);
                 Tracker::builder()
                     .record_trajectories(false)
+                    .max_age(max_age)
                     .build()
                     .unwrap_or_default()
             }),
@@ -409,6 +418,11 @@ enum Detected {
 
 /// Frames held between two stages; small, so memory stays bounded and the stages stay in step.
 const CHANNEL_FRAMES: usize = 8;
+/// The default tracker's `max_age` at stride 1 (traffic-track's default), frames.
+const DEFAULT_MAX_AGE_FRAMES: u64 = 8;
+/// With a detection stride the default tracker keeps a track over at least this many
+/// detector runs without a detection, minus one (2: one missed run survived).
+const MISSED_RUNS_SURVIVED_PLUS_ONE: u64 = 2;
 
 impl Pipeline {
     /// Starts configuring a run of `detector` over `source`.
