@@ -391,6 +391,27 @@ fn the_aggregate_keeps_the_highest_revision_once() -> TestResult {
     );
     let table = std::fs::read_to_string(out.path().join("counts.csv"))?;
     assert_eq!(table.lines().count(), 4, "{table}");
+    // The page: both cameras with their intervals and totals (a: 7 + 2, b: 4), the bins.
+    let html = std::fs::read_to_string(out.path().join("report.html"))?;
+    assert!(
+        html.contains("<p>2 cameras, 3 intervals, bins of 1 min.</p>"),
+        "{html}"
+    );
+    assert!(
+        html.contains("<tr><td>a</td><td>2</td><td>9</td></tr>"),
+        "{html}"
+    );
+    assert!(
+        html.contains("<tr><td>b</td><td>1</td><td>4</td></tr>"),
+        "{html}"
+    );
+    assert!(
+        html.contains(
+            "<tr><td>2026-05-04T07:30:00Z</td><td>2026-05-04T07:31:00Z</td><td>11</td></tr>"
+        ),
+        "{html}"
+    );
+    assert!(html.contains("<svg"), "{html}");
     Ok(())
 }
 

@@ -26,7 +26,8 @@ pub const AGGREGATE_CONSUMER: &str = "aggregate";
 pub struct AggregateOptions {
     /// The server.
     pub url: String,
-    /// Where the tables go (`counts.csv`, `city_counts.csv`), written when it stops.
+    /// Where the tables go (`counts.csv`, `city_counts.csv`, `report.html`), written when it
+    /// stops.
     pub out: Option<PathBuf>,
     /// Stop after this long without a message (default: only when stopped).
     pub idle_exit: Option<Duration>,
@@ -209,8 +210,8 @@ impl TableError {
     }
 }
 
-/// Every camera's counts (`counts.csv`) and the city-wide totals per bin and class
-/// (`city_counts.csv`), written atomically into `dir`.
+/// Every camera's counts (`counts.csv`), the city-wide totals per bin and class
+/// (`city_counts.csv`) and a page of both (`report.html`), written atomically into `dir`.
 async fn write_tables(
     totals: &kv::Store,
     dir: &Path,
@@ -281,9 +282,14 @@ async fn write_tables(
             at(start + bin_ms)
         ));
     }
+    let html = city_report(&all, &city, bin_ms);
     std::fs::create_dir_all(dir).map_err(|e| TableError::Io(dir.into(), e))?;
     let mut files = Vec::new();
-    for (name, text) in [("counts.csv", table), ("city_counts.csv", city_table)] {
+    for (name, text) in [
+        ("counts.csv", table),
+        ("city_counts.csv", city_table),
+        ("report.html", html),
+    ] {
         let path = dir.join(name);
         let mut f = crate::output::AtomicFile::create(&path)
             .map_err(|e| TableError::Io(path.clone(), std::io::Error::other(e.to_string())))?;
@@ -294,6 +300,97 @@ async fn write_tables(
         files.push(path);
     }
     Ok(files)
+}
+
+/// `report.html`: the city's road users per bin and class (chart and table) and each camera's
+/// total, self-contained.
+fn city_report(
+    all: &[(i64, CountsMessage)],
+    city: &BTreeMap<(i64, String), u64>,
+    bin_ms: i64,
+) -> String {
+    use crate::report::escape_html as esc;
+    let at = |ms: i64| {
+        jiff::Timestamp::from_millisecond(ms)
+            .map(|t| t.to_string())
+            .unwrap_or_default()
+    };
+    // A camera's total: its rows of all classes (every crossing once), or the sum of its
+    // class rows where a publisher sent no such row.
+    let mut cameras: BTreeMap<&str, (u64, u64, usize)> = BTreeMap::new();
+    for (_, c) in all {
+        let e = cameras.entry(c.camera.as_str()).or_default();
+        e.2 += 1;
+        for r in &c.rows {
+            if r.class == "all" {
+                e.0 += r.count;
+            } else {
+                e.1 += r.count;
+            }
+        }
+    }
+    let classes: std::collections::BTreeSet<&str> =
+        city.keys().map(|(_, class)| class.as_str()).collect();
+    let bins: std::collections::BTreeSet<i64> = city.keys().map(|(b, _)| *b).collect();
+    let first = bins.first().copied().unwrap_or(0);
+    let mut chart = traffic_heatmap::LineChart::new("Road users counted per bin, all cameras")
+        .x_label("bin start (min after the first)")
+        .y_label("count");
+    for class in &classes {
+        let points = bins
+            .iter()
+            .map(|&b| {
+                let n = city.get(&(b, (*class).to_string())).copied().unwrap_or(0);
+                [(b - first) as f64 / 60_000.0, n as f64]
+            })
+            .collect();
+        chart = chart.series(*class, points);
+    }
+    let mut html = String::from(
+        "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>City counts</title>\n\
+         <style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}\
+         td,th{border:1px solid #999;padding:2px 8px;text-align:right}th{background:#eee}</style>\n\
+         </head><body>\n<h1>City counts</h1>\n",
+    );
+    html.push_str(&format!(
+        "<p>{} cameras, {} intervals, bins of {} min.</p>\n",
+        cameras.len(),
+        all.len(),
+        bin_ms as f64 / 60_000.0
+    ));
+    if !bins.is_empty() {
+        html.push_str(&chart.to_svg());
+        html.push_str(
+            "\n<h2>Per bin and class</h2>\n<table><tr><th>bin start</th><th>bin end</th>",
+        );
+        for class in &classes {
+            html.push_str(&format!("<th>{}</th>", esc(class)));
+        }
+        html.push_str("</tr>\n");
+        for &b in &bins {
+            html.push_str(&format!(
+                "<tr><td>{}</td><td>{}</td>",
+                at(b),
+                at(b + bin_ms)
+            ));
+            for class in &classes {
+                let n = city.get(&(b, (*class).to_string())).copied().unwrap_or(0);
+                html.push_str(&format!("<td>{n}</td>"));
+            }
+            html.push_str("</tr>\n");
+        }
+        html.push_str("</table>\n");
+    }
+    html.push_str("<h2>Per camera</h2>\n<table><tr><th>camera</th><th>intervals</th><th>road users</th></tr>\n");
+    for (camera, (all_rows, class_rows, intervals)) in &cameras {
+        let total = if *all_rows > 0 { all_rows } else { class_rows };
+        html.push_str(&format!(
+            "<tr><td>{}</td><td>{intervals}</td><td>{total}</td></tr>\n",
+            esc(camera)
+        ));
+    }
+    html.push_str("</table>\n<p>Every camera's rows: counts.csv; the totals: city_counts.csv.</p>\n</body></html>\n");
+    html
 }
 
 /// Every run's heat maps merged per camera (runs of one camera share its grid; merging is
