@@ -8,71 +8,21 @@ use traffic_net::pipeline::{
     DetectorError, FnDetector, FrameAnalysis, FrameDetector, Pipeline, PipelineError, Progress,
     RunArtifacts, SharedDetector, Sink, SinkOutput,
 };
-use traffic_net::video::{Frame, FrameSource, VideoError, VideoInfo};
+use traffic_net::video::Frame;
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
-/// Blank frames of one camera; a car crosses it at `speed_px` pixels per frame.
-struct Camera {
-    info: VideoInfo,
-    next: u64,
-    speed_px: f64,
-}
+mod support;
+use support::{BoxClip, truth_detector};
 
-impl Camera {
-    fn new(frames: u64, speed_px: f64) -> Self {
-        let info = VideoInfo {
-            width: 320,
-            height: 96,
-            fps: 25.0,
-            frame_count: Some(frames),
-            duration_s: None,
-        };
-        Self {
-            info,
-            next: 0,
-            speed_px,
-        }
-    }
-}
-
-fn car_box(speed_px: f64, frame: u64) -> BBox {
+/// A car crossing a blank 320×96 camera at `speed_px` pixels per frame.
+fn car_box(frame: u64, speed_px: f64) -> BBox {
     let x = 5.0 + speed_px * frame as f64;
     BBox::new(x, 30.0, x + 24.0, 48.0)
 }
 
-impl FrameSource for Camera {
-    fn info(&self) -> &VideoInfo {
-        &self.info
-    }
-    fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
-        if Some(self.next) == self.info.frame_count {
-            return Ok(None);
-        }
-        let i = self.next;
-        self.next += 1;
-        let image = Arc::new(image::RgbImage::new(self.info.width, self.info.height));
-        Ok(Some(
-            Frame::new(i, i as f64 / self.info.fps, image)
-                .with_ground_truth(Arc::new(car_box(self.speed_px, i))),
-        ))
-    }
-    fn name(&self) -> String {
-        "camera".into()
-    }
-}
-
-/// Detects the frame's true box and records which frames it was asked about.
-fn truth_detector(seen: Arc<Mutex<Vec<u64>>>) -> Box<dyn FrameDetector> {
-    Box::new(FnDetector::new("truth", move |frame: &Frame| {
-        if let Ok(mut s) = seen.lock() {
-            s.push(frame.index);
-        }
-        let b = frame
-            .ground_truth_as::<BBox>()
-            .ok_or_else(|| DetectorError::other("no truth"))?;
-        Ok(vec![Detection::new(*b, 0.9, RoadUserClass::Car)])
-    }))
+fn camera(frames: u64, speed_px: f64) -> BoxClip {
+    BoxClip::new("camera", [320, 96], 25.0, frames, car_box, speed_px)
 }
 
 /// One frame as a sink saw it: index, whether the detector ran, the reported tracks' ids and
@@ -111,7 +61,7 @@ impl Sink for Recorder {
 
 /// Runs one camera to the end with `detector`; returns what its sink saw.
 fn run(
-    camera: Camera,
+    camera: BoxClip,
     detector: Box<dyn FrameDetector>,
     detect_every: u64,
 ) -> Result<Vec<Seen>, Box<dyn std::error::Error + Send + Sync>> {
@@ -131,7 +81,7 @@ fn run(
 #[test]
 fn with_a_stride_the_detector_sees_every_nth_frame_and_tracks_go_on_between() -> TestResult {
     let seen = Arc::new(Mutex::new(Vec::new()));
-    let frames = run(Camera::new(30, 4.0), truth_detector(Arc::clone(&seen)), 3)
+    let frames = run(camera(30, 4.0), truth_detector(Some(Arc::clone(&seen))), 3)
         .map_err(|e| e.to_string())?;
     let detected: Vec<u64> = seen.lock().map_err(|e| e.to_string())?.clone();
     assert_eq!(detected, (0..30).step_by(3).collect::<Vec<u64>>());
@@ -145,7 +95,7 @@ fn with_a_stride_the_detector_sees_every_nth_frame_and_tracks_go_on_between() ->
         // From the 4th detection on the filter has the car's velocity: a predicted box is
         // within a pixel of where the car truly is.
         if *index >= 10 {
-            let truth = car_box(4.0, *index);
+            let truth = car_box(*index, 4.0);
             assert!(
                 (bbox[0] as f64 / 1000.0 - truth.x1).abs() < 1.0,
                 "frame {index}: {bbox:?} vs {truth:?}"
@@ -172,7 +122,7 @@ fn at_a_long_stride_a_track_survives_one_missed_detection() -> TestResult {
             })
         },
     ));
-    let frames = run(Camera::new(60, 2.0), detector, 10).map_err(|e| e.to_string())?;
+    let frames = run(camera(60, 2.0), detector, 10).map_err(|e| e.to_string())?;
     let ids: std::collections::BTreeSet<u64> = frames
         .iter()
         .filter(|(index, _, _)| *index >= 20)
@@ -192,10 +142,10 @@ fn at_a_long_stride_a_track_survives_one_missed_detection() -> TestResult {
 #[test]
 fn a_stride_of_one_is_the_plain_pipeline() -> TestResult {
     let (a, b) = (Arc::default(), Arc::default());
-    let plain = run(Camera::new(20, 3.0), truth_detector(a), 1).map_err(|e| e.to_string())?;
+    let plain = run(camera(20, 3.0), truth_detector(Some(a)), 1).map_err(|e| e.to_string())?;
     let default = {
         let (tx, rx) = channel();
-        Pipeline::builder(Box::new(Camera::new(20, 3.0)), truth_detector(b))
+        Pipeline::builder(Box::new(camera(20, 3.0)), truth_detector(Some(b)))
             .progress(Progress::Quiet)
             .sink(Box::new(Recorder {
                 frames: Vec::new(),
@@ -217,16 +167,16 @@ fn cameras_on_one_shared_detector_see_what_they_would_see_alone() -> TestResult 
     let speeds = [2.0, 3.0, 5.0, 7.0];
     let alone: Vec<Vec<Seen>> = speeds
         .iter()
-        .map(|&v| run(Camera::new(40, v), truth_detector(Arc::default()), 2))
+        .map(|&v| run(camera(40, v), truth_detector(Some(Arc::default())), 2))
         .collect::<Result<_, _>>()
         .map_err(|e| e.to_string())?;
     let calls = Arc::new(Mutex::new(Vec::new()));
-    let shared = SharedDetector::new(truth_detector(Arc::clone(&calls)), 8)?;
+    let shared = SharedDetector::new(truth_detector(Some(Arc::clone(&calls))), 8)?;
     let threads: Vec<_> = speeds
         .iter()
         .map(|&v| {
             let handle = shared.handle();
-            std::thread::spawn(move || run(Camera::new(40, v), Box::new(handle), 2))
+            std::thread::spawn(move || run(camera(40, v), Box::new(handle), 2))
         })
         .collect();
     let together: Vec<Vec<Seen>> = threads

@@ -422,8 +422,8 @@ fn fleet(url: &str, args: &[&str]) -> Result<std::process::Output, Box<dyn std::
         .output()?)
 }
 
-/// The worker running `camera`, from `fleet list --json`.
-fn holder(url: &str, camera: &str) -> Result<Option<String>, Box<dyn std::error::Error>> {
+/// `camera`'s entry of `fleet list --json`, if it is listed.
+fn entry(url: &str, camera: &str) -> Result<Option<serde_json::Value>, Box<dyn std::error::Error>> {
     let out = fleet(url, &["list", "--json"])?;
     if !out.status.success() {
         return Err(String::from_utf8_lossy(&out.stderr).into_owned().into());
@@ -434,7 +434,12 @@ fn holder(url: &str, camera: &str) -> Result<Option<String>, Box<dyn std::error:
         .into_iter()
         .flatten()
         .find(|c| c["spec"]["id"] == camera)
-        .and_then(|c| c["worker"].as_str().map(str::to_string)))
+        .cloned())
+}
+
+/// The worker running `camera`, from `fleet list --json`.
+fn holder(url: &str, camera: &str) -> Result<Option<String>, Box<dyn std::error::Error>> {
+    Ok(entry(url, camera)?.and_then(|c| c["worker"].as_str().map(str::to_string)))
 }
 
 /// Waits up to `limit` for `camera` to be held by `worker` (`None`: by nobody); how long it took.
@@ -493,19 +498,9 @@ fn terminate(child: &mut Child) -> Result<std::process::ExitStatus, Box<dyn std:
     }
 }
 
-/// `cam`'s entry of `fleet list --json`.
+/// `camera`'s entry of `fleet list --json`; an error when it is not listed.
 fn listed(url: &str, camera: &str) -> Result<serde_json::Value, Box<dyn std::error::Error>> {
-    let out = fleet(url, &["list", "--json"])?;
-    if !out.status.success() {
-        return Err(String::from_utf8_lossy(&out.stderr).into_owned().into());
-    }
-    let list: serde_json::Value = serde_json::from_slice(&out.stdout)?;
-    list.as_array()
-        .into_iter()
-        .flatten()
-        .find(|c| c["spec"]["id"] == camera)
-        .cloned()
-        .ok_or_else(|| format!("{camera} is not listed: {list}").into())
+    entry(url, camera)?.ok_or_else(|| format!("{camera} is not listed").into())
 }
 
 /// Waits up to 60 s for `camera`'s last run to be finished with a specification revision above

@@ -5,72 +5,24 @@
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::mpsc::{Sender, channel};
-use traffic_detect::{BBox, Detection, RoadUserClass};
+use traffic_detect::BBox;
 use traffic_net::pipeline::{
-    DetectorError, FnDetector, FrameAnalysis, FrameDetector, OutputFiles, Pipeline, PipelineError,
-    Progress, RunArtifacts, Sink, SinkOutput,
+    FrameAnalysis, OutputFiles, Pipeline, PipelineError, Progress, RunArtifacts, Sink, SinkOutput,
 };
-use traffic_net::video::{Frame, FrameSource, VideoError, VideoInfo};
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
-/// Blank frames, each carrying the box where a car "truly" is in it.
-struct CarClip {
-    info: VideoInfo,
-    next: u64,
-}
+mod support;
+use support::{BoxClip, truth_detector};
 
-impl CarClip {
-    fn new(frames: u64) -> Self {
-        Self::at_fps(frames, 25.0)
-    }
-
-    fn at_fps(frames: u64, fps: f64) -> Self {
-        let info = VideoInfo {
-            width: 96,
-            height: 64,
-            fps,
-            frame_count: Some(frames),
-            duration_s: None,
-        };
-        Self { info, next: 0 }
-    }
-}
-
-fn car_box(frame: u64) -> BBox {
-    let x = 10.0 + 2.0 * frame as f64;
+/// A car crossing blank 96×64 frames, from the left every 30 frames.
+fn car_box(frame: u64, _: f64) -> BBox {
+    let x = 10.0 + 2.0 * (frame % 30) as f64;
     BBox::new(x, 20.0, x + 20.0, 35.0)
 }
 
-impl FrameSource for CarClip {
-    fn info(&self) -> &VideoInfo {
-        &self.info
-    }
-    fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
-        if Some(self.next) == self.info.frame_count {
-            return Ok(None);
-        }
-        let i = self.next;
-        self.next += 1;
-        let image = Arc::new(image::RgbImage::new(self.info.width, self.info.height));
-        Ok(Some(
-            Frame::new(i, i as f64 / self.info.fps, image)
-                .with_ground_truth(Arc::new(car_box(i % 30))),
-        ))
-    }
-    fn name(&self) -> String {
-        "car clip".into()
-    }
-}
-
-/// The detector sees what the frame's ground truth says.
-fn truth_detector() -> Box<dyn FrameDetector> {
-    Box::new(FnDetector::new("truth", |frame: &Frame| {
-        let b = frame
-            .ground_truth_as::<BBox>()
-            .ok_or_else(|| DetectorError::other("no truth"))?;
-        Ok(vec![Detection::new(*b, 0.9, RoadUserClass::Car)])
-    }))
+fn car_clip(frames: u64, fps: f64) -> BoxClip {
+    BoxClip::new("car clip", [96, 64], fps, frames, car_box, 0.0)
 }
 
 /// Records the frames it saw and the box of the detection on each track.
@@ -112,7 +64,7 @@ fn a_custom_sink_sees_every_frame_with_its_truth_and_adds_to_the_report() -> Tes
         linked: 0,
         finished: tx,
     };
-    let summary = Pipeline::builder(Box::new(CarClip::new(12)), truth_detector())
+    let summary = Pipeline::builder(Box::new(car_clip(12, 25.0)), truth_detector(None))
         .progress(Progress::Quiet)
         .output_dir(dir.path())
         .videos(false)
@@ -160,7 +112,7 @@ impl Sink for Failing {
 #[test]
 fn a_failing_sink_stops_the_run_and_leaves_no_files() -> TestResult {
     let dir = tempfile::tempdir()?;
-    let err = Pipeline::builder(Box::new(CarClip::new(12)), truth_detector())
+    let err = Pipeline::builder(Box::new(car_clip(12, 25.0)), truth_detector(None))
         .progress(Progress::Quiet)
         .output_dir(dir.path())
         .videos(false)
@@ -178,7 +130,7 @@ fn a_failing_sink_stops_the_run_and_leaves_no_files() -> TestResult {
 #[test]
 fn outputs_are_readable_by_others_like_any_file() -> TestResult {
     let dir = tempfile::tempdir()?;
-    Pipeline::builder(Box::new(CarClip::new(4)), truth_detector())
+    Pipeline::builder(Box::new(car_clip(4, 25.0)), truth_detector(None))
         .progress(Progress::Quiet)
         .output_dir(dir.path())
         .videos(false)
@@ -206,7 +158,7 @@ fn runs_longer_than_an_hour_are_charted_per_minute() -> TestResult {
     // One frame a second: 3700 frames are an hour and a bit of video.
     for (frames, per) in [(600u64, "per second"), (3700, "per minute")] {
         let dir = tempfile::tempdir()?;
-        Pipeline::builder(Box::new(CarClip::at_fps(frames, 1.0)), truth_detector())
+        Pipeline::builder(Box::new(car_clip(frames, 1.0)), truth_detector(None))
             .progress(Progress::Quiet)
             .output_dir(dir.path())
             .videos(false)
@@ -231,7 +183,7 @@ fn runs_longer_than_an_hour_are_charted_per_minute() -> TestResult {
 #[test]
 fn a_finished_run_does_not_set_the_callers_stop_flag() -> TestResult {
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let summary = Pipeline::builder(Box::new(CarClip::new(5)), truth_detector())
+    let summary = Pipeline::builder(Box::new(car_clip(5, 25.0)), truth_detector(None))
         .progress(Progress::Quiet)
         .stop_flag(Arc::clone(&stop))
         .build()?
