@@ -115,3 +115,22 @@ fn a_track_that_went_over_to_another_road_user_measures_its_speed_again()
     assert!(r.speed_p95_kmh <= 4.5, "p95 {}", r.speed_p95_kmh);
     Ok(())
 }
+
+/// Curved seed 4 (a tuning seed of the matrix): a car first seen 100 m away had its footprint
+/// fitted with the heading guessed when the track went over to cuboid fits (70° off) for two
+/// seconds, because the angle filter is fed only once the speed is reported, while the fits'
+/// uncertainty came from the settled velocity; the fits put the car a metre short, and when
+/// the heading came right the jump was taken as speed (+7 km/h for a second; MAE 1.89, p95
+/// 4.73 km/h over the clip). Now the fits take the velocity's own direction until then.
+#[test]
+fn a_heading_guessed_before_the_speed_was_known_does_not_bias_the_fits()
+-> Result<(), Box<dyn std::error::Error>> {
+    let r = run(DemoScene::Curved, 4, 450)?;
+    eprintln!(
+        "curved seed 4: MAE {:.2}, p95 {:.2} km/h",
+        r.speed_mae_kmh, r.speed_p95_kmh
+    );
+    assert!(r.speed_mae_kmh <= 1.5, "MAE {}", r.speed_mae_kmh);
+    assert!(r.speed_p95_kmh <= 4.0, "p95 {}", r.speed_p95_kmh);
+    Ok(())
+}

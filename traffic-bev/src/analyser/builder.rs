@@ -164,7 +164,8 @@ impl BevAnalyserBuilder {
     /// Uncertainty (one sigma, km/h) a speed must be within before it is reported (default 3):
     /// a road user far away, or just seen, has no speed until the motion filter has measured it
     /// that well; `f64::INFINITY` reports every speed after the warm-up. Once reported, the speed
-    /// stays until its uncertainty is twice the bar (no flicker near it).
+    /// goes again as soon as its uncertainty is above the bar (far away, or predicted
+    /// through missed detections): every reported speed is within it.
     pub fn max_speed_sigma_kmh(mut self, sigma_kmh: f64) -> Self {
         self.max_speed_sigma_kmh = sigma_kmh;
         self

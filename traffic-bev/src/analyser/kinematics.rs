@@ -159,8 +159,9 @@ pub(super) fn report(
     let velocity = t.filter.velocity_mps();
     let warm = t.filter.updates() >= warmup.max(1);
     let speed = warm.then(|| t.filter.speed()).filter(|s| {
-        let bar = settings.max_speed_sigma_kmh * if t.speed_measured { 2.0 } else { 1.0 };
-        t.speed_measured = s.sigma_kmh() <= bar;
+        // No hysteresis: a reported speed is a promise of its bar. (Kept up to twice the bar,
+        // the motorway's far field was reported with σ up to 6 km/h and a p95 error of 3.9.)
+        t.speed_measured = s.sigma_kmh() <= settings.max_speed_sigma_kmh;
         t.speed_measured
     });
     let moving = speed.is_some_and(|s| s.mps >= min_heading_speed);
@@ -293,8 +294,6 @@ pub(super) fn report(
     });
 }
 
-/// The heading prior of a track's next cuboid fit and its one-sigma uncertainty, degrees: the
-/// filtered heading, as uncertain as the direction of the filtered velocity.
 /// Distance from a satellite pixel to the nearest road border, metres (none without a road).
 fn road_border_m(
     road: Option<&RoadMask>,
@@ -307,16 +306,26 @@ fn road_border_m(
     })
 }
 
+/// The heading prior of a track's next cuboid fit and its one-sigma uncertainty, degrees: the
+/// direction of the filtered velocity and its uncertainty, smoothed by the angle filter once the
+/// speed is reported (the angle filter is fed every frame from then on).
 pub(super) fn heading_prior(t: &Kinematics, min_heading_speed_mps: f64) -> (f64, f64) {
     let v = t.filter.velocity_mps();
-    let heading = t
-        .abf
-        .heading_deg()
-        .unwrap_or_else(|| heading_deg(v[0], v[1]));
+    let direction = heading_deg(v[0], v[1]);
     let speed = (v[0] * v[0] + v[1] * v[1]).sqrt();
     if speed < min_heading_speed_mps.max(1e-6) {
-        return (heading, 5.0); // at rest: the heading held from the motion
+        // At rest: the heading held from the motion.
+        return (t.abf.heading_deg().unwrap_or(direction), 5.0);
     }
+    // Before the speed is reported the angle filter is not fed: it holds the heading it was
+    // started with (at the switch to footprint centres, when the direction was still a guess),
+    // which was seen 70° off for two seconds on the curved preset while the velocity's own
+    // direction had settled, and every fit then placed the footprint a metre short.
+    let heading = if t.speed_measured {
+        t.abf.heading_deg().unwrap_or(direction)
+    } else {
+        direction
+    };
     // Velocity variance across the direction of motion.
     let p = t.filter.velocity_covariance();
     let (ux, uy) = (-v[1] / speed, v[0] / speed);

@@ -504,6 +504,30 @@ mod tests {
         assert!(sigma_any > 3.0, "σ {sigma_any} km/h after the warm-up");
         assert!(k > k_any && sigma <= 3.0, "frame {k}, σ {sigma} km/h");
         assert!((kmh - 54.0).abs() < 3.0, "{kmh} km/h");
+        // Predicted through missed detections the speed grows uncertain: it goes once it is
+        // beyond the bar, before the track itself is given up.
+        let mut bev = analyser(StateConfig::default())
+            .pixel_sigma(12.0)
+            .max_speed_sigma_kmh(3.0)
+            .build()
+            .unwrap();
+        for k in 0..120u64 {
+            bev.update(&[car(1, 10.0 + 1.5 * k as f64, 20.0)]);
+        }
+        let mut predicted = Vec::new();
+        for _ in 0..25 {
+            let out = bev.update(&[]);
+            predicted.extend(out.iter().map(|s| s.speed.map(|v| v.sigma_kmh())));
+        }
+        assert!(
+            predicted.iter().flatten().all(|&sigma| sigma <= 3.0),
+            "{predicted:?}"
+        );
+        let first_gone = predicted.iter().position(Option::is_none);
+        assert!(
+            predicted.first().is_some_and(Option::is_some) && first_gone.is_some(),
+            "{predicted:?}"
+        );
         assert!(
             analyser(StateConfig::default())
                 .max_speed_sigma_kmh(0.0)
