@@ -134,3 +134,28 @@ fn a_heading_guessed_before_the_speed_was_known_does_not_bias_the_fits()
     assert!(r.speed_p95_kmh <= 4.0, "p95 {}", r.speed_p95_kmh);
     Ok(())
 }
+
+/// Motorway seed 12 (a tuning seed of the matrix): an articulated truck entering the view
+/// was born from a box the bottom edge of the image cut (its bottom 2.1 px above the edge,
+/// just outside the 2 px margin), then went unseen for 12 frames; the motion filter took the
+/// jump to its next box, in the wrong direction, as a 57 m/s² acceleration and reported the
+/// truck at up to 152 km/h (true 100) for two seconds with a sigma of 1 km/h (the seed's MAE
+/// 1.57 km/h over the clip). Now a filter that absorbed only its first box and then missed
+/// three frames starts again at the next one.
+#[test]
+fn a_track_born_from_one_bad_box_and_then_lost_starts_again()
+-> Result<(), Box<dyn std::error::Error>> {
+    let r = run(DemoScene::Motorway, 12, 900)?;
+    let worst = r
+        .samples
+        .iter()
+        .filter_map(|s| s.estimate_kmh.map(|v| (v - s.truth_kmh).abs()))
+        .fold(0.0, f64::max);
+    eprintln!(
+        "motorway seed 12: MAE {:.2}, p95 {:.2}, worst {worst:.1} km/h",
+        r.speed_mae_kmh, r.speed_p95_kmh
+    );
+    assert!(r.speed_mae_kmh <= 1.2, "MAE {}", r.speed_mae_kmh);
+    assert!(worst < 25.0, "a speed {worst:.1} km/h off");
+    Ok(())
+}

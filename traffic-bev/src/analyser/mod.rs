@@ -169,6 +169,12 @@ pub struct BevAnalyser {
     rejected: u64,
 }
 
+/// Misses after which a track whose filter has absorbed only its first box starts the filter
+/// again at its next box (an articulated truck entering the motorway view was born from a box
+/// the bottom edge cut, went unseen for 12 frames, and its filter then explained the jump with
+/// 57 m/s² and reported 150 km/h, true 100, for two seconds, at a sigma of 1 km/h).
+const STALE_BIRTH_MISSES: u32 = 3;
+
 impl BevAnalyser {
     /// Starts a builder around a camera→BEV mapper.
     pub fn builder(mapper: BevMapper) -> BevAnalyserBuilder {
@@ -382,6 +388,22 @@ impl BevAnalyser {
                 k.class = obs.class;
                 k.bbox = obs.bbox;
                 match reading.fix() {
+                    Some(fix)
+                        if k.filter.updates() <= 1 && k.filter.missed() >= STALE_BIRTH_MISSES =>
+                    {
+                        // Born from one box and unseen since: that box (e.g. one the image
+                        // border cut by a hair more than the margin) may not be where the road
+                        // user stood, and one point half a second old says little about its
+                        // velocity. Start again here.
+                        if let Ok(fresh) = MotionFilter::with_covariance(
+                            &settings.motion,
+                            fix.position_m,
+                            fix.covariance_m2,
+                        ) {
+                            k.filter = fresh;
+                            k.observed = true;
+                        }
+                    }
                     Some(fix) => {
                         k.filter.predict();
                         let update = k
