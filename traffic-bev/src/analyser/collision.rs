@@ -26,7 +26,13 @@ impl StateRule for CollisionRisk {
                 continue;
             }
             let p = users[k].position_m;
+            // A pedestrian unseen this frame (hidden, most often by the very vehicle it is
+            // close to) may start a risk only against a vehicle that is seen and whose speed
+            // is measured: two predicted positions together, or a poorly tracked turning bus,
+            // started risks the script did not have.
+            let hidden = users[k].predicted;
             let mut nearest = f64::INFINITY;
+            let mut nearest_seen = f64::INFINITY;
             for j in 0..n {
                 if j == k || !users[j].class.is_vehicle() || parked_now[j] {
                     continue;
@@ -41,9 +47,13 @@ impl StateRule for CollisionRisk {
                     continue;
                 }
                 // Body-to-vehicle gap: the pedestrian's footprint against the vehicle's.
-                nearest = nearest.min(polygon_gap(&prints[k], &prints[j]));
+                let gap = polygon_gap(&prints[k], &prints[j]);
+                nearest = nearest.min(gap);
+                if !(hidden && (users[j].predicted || users[j].speed.is_none())) {
+                    nearest_seen = nearest_seen.min(gap);
+                }
             }
-            verdicts[k].enter = nearest < cfg.collision_distance_m;
+            verdicts[k].enter = nearest_seen < cfg.collision_distance_m;
             verdicts[k].exit = nearest > cfg.collision_exit_distance_m;
         }
     }
@@ -79,5 +89,38 @@ mod tests {
                 .iter()
                 .all(|e| e.id == 2 && e.state == TrafficState::CollisionRisk)
         );
+    }
+
+    /// A pedestrian walking beside the road is hidden by the car overtaking it (no detection
+    /// from t = 7 s) just as the gap drops under 1 m (t ≈ 7.25 s): its predicted position
+    /// starts the risk against the seen car; not when the car is unseen too.
+    #[test]
+    fn a_pedestrian_hidden_by_the_car_beside_it_is_at_risk() {
+        let risk_frames = |car_seen_while_hidden: bool| {
+            let mut bev = analyser(StateConfig::default()).build().unwrap();
+            let mut frames = Vec::new();
+            for k in 0..85u64 {
+                let t = k as f64 / 10.0;
+                let hidden = k >= 70;
+                let mut obs = Vec::new();
+                if !hidden || car_seen_while_hidden {
+                    obs.push(car(1, 2.0 + 3.0 * t, 20.0));
+                }
+                if !hidden {
+                    obs.push(pedestrian(2, 20.0 + t, 21.4));
+                }
+                let out = bev.update(&obs);
+                if out.iter().any(|s| s.id == 2 && s.states.collision_risk) {
+                    frames.push(k);
+                }
+            }
+            frames
+        };
+        let seen = risk_frames(true);
+        assert!(
+            seen.first().is_some_and(|&k| (75..=79).contains(&k)),
+            "risk frames {seen:?}"
+        );
+        assert!(risk_frames(false).is_empty());
     }
 }
