@@ -27,6 +27,14 @@ fn run(scene: DemoScene, seed: u64, frames: u64) -> Result<DemoReport, Box<dyn s
     Ok(run_demo(&options, Arc::new(AtomicBool::new(false)))?)
 }
 
+/// The largest error of any reported speed in the run, km/h.
+fn worst_speed_error_kmh(r: &DemoReport) -> f64 {
+    r.samples
+        .iter()
+        .filter_map(|s| s.estimate_kmh.map(|v| (v - s.truth_kmh).abs()))
+        .fold(0.0, f64::max)
+}
+
 #[test]
 fn every_preset_meets_the_speed_and_heading_bars() -> Result<(), Box<dyn std::error::Error>> {
     // Seeds pinned before they were first measured (not tuned on).
@@ -83,11 +91,7 @@ fn every_preset_meets_the_speed_and_heading_bars() -> Result<(), Box<dyn std::er
 #[test]
 fn a_truck_cut_by_the_top_edge_is_not_reported_racing() -> Result<(), Box<dyn std::error::Error>> {
     let r = run(DemoScene::UrbanStraight, 23616, 700)?;
-    let worst = r
-        .samples
-        .iter()
-        .filter_map(|s| s.estimate_kmh.map(|v| (v - s.truth_kmh).abs()))
-        .fold(0.0, f64::max);
+    let worst = worst_speed_error_kmh(&r);
     eprintln!(
         "urban seed 23616: MAE {:.2}, p95 {:.2}, worst {worst:.1} km/h",
         r.speed_mae_kmh, r.speed_p95_kmh
@@ -146,11 +150,7 @@ fn a_heading_guessed_before_the_speed_was_known_does_not_bias_the_fits()
 fn a_track_born_from_one_bad_box_and_then_lost_starts_again()
 -> Result<(), Box<dyn std::error::Error>> {
     let r = run(DemoScene::Motorway, 12, 900)?;
-    let worst = r
-        .samples
-        .iter()
-        .filter_map(|s| s.estimate_kmh.map(|v| (v - s.truth_kmh).abs()))
-        .fold(0.0, f64::max);
+    let worst = worst_speed_error_kmh(&r);
     eprintln!(
         "motorway seed 12: MAE {:.2}, p95 {:.2}, worst {worst:.1} km/h",
         r.speed_mae_kmh, r.speed_p95_kmh
