@@ -37,6 +37,10 @@ pub(super) struct Kinematics {
     /// since.
     #[serde(default)]
     pub(super) resynced_at: Option<[f64; 2]>,
+    /// The angle filter was started from a sure direction of motion (not a road-border tangent
+    /// or a guess).
+    #[serde(default)]
+    pub(super) heading_from_motion: bool,
 }
 
 impl Kinematics {
@@ -55,6 +59,7 @@ impl Kinematics {
             observed: true,
             whole_view: false,
             resynced_at: None,
+            heading_from_motion: false,
         }
     }
 
@@ -76,6 +81,10 @@ impl Kinematics {
         self.whole_view = false;
     }
 }
+
+/// A velocity direction this sure (one sigma, degrees) replaces the heading held before the
+/// motion was measured.
+const SURE_DIRECTION_SIGMA_DEG: f64 = 10.0;
 
 /// A bottom-centre point mapped to BEV metres, with its covariance (m²).
 #[derive(Debug, Clone, Copy)]
@@ -154,6 +163,7 @@ pub(super) fn report(
     let warmup = settings.speed_warmup_frames;
     let min_heading_speed = settings.min_heading_speed_mps;
     let fp = &t.footprint;
+    let standing = t.rest.is_at_rest();
     let t = &mut t.kinematics;
     let ground_m = t.filter.position_m();
     let velocity = t.filter.velocity_mps();
@@ -165,10 +175,24 @@ pub(super) fn report(
         t.speed_measured
     });
     let moving = speed.is_some_and(|s| s.mps >= min_heading_speed);
-    // Heading: ABF on the filtered velocity's direction while moving.
+    // Heading: ABF on the filtered velocity's direction while moving. The first sure heading
+    // from the motion replaces the one held before (a road-border tangent or a guess) instead
+    // of being filtered against it: the filter passes no step near 90°, and a bus at the
+    // junction whose tangent came from the cross street's kerb kept that heading, 90° off, for
+    // good. (Not an unsure one, nor while the vehicle still counts as standing: a parked car's
+    // speed spike when passing traffic corrupts its box would turn it across the kerb, and it
+    // would no longer be parked.)
     let mut heading = t.abf.heading_deg();
     if moving {
-        heading = Some(t.abf.update(heading_deg(velocity[0], velocity[1])));
+        let direction = heading_deg(velocity[0], velocity[1]);
+        if !t.heading_from_motion
+            && !standing
+            && direction_sigma_deg(&t.filter) <= SURE_DIRECTION_SIGMA_DEG
+        {
+            t.abf = AngleBounceFilter::with_heading(direction);
+            t.heading_from_motion = true;
+        }
+        heading = Some(t.abf.update(direction));
         t.heading_source = Some(HeadingSource::Motion);
     }
     let ground_sat = settings
@@ -326,10 +350,19 @@ pub(super) fn heading_prior(t: &Kinematics, min_heading_speed_mps: f64) -> (f64,
     } else {
         direction
     };
-    // Velocity variance across the direction of motion.
-    let p = t.filter.velocity_covariance();
+    (heading, direction_sigma_deg(&t.filter).clamp(1.0, 30.0))
+}
+
+/// The one-sigma uncertainty of the filtered velocity's direction, degrees (from the velocity
+/// variance across the direction of motion); 180 at rest.
+fn direction_sigma_deg(filter: &MotionFilter) -> f64 {
+    let v = filter.velocity_mps();
+    let speed = (v[0] * v[0] + v[1] * v[1]).sqrt();
+    if speed <= 0.0 {
+        return 180.0;
+    }
+    let p = filter.velocity_covariance();
     let (ux, uy) = (-v[1] / speed, v[0] / speed);
     let across = ux * ux * p[0][0] + 2.0 * ux * uy * p[0][1] + uy * uy * p[1][1];
-    let sigma = across.max(0.0).sqrt().atan2(speed).to_degrees();
-    (heading, sigma.clamp(1.0, 30.0))
+    across.max(0.0).sqrt().atan2(speed).to_degrees()
 }

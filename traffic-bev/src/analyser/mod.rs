@@ -451,7 +451,8 @@ impl BevAnalyser {
 #[cfg(test)]
 mod tests {
     use crate::analyser::TrackObservation;
-    use crate::analyser::test_support::{analyser, car};
+    use crate::analyser::test_support::{analyser, car, road_up_to_y_50m};
+    use crate::heading::wrap_deg;
     use crate::motion::MotionConfig;
     use crate::states::{StateConfig, TrafficState, Transition};
     use traffic_detect::{BBox, RoadUserClass};
@@ -555,6 +556,33 @@ mod tests {
                 .max_speed_sigma_kmh(0.0)
                 .build()
                 .is_err()
+        );
+    }
+
+    #[test]
+    fn a_heading_held_from_the_road_border_gives_way_to_the_motion() {
+        // At rest beside the border of the road (y = 50 m) the heading is the border's tangent
+        // (0° or 180°); then the car drives off at 5 m/s towards −y (90°). The angle filter
+        // passes no step near 90°: the first sure heading from the motion must replace it.
+        let mut bev = analyser(StateConfig::default())
+            .road(road_up_to_y_50m())
+            .build()
+            .unwrap();
+        let mut at_rest = None;
+        for _ in 0..30 {
+            at_rest = bev.update(&[car(1, 20.0, 49.0)])[0].heading_deg;
+        }
+        let tangent = at_rest.expect("a heading from the road border");
+        assert!(wrap_deg(tangent).abs() < 5.0 || wrap_deg(tangent - 180.0).abs() < 5.0);
+        let mut heading = None;
+        for k in 1..=40u64 {
+            let out = bev.update(&[car(1, 20.0, 49.0 - 0.5 * k as f64)]);
+            heading = out[0].heading_deg;
+        }
+        let heading = heading.expect("a heading");
+        assert!(
+            wrap_deg(heading - 90.0).abs() < 5.0,
+            "heading {heading}° after driving off"
         );
     }
 
