@@ -307,6 +307,26 @@ impl MotionFilter {
         Ok(())
     }
 
+    /// Makes the velocity at least `sigma_mps` uncertain on each axis, its estimate kept and its
+    /// correlations with the rest of the state scaled along (so the covariance stays positive
+    /// semi-definite: a congruence with a diagonal scaling).
+    pub(crate) fn widen_velocity(&mut self, sigma_mps: f64) {
+        let p = &mut self.covariance;
+        for axis in 2..4 {
+            let var = p[(axis, axis)];
+            if var < sigma_mps * sigma_mps {
+                let scale = sigma_mps / var.max(1e-12).sqrt();
+                for j in 0..6 {
+                    if j != axis {
+                        p[(axis, j)] *= scale;
+                        p[(j, axis)] *= scale;
+                    }
+                }
+                p[(axis, axis)] = sigma_mps * sigma_mps;
+            }
+        }
+    }
+
     /// Corrects the (already predicted) state with an observed position (metres) whose noise is
     /// the configured isotropic `measurement_sigma_m`.
     pub fn update(&mut self, position_m: [f64; 2]) -> Result<(), BevError> {
@@ -591,17 +611,28 @@ mod tests {
     proptest! {
         #[test]
         fn covariance_stays_symmetric_positive(
-            zs in proptest::collection::vec((-50.0..50.0f64, -50.0..50.0f64, any::<bool>()), 1..80),
+            zs in proptest::collection::vec(
+                (-50.0..50.0f64, -50.0..50.0f64, any::<bool>(), 0.0..4.0f64),
+                1..80,
+            ),
             fps in 5.0..60.0f64,
         ) {
             let config = MotionConfig::for_fps(fps).unwrap();
             let mut f = MotionFilter::new(&config, [0.0, 0.0]).unwrap();
-            for (x, y, observed) in zs {
+            for (x, y, observed, widen) in zs {
                 if observed {
                     f.predict();
                     f.update([x, y]).unwrap();
                 } else {
                     f.predict_missed();
+                }
+                // A re-synchronisation that doubts the velocity (every third step or so).
+                if widen > 3.0 {
+                    let sigma = widen - 2.0;
+                    f.widen_velocity(sigma);
+                    let p = f.covariance;
+                    prop_assert!(p[(2, 2)] >= sigma * sigma * (1.0 - 1e-12));
+                    prop_assert!(p[(3, 3)] >= sigma * sigma * (1.0 - 1e-12));
                 }
                 let p = f.covariance;
                 prop_assert!((p - p.transpose()).norm() <= 1e-9 * p.norm().max(1.0));

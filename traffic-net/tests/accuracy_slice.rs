@@ -159,3 +159,22 @@ fn a_track_born_from_one_bad_box_and_then_lost_starts_again()
     assert!(worst < 25.0, "a speed {worst:.1} km/h off");
     Ok(())
 }
+
+/// Intersection seed 7577 (a seed of the README's table, where it was the junction's worst at
+/// p95 5.4 km/h): a van turning left at 16 km/h; the filter's velocity lagged the turn, the gate
+/// refused the (good) fits against its prediction, and each re-synchronisation kept the stale
+/// velocity, so the van was reported 10–15 km/h slow for two seconds after the turn. Now a
+/// re-synchronisation after refused fits doubts the velocity and the fits measure it again.
+#[test]
+fn a_turning_van_whose_fits_the_gate_refused_is_measured_again()
+-> Result<(), Box<dyn std::error::Error>> {
+    let r = run(DemoScene::Intersection, 7577, 450)?;
+    let worst = worst_speed_error_kmh(&r);
+    eprintln!(
+        "intersection seed 7577: MAE {:.2}, p95 {:.2}, worst {worst:.1} km/h",
+        r.speed_mae_kmh, r.speed_p95_kmh
+    );
+    assert!(r.speed_mae_kmh <= 1.0, "MAE {}", r.speed_mae_kmh);
+    assert!(r.speed_p95_kmh <= 3.0, "p95 {}", r.speed_p95_kmh);
+    Ok(())
+}

@@ -146,8 +146,10 @@ pub(super) fn absorb_centre(
                 .is_some_and(|d2| d2 <= GATE_DISTANCE2);
             let taken = if plausible {
                 k.resynced_at = None;
+                k.refused_fits = 0;
                 k.filter.update_with_covariance(centre, r).is_ok()
             } else if k.filter.missed() < GATE_MAX_MISSES {
+                k.refused_fits = k.refused_fits.saturating_add(1);
                 false
             } else if let Some(velocity) = k.resynced_at.and_then(|before| {
                 contradicting_velocity(&k.filter, before, centre, settings.motion.dt_s)
@@ -169,6 +171,13 @@ pub(super) fn absorb_centre(
                 }
             } else {
                 let moved = k.filter.resync_position(centre, r).is_ok();
+                if moved && k.refused_fits >= DOUBTED_AFTER_REFUSED_FITS {
+                    // The gate refused the fits it saw, not frames it missed: the filter's
+                    // motion is what went wrong (a van in a 90° turn at the junction kept its
+                    // velocity through every re-synchronisation and was reported 10–15 km/h
+                    // slow for two seconds). Let the next fits measure the velocity again.
+                    k.filter.widen_velocity(DOUBTED_VELOCITY_SIGMA_MPS);
+                }
                 k.resynced_at = moved.then_some(centre);
                 moved
             };
@@ -181,9 +190,20 @@ pub(super) fn absorb_centre(
                 k.filter.count_miss();
             }
         }
-        None => k.miss(at_rest),
+        None => {
+            k.refused_fits = 0;
+            k.miss(at_rest);
+        }
     }
 }
+
+/// Fits refused by the gate in a row after which a re-synchronisation doubts the velocity too.
+const DOUBTED_AFTER_REFUSED_FITS: u32 = GATE_MAX_MISSES - 1;
+/// The least one-sigma velocity uncertainty per axis after such a re-synchronisation, m/s: the
+/// speed goes unreported until the fits have measured it again within the bar. (Widening after
+/// every re-synchronisation also widened it after a car was hidden through a curve, whose first
+/// fits then came with a stale heading, and its speed overshot 8 km/h.)
+const DOUBTED_VELOCITY_SIGMA_MPS: f64 = 2.0;
 
 /// The gap between the velocity two re-synchronisations imply and the filter's, m/s, beyond
 /// which the filter's motion is taken for another road user's: 54 km/h, well above what box

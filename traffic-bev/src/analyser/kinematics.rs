@@ -41,6 +41,9 @@ pub(super) struct Kinematics {
     /// or a guess).
     #[serde(default)]
     pub(super) heading_from_motion: bool,
+    /// Fits refused by the motion gate in a row (seen, but far from the prediction).
+    #[serde(default)]
+    pub(super) refused_fits: u32,
 }
 
 impl Kinematics {
@@ -60,6 +63,7 @@ impl Kinematics {
             whole_view: false,
             resynced_at: None,
             heading_from_motion: false,
+            refused_fits: 0,
         }
     }
 
