@@ -626,7 +626,7 @@ mod tests {
                 } else {
                     f.predict_missed();
                 }
-                // A re-synchronisation that doubts the velocity (every third step or so).
+                // A re-synchronisation that doubts the velocity (a quarter of the steps).
                 if widen > 3.0 {
                     let sigma = widen - 2.0;
                     f.widen_velocity(sigma);

@@ -19,6 +19,10 @@ pub(super) struct Verdict {
     pub(super) enter: bool,
     /// The state's exit condition holds.
     pub(super) exit: bool,
+    /// The entry condition may start the state on a frame without an observation (the rule
+    /// vouches for the predicted position; see the collision rule).
+    #[serde(default)]
+    pub(super) enter_unseen: bool,
 }
 
 /// What a rule sees of the frame: the road users (sorted by id) and what is shared between
@@ -157,13 +161,9 @@ impl TrafficStates {
                     continue;
                 }
                 let v = self.verdicts[i][k];
-                // A frame without an observation can keep a state but not start one, except a
-                // collision risk of a road user hidden for a moment (see
-                // `RISK_HIDDEN_FRAMES`).
-                let hidden_briefly = state == TrafficState::CollisionRisk
-                    && s.speed.is_some()
-                    && t.kinematics.filter.missed() <= RISK_HIDDEN_FRAMES;
-                let enter = v.enter && (!s.predicted || hidden_briefly);
+                // A frame without an observation can keep a state but not start one, unless
+                // the rule vouches for the predicted position.
+                let enter = v.enter && (!s.predicted || v.enter_unseen);
                 if let Some(transition) =
                     t.states.0[i].step(enter, v.exit, cfg.enter_frames, cfg.exit_frames)
                 {
@@ -187,15 +187,6 @@ impl TrafficStates {
         }
     }
 }
-
-/// Frames a pedestrian (or the vehicle) may have been unseen and still start a collision risk
-/// on its predicted position: a pedestrian closest to a vehicle is often the one it hides from
-/// the camera (at the junction preset, most of the risks missed over 10 seeds were passed while
-/// the pedestrian was behind the car, unseen for 10–12 frames), and a walker's position half a
-/// second on is known to a few decimetres. Only a pedestrian whose speed is measured, against a
-/// seen vehicle whose speed is measured (see the collision rule): precision / recall there
-/// 0.92 / 0.79 → 0.89 / 0.86.
-const RISK_HIDDEN_FRAMES: u32 = 15;
 
 /// Runs one rule into its state's verdicts.
 fn judge<R: StateRule>(
