@@ -27,12 +27,34 @@ fn run(scene: DemoScene, seed: u64, frames: u64) -> Result<DemoReport, Box<dyn s
     Ok(run_demo(&options, Arc::new(AtomicBool::new(false)))?)
 }
 
-/// The largest error of any reported speed in the run, km/h.
-fn worst_speed_error_kmh(r: &DemoReport) -> f64 {
-    r.samples
+/// A run's speed errors, km/h: mean, 95th percentile and the largest of any reported speed.
+struct SpeedErrors {
+    mae: f64,
+    p95: f64,
+    worst: f64,
+}
+
+/// Runs one scene and seed and prints its speed errors.
+fn speed_errors(
+    scene: DemoScene,
+    seed: u64,
+    frames: u64,
+) -> Result<SpeedErrors, Box<dyn std::error::Error>> {
+    let r = run(scene, seed, frames)?;
+    let worst = r
+        .samples
         .iter()
         .filter_map(|s| s.estimate_kmh.map(|v| (v - s.truth_kmh).abs()))
-        .fold(0.0, f64::max)
+        .fold(0.0, f64::max);
+    eprintln!(
+        "{scene:?} seed {seed}: MAE {:.2}, p95 {:.2}, worst {worst:.1} km/h",
+        r.speed_mae_kmh, r.speed_p95_kmh
+    );
+    Ok(SpeedErrors {
+        mae: r.speed_mae_kmh,
+        p95: r.speed_p95_kmh,
+        worst,
+    })
 }
 
 #[test]
@@ -90,14 +112,9 @@ fn every_preset_meets_the_speed_and_heading_bars() -> Result<(), Box<dyn std::er
 /// without taking the jump as speed, and an acceleration no longer runs on through misses.
 #[test]
 fn a_truck_cut_by_the_top_edge_is_not_reported_racing() -> Result<(), Box<dyn std::error::Error>> {
-    let r = run(DemoScene::UrbanStraight, 23616, 700)?;
-    let worst = worst_speed_error_kmh(&r);
-    eprintln!(
-        "urban seed 23616: MAE {:.2}, p95 {:.2}, worst {worst:.1} km/h",
-        r.speed_mae_kmh, r.speed_p95_kmh
-    );
-    assert!(r.speed_mae_kmh <= 1.0, "MAE {}", r.speed_mae_kmh);
-    assert!(worst < 30.0, "a speed {worst:.1} km/h off");
+    let e = speed_errors(DemoScene::UrbanStraight, 23616, 700)?;
+    assert!(e.mae <= 1.0, "MAE {}", e.mae);
+    assert!(e.worst < 30.0, "a speed {:.1} km/h off", e.worst);
     Ok(())
 }
 
@@ -110,13 +127,9 @@ fn a_truck_cut_by_the_top_edge_is_not_reported_racing() -> Result<(), Box<dyn st
 #[test]
 fn a_track_that_went_over_to_another_road_user_measures_its_speed_again()
 -> Result<(), Box<dyn std::error::Error>> {
-    let r = run(DemoScene::UrbanStraight, 41, 700)?;
-    eprintln!(
-        "urban seed 41: MAE {:.2}, p95 {:.2} km/h",
-        r.speed_mae_kmh, r.speed_p95_kmh
-    );
-    assert!(r.speed_mae_kmh <= 1.5, "MAE {}", r.speed_mae_kmh);
-    assert!(r.speed_p95_kmh <= 4.5, "p95 {}", r.speed_p95_kmh);
+    let e = speed_errors(DemoScene::UrbanStraight, 41, 700)?;
+    assert!(e.mae <= 1.5, "MAE {}", e.mae);
+    assert!(e.p95 <= 4.5, "p95 {}", e.p95);
     Ok(())
 }
 
@@ -129,13 +142,9 @@ fn a_track_that_went_over_to_another_road_user_measures_its_speed_again()
 #[test]
 fn a_heading_guessed_before_the_speed_was_known_does_not_bias_the_fits()
 -> Result<(), Box<dyn std::error::Error>> {
-    let r = run(DemoScene::Curved, 4, 450)?;
-    eprintln!(
-        "curved seed 4: MAE {:.2}, p95 {:.2} km/h",
-        r.speed_mae_kmh, r.speed_p95_kmh
-    );
-    assert!(r.speed_mae_kmh <= 1.5, "MAE {}", r.speed_mae_kmh);
-    assert!(r.speed_p95_kmh <= 4.0, "p95 {}", r.speed_p95_kmh);
+    let e = speed_errors(DemoScene::Curved, 4, 450)?;
+    assert!(e.mae <= 1.5, "MAE {}", e.mae);
+    assert!(e.p95 <= 4.0, "p95 {}", e.p95);
     Ok(())
 }
 
@@ -149,14 +158,9 @@ fn a_heading_guessed_before_the_speed_was_known_does_not_bias_the_fits()
 #[test]
 fn a_track_born_from_one_bad_box_and_then_lost_starts_again()
 -> Result<(), Box<dyn std::error::Error>> {
-    let r = run(DemoScene::Motorway, 12, 900)?;
-    let worst = worst_speed_error_kmh(&r);
-    eprintln!(
-        "motorway seed 12: MAE {:.2}, p95 {:.2}, worst {worst:.1} km/h",
-        r.speed_mae_kmh, r.speed_p95_kmh
-    );
-    assert!(r.speed_mae_kmh <= 1.2, "MAE {}", r.speed_mae_kmh);
-    assert!(worst < 25.0, "a speed {worst:.1} km/h off");
+    let e = speed_errors(DemoScene::Motorway, 12, 900)?;
+    assert!(e.mae <= 1.2, "MAE {}", e.mae);
+    assert!(e.worst < 25.0, "a speed {:.1} km/h off", e.worst);
     Ok(())
 }
 
@@ -168,13 +172,8 @@ fn a_track_born_from_one_bad_box_and_then_lost_starts_again()
 #[test]
 fn a_turning_van_whose_fits_the_gate_refused_is_measured_again()
 -> Result<(), Box<dyn std::error::Error>> {
-    let r = run(DemoScene::Intersection, 7577, 450)?;
-    let worst = worst_speed_error_kmh(&r);
-    eprintln!(
-        "intersection seed 7577: MAE {:.2}, p95 {:.2}, worst {worst:.1} km/h",
-        r.speed_mae_kmh, r.speed_p95_kmh
-    );
-    assert!(r.speed_mae_kmh <= 1.0, "MAE {}", r.speed_mae_kmh);
-    assert!(r.speed_p95_kmh <= 3.0, "p95 {}", r.speed_p95_kmh);
+    let e = speed_errors(DemoScene::Intersection, 7577, 450)?;
+    assert!(e.mae <= 1.0, "MAE {}", e.mae);
+    assert!(e.p95 <= 3.0, "p95 {}", e.p95);
     Ok(())
 }
