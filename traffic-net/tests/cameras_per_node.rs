@@ -191,3 +191,73 @@ fn cameras_on_one_shared_detector_see_what_they_would_see_alone() -> TestResult 
     assert_eq!(calls.lock().map_err(|e| e.to_string())?.len(), 80);
     Ok(())
 }
+
+/// A live camera (the clip paced at its 25 fps) with `detector` and an automatic stride up to
+/// 4: the run's summary and what its sink saw.
+fn live_auto_stride(
+    detector: Box<dyn FrameDetector>,
+) -> Result<(traffic_net::RunSummary, Vec<Seen>), Box<dyn std::error::Error + Send + Sync>> {
+    let (tx, rx) = channel();
+    let source = traffic_net::video::paced(Box::new(camera(110, 2.0)));
+    let summary = Pipeline::builder(source, detector)
+        .progress(Progress::Quiet)
+        .auto_stride(Some(4))
+        .sink(Box::new(Recorder {
+            frames: Vec::new(),
+            done: tx,
+        }))
+        .build()?
+        .run()?;
+    Ok((summary, rx.recv()?))
+}
+
+#[test]
+fn an_automatic_stride_keeps_a_camera_on_a_slow_detector_in_real_time() -> TestResult {
+    // 60 ms a frame behind a 25 fps camera (40 ms a frame): at stride 1 the frames come later
+    // and later; at stride 2 the detector needs 30 ms a frame and keeps up. The same camera on
+    // a detector with time to spare keeps stride 1. Both run at once (4.4 s of video each).
+    let slow = std::thread::spawn(|| {
+        let truth = truth_detector(None);
+        let truth = Mutex::new(truth);
+        let detector = FnDetector::new("slow truth", move |frame: &Frame| {
+            std::thread::sleep(std::time::Duration::from_millis(60));
+            let mut d = truth.lock().map_err(|_| DetectorError::other("poisoned"))?;
+            Ok(d.detect_batch(std::slice::from_ref(frame))?.remove(0))
+        });
+        live_auto_stride(Box::new(detector)).map_err(|e| e.to_string())
+    });
+    let (fast, fast_seen) = live_auto_stride(truth_detector(None)).map_err(|e| e.to_string())?;
+    let (slow, slow_seen) = slow.join().map_err(|_| "slow camera panicked")??;
+
+    assert_eq!((fast.frames, fast.detected_frames), (110, 110));
+    assert!(
+        !fast.notes.iter().any(|n| n.contains("detection stride")),
+        "{:?}",
+        fast.notes
+    );
+    assert!(fast_seen.iter().all(|(_, ran, _)| *ran));
+
+    assert_eq!(slow.frames, 110);
+    let note = slow
+        .notes
+        .iter()
+        .find(|n| n.contains("detection stride chosen to keep real time"))
+        .ok_or_else(|| format!("no stride note in {:?}", slow.notes))?;
+    // Raised after the first 2 s window at the latest: frames 0–50 detected, then every second
+    // of the 59 left (30) at most.
+    assert!(
+        slow.detected_frames <= 51 + 30 && slow.detected_frames >= 110 / 4,
+        "{} frames detected; {note}",
+        slow.detected_frames
+    );
+    // Every frame reported the car, under one id: the tracker predicts across the stride.
+    assert_eq!(slow_seen.len(), 110);
+    for (index, _, tracks) in slow_seen.iter().skip(3) {
+        assert_eq!(
+            tracks.iter().map(|t| t.0).collect::<Vec<_>>(),
+            [1],
+            "frame {index}"
+        );
+    }
+    Ok(())
+}

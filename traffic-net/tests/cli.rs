@@ -650,3 +650,35 @@ fn run_with_a_satellite_grows_the_road_finds_the_parked_car_and_reuses_the_mask(
     assert!(!third.exists());
     Ok(())
 }
+
+#[test]
+fn an_automatic_stride_is_instead_of_a_fixed_one_and_at_least_two() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    let out = dir.path().join("out");
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "run",
+            "--video",
+            STREET,
+            "--detections",
+            "/dev/null",
+            "--out",
+            out.to_str().unwrap_or("out"),
+        ];
+        args.extend_from_slice(extra);
+        traffic_net(&args)
+    };
+    let both = run(&["--auto-stride", "3", "--detect-every", "2"])?;
+    let stderr = text(&both.stderr);
+    assert!(!both.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("--auto-stride") && stderr.contains("cannot be used with"),
+        "{stderr}"
+    );
+    let one = run(&["--auto-stride", "1"])?;
+    let stderr = text(&one.stderr);
+    assert!(!one.status.success(), "{stderr}");
+    assert!(stderr.contains("2..=30"), "{stderr}");
+    assert!(!out.exists(), "nothing written for refused options");
+    Ok(())
+}

@@ -49,6 +49,10 @@ struct Args {
     /// Detection stride of the shared setup.
     #[arg(long, default_value_t = 3)]
     stride: u64,
+    /// Also the shared setup with an automatic stride up to this many frames
+    /// (`PipelineBuilder::auto_stride`).
+    #[arg(long)]
+    auto_stride: Option<u64>,
     /// Most frames per inference call of the shared detector (and per camera). 1 by default:
     /// on the 2-core build machine a batch costs more per frame than single frames, and a
     /// detector that has fallen behind then slows down as its batches grow.
@@ -107,7 +111,7 @@ fn run_camera(
     args: &Args,
     start_s: f64,
     detector: Box<dyn FrameDetector>,
-    stride: u64,
+    (stride, auto): (u64, Option<u64>),
 ) -> Result<f64> {
     let options = VideoOptions {
         start_s,
@@ -125,6 +129,7 @@ fn run_camera(
     let summary = Pipeline::builder(Box::new(source), detector)
         .progress(Progress::Quiet)
         .detect_every(stride)
+        .auto_stride(auto)
         .build()?
         .run()?;
     let t0 = started
@@ -192,7 +197,12 @@ fn per_process(args: &Args, n: usize, stride: u64, video_s: f64) -> Result<Vec<f
 }
 
 /// `n` cameras in this process on one shared detector with a detection stride.
-fn shared(args: &Args, n: usize, stride: u64, video_s: f64) -> Result<(Vec<f64>, f64)> {
+fn shared(
+    args: &Args,
+    n: usize,
+    stride: (u64, Option<u64>),
+    video_s: f64,
+) -> Result<(Vec<f64>, f64)> {
     // Each camera asks for the frames it has (1–2 per call at 25 fps); the shared detector
     // batches across cameras up to `max_batch`.
     let shared = SharedDetector::new(
@@ -237,6 +247,7 @@ fn load_average() -> String {
 enum Setup {
     PerProcess(u64),
     Shared(u64),
+    SharedAuto(u64),
 }
 
 impl Setup {
@@ -244,6 +255,9 @@ impl Setup {
         match self {
             Setup::PerProcess(s) => format!("one process per camera, stride {s}"),
             Setup::Shared(s) => format!("one process, shared detector, stride {s}"),
+            Setup::SharedAuto(m) => {
+                format!("one process, shared detector, automatic stride up to {m}")
+            }
         }
     }
 }
@@ -254,7 +268,7 @@ fn main() -> Result<()> {
         // A camera process of the per-process setup: its own session, up to 4 frames per call
         // as `traffic-net run` (--batch 4) takes them when it has fallen behind.
         let detector = Box::new(onnx_detector(&args.model, 4)?);
-        let rate = run_camera(&args, start_s, detector, args.child_stride)?;
+        let rate = run_camera(&args, start_s, detector, (args.child_stride, None))?;
         println!("{rate:.3}");
         return Ok(());
     }
@@ -273,6 +287,9 @@ fn main() -> Result<()> {
     if args.stride > 1 {
         setups.extend([Setup::PerProcess(args.stride), Setup::Shared(args.stride)]);
     }
+    if let Some(max) = args.auto_stride {
+        setups.push(Setup::SharedAuto(max));
+    }
     println!(
         "{} frames per camera at {} fps; a camera keeps real time at >= {need:.2} fps; {} cores",
         args.frames,
@@ -289,7 +306,11 @@ fn main() -> Result<()> {
                 let (rates, batch) = match setup {
                     Setup::PerProcess(stride) => (per_process(&args, n, stride, video_s)?, None),
                     Setup::Shared(stride) => {
-                        let (rates, batch) = shared(&args, n, stride, video_s)?;
+                        let (rates, batch) = shared(&args, n, (stride, None), video_s)?;
+                        (rates, Some(batch))
+                    }
+                    Setup::SharedAuto(max) => {
+                        let (rates, batch) = shared(&args, n, (1, Some(max)), video_s)?;
                         (rates, Some(batch))
                     }
                 };

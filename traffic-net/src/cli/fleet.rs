@@ -187,6 +187,12 @@ struct WorkerArgs {
     #[arg(long, default_value_t = 1, value_name = "N",
           value_parser = clap::value_parser!(u64).range(1..=30))]
     detect_every: u64,
+    /// Choose each such camera's detection stride as it runs, from 1 up to MAX frames, so the
+    /// node keeps its cameras in real time (the cameras share the detector: when it is behind,
+    /// each camera's frames come late and its stride goes up). Instead of --detect-every.
+    #[arg(long, value_name = "MAX", conflicts_with = "detect_every",
+          value_parser = clap::value_parser!(u64).range(2..=30))]
+    auto_stride: Option<u64>,
     /// Frames of different cameras in one inference call at most (the cameras share one
     /// detector session).
     #[arg(long, default_value_t = 4, value_name = "N",
@@ -366,6 +372,7 @@ fn worker(url: &str, w: WorkerArgs) -> Result<()> {
         out: w.out.clone(),
         buffer: w.publish_buffer,
         detect_every: w.detect_every,
+        auto_stride: w.auto_stride,
         camera_batch: w.camera_batch as usize,
         shared: std::sync::Mutex::new(None),
     };
@@ -403,6 +410,7 @@ struct CameraSettings {
     out: Option<PathBuf>,
     buffer: usize,
     detect_every: u64,
+    auto_stride: Option<u64>,
     camera_batch: usize,
     /// The one detector session of the worker's cameras, loaded with the first camera that
     /// needs the model.
@@ -448,8 +456,9 @@ fn camera_pipeline(a: &Assignment, settings: &CameraSettings) -> Result<Pipeline
     if parsed.analysis.model.is_none() && parsed.analysis.detections.is_none() {
         parsed.analysis.model.clone_from(&settings.model);
     }
-    if parsed.analysis.detect_every == 1 {
+    if parsed.analysis.detect_every == 1 && parsed.analysis.auto_stride.is_none() {
         parsed.analysis.detect_every = settings.detect_every;
+        parsed.analysis.auto_stride = settings.auto_stride;
     }
     let inputs: Inputs = match a.spec.video.strip_prefix("sim:") {
         #[cfg(feature = "demo")]
@@ -492,6 +501,7 @@ fn camera_pipeline(a: &Assignment, settings: &CameraSettings) -> Result<Pipeline
         .progress(Progress::Quiet)
         .frame_step(parsed.analysis.step)
         .detect_every(parsed.analysis.detect_every)
+        .auto_stride(parsed.analysis.auto_stride)
         .stop_flag(Arc::clone(&a.stop))
         .sink(Box::new(publisher));
     let (mut builder, counting) = inputs.analysis.configure(builder);

@@ -100,6 +100,12 @@ pub struct AnalysisArgs {
     /// accuracy cost (README: "Cameras per node"); 1 detects every frame.
     #[arg(long, default_value_t = 1, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     pub detect_every: u64,
+    /// Choose the detection stride as the run goes, from 1 up to MAX frames, to keep a live
+    /// camera (or a file paced at its frame rate) in real time; a file read as fast as the
+    /// machine goes keeps stride 1. Instead of --detect-every.
+    #[arg(long, value_name = "MAX", conflicts_with = "detect_every",
+          value_parser = clap::value_parser!(u64).range(2..=30))]
+    pub auto_stride: Option<u64>,
     /// Detector score threshold.
     #[arg(long, default_value_t = 0.3, value_name = "SCORE")]
     pub score_threshold: f32,
@@ -553,6 +559,7 @@ fn run_from(args: RunArgs, checkpoint: Option<Checkpoint>) -> Result<()> {
         .progress(progress)
         .frame_step(a.step)
         .detect_every(a.detect_every)
+        .auto_stride(a.auto_stride)
         .stop_flag(stop_on_ctrl_c(Some(out.clone())))
         .title(&format!("Traffic-Net report: {video_name}"))
         .report_line("video", &video_name);

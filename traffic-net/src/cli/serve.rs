@@ -127,6 +127,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
         .progress(Progress::Quiet)
         .frame_step(args.analysis.step)
         .detect_every(args.analysis.detect_every)
+        .auto_stride(args.analysis.auto_stride)
         .stop_flag(Arc::clone(&stop))
         .sink(sink);
     let (builder, counting) = inputs.analysis.configure(builder);

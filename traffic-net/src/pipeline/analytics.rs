@@ -374,7 +374,7 @@ impl Analytics {
             .map_or((0, Duration::ZERO), |r| (r.segmentations, r.time));
         summary.road_segmentations = segmentations;
         summary.road_segmentation_ms = time.as_secs_f64() * 1e3;
-        summary.notes = self.notes();
+        summary.notes.extend(self.notes());
         RunArtifacts {
             summary,
             detector,

@@ -16,6 +16,13 @@ pub trait FrameDetector: Send {
     }
     /// A name for the report (model file, "simulated", …).
     fn name(&self) -> String;
+    /// When other pipelines use the same detector too: the share of the wall time it has
+    /// been busy since the last call (a [`super::SharedDetectorHandle`] answers for the whole
+    /// session), so a pipeline choosing its stride ([`super::PipelineBuilder::auto_stride`])
+    /// knows the others' demand. `None` (the default): this pipeline is its only user.
+    fn shared_load(&mut self) -> Option<f64> {
+        None
+    }
 }
 
 /// Detections read from a MOTChallenge `det.txt` (frames counted from 1 = source frame 0), for

@@ -63,6 +63,9 @@ pub struct RunSummary {
     pub end_to_end_fps: f64,
     /// Time spent inside the detector, seconds.
     pub detector_s: f64,
+    /// Frames the detector looked at (all but those between the frames of a detection
+    /// stride).
+    pub detected_frames: u64,
     /// Detector-only rate in the same run, frames per second.
     pub detector_fps: f64,
     /// Mean time of tracking + BEV + states + heat maps + time series per frame, ms (not counting
@@ -122,6 +125,7 @@ pub struct PipelineBuilder {
     road_segmentation: bool,
     step: u64,
     detect_every: u64,
+    auto_stride: Option<u64>,
     sinks: Vec<Box<dyn Sink>>,
     title: String,
     extra_report: Vec<(String, String)>,
@@ -221,6 +225,19 @@ impl PipelineBuilder {
         self.detect_every = frames.max(1);
         self
     }
+    /// Chooses the detection stride as the run goes, from 1 up to `max` frames, to keep a live
+    /// source (a camera stream, or a file paced at its frame rate) in real time: the stride
+    /// goes up by one when the frames reach the detector more than 0.5 s later than their time
+    /// and that delay still grows, and down by one when the detector would need at most 70 %
+    /// of the video's time at the shorter stride (three 2 s windows in a row). A source read as fast as the machine allows
+    /// is never behind its own time, so it keeps stride 1. Replaces
+    /// [`PipelineBuilder::detect_every`]; `None` (the default) or `Some(1)` is a fixed stride.
+    /// The changes are logged and listed in [`RunSummary::notes`]; the default tracker's
+    /// `max_age` is that of the longest stride.
+    pub fn auto_stride(mut self, max: Option<u64>) -> Self {
+        self.auto_stride = max.filter(|&m| m > 1);
+        self
+    }
     /// An output of its own (a live view, a publisher, an evaluation against ground truth):
     /// it sees every frame's analysis and the run's artifacts, after the output folder's files
     /// and before the report, whose summary shows the lines it returns.
@@ -318,8 +335,9 @@ impl PipelineBuilder {
                 // `max_age` counts frames: at a stride above 4 the default 8 frames would end a
                 // track at its first missed detection. It is made two strides there (one miss
                 // survived); up to 4 it stays 8 (longer coasting measured no better there).
+                let longest = self.auto_stride.unwrap_or(self.detect_every);
                 let max_age = u32::try_from(
-                    DEFAULT_MAX_AGE_FRAMES.max(MISSED_RUNS_SURVIVED_PLUS_ONE * self.detect_every),
+                    DEFAULT_MAX_AGE_FRAMES.max(MISSED_RUNS_SURVIVED_PLUS_ONE * longest),
                 )
                 .unwrap_or(u32::MAX);
                 Tracker::builder()
@@ -453,7 +471,10 @@ impl PipelineBuilder {
         Ok(Pipeline {
             source: self.source,
             detector: self.detector,
-            detect_every: self.detect_every,
+            stride: match self.auto_stride {
+                Some(max) => StridePlan::Auto { max },
+                None => StridePlan::Fixed(self.detect_every),
+            },
             analytics,
             sinks,
             progress: self.progress,
@@ -480,7 +501,7 @@ impl PipelineBuilder {
 pub struct Pipeline {
     source: Box<dyn FrameSource>,
     detector: Box<dyn FrameDetector>,
-    detect_every: u64,
+    stride: StridePlan,
     analytics: analytics::Analytics,
     sinks: Vec<Box<dyn Sink>>,
     progress: Progress,
@@ -537,6 +558,7 @@ impl Pipeline {
             road_segmentation: true,
             step: 1,
             detect_every: 1,
+            auto_stride: None,
             sinks: Vec::new(),
             title: "Traffic-Net report".into(),
             extra_report: Vec::new(),
@@ -559,7 +581,7 @@ impl Pipeline {
         let Pipeline {
             mut source,
             mut detector,
-            detect_every,
+            stride,
             mut analytics,
             mut sinks,
             progress,
@@ -598,8 +620,12 @@ impl Pipeline {
         let detect_thread = std::thread::Builder::new()
             .name("detect".into())
             .spawn(move || {
-                let stride = (detect_every, start_frames);
-                detect_loop(detector.as_mut(), stride, &frame_rx, &det_tx)
+                detect_loop(
+                    detector.as_mut(),
+                    (stride, start_frames),
+                    &frame_rx,
+                    &det_tx,
+                )
             })
             .map_err(|e| PipelineError::Stage {
                 stage: "detect thread",
@@ -612,6 +638,7 @@ impl Pipeline {
         let mut frames = start_frames;
         let mut detector_time = Duration::ZERO;
         let mut analytics_time = Duration::ZERO;
+        let mut detected_frames = 0u64;
         for msg in det_rx.iter() {
             match msg {
                 // A live stream lost for good after frames were processed ends the run like
@@ -634,6 +661,7 @@ impl Pipeline {
                 Detected::Frames(batch, took) => {
                     detector_time += took;
                     for (frame, detections) in batch {
+                        detected_frames += u64::from(detections.is_some());
                         let t0 = Instant::now();
                         let analysis = analytics.process(frame, detections);
                         analytics_time += t0.elapsed();
@@ -673,7 +701,7 @@ impl Pipeline {
         finished.store(true, Ordering::SeqCst);
         drop(det_rx);
         let decode_result = decoder.join();
-        let _ = detect_thread.join();
+        let stride_changes = detect_thread.join().unwrap_or_default();
         bar.finish(frames, started.elapsed());
         let mut input_ended_early = None;
         match decode_result {
@@ -706,6 +734,7 @@ impl Pipeline {
             wall_s,
             end_to_end_fps: frames_here as f64 / wall_s.max(1e-9),
             detector_s,
+            detected_frames,
             detector_fps: if detector_s > 0.0 {
                 frames_here as f64 / detector_s
             } else {
@@ -723,7 +752,7 @@ impl Pipeline {
             stream_lost,
             input_ended_early,
             outputs: Vec::new(),
-            notes: Vec::new(),
+            notes: stride_note(&stride_changes).into_iter().collect(),
         };
         // The last road segmentation uses every trajectory point of the run.
         let mut artifacts = analytics.finish(summary, detector_name);
@@ -800,20 +829,33 @@ fn decode_loop(
     Ok(None)
 }
 
-/// Feeds the detector batches of up to `batch_size` frames to detect, the `detect_every`-th
-/// frames of the source (counted from its first delivered frame); the frames in between travel
-/// with them undetected.
-/// `stride`: (`detect_every`, frames delivered before this run, where a resumed run goes on
+/// Feeds the detector batches of up to `batch_size` frames to detect, those the stride picks
+/// (a fixed stride: the `n`-th frames of the source, counted from its first delivered frame);
+/// the frames in between travel with them undetected. Returns the changes of an automatic
+/// stride.
+/// `stride`: (the plan, frames delivered before this run, where a resumed run goes on
 /// counting).
 fn detect_loop(
     detector: &mut dyn FrameDetector,
-    (detect_every, start_position): (u64, u64),
+    (plan, start_position): (StridePlan, u64),
     rx: &Receiver<Decoded>,
     tx: &SyncSender<Detected>,
-) {
+) -> Vec<StrideChange> {
     let batch_size = detector.batch_size().max(1);
     let mut pending_error: Option<VideoError> = None;
     let mut position = start_position;
+    let mut auto = match plan {
+        StridePlan::Auto { max } => Some(AutoStride::new(max, start_position)),
+        StridePlan::Fixed(_) => None,
+    };
+    let every = match plan {
+        StridePlan::Fixed(n) => n.max(1),
+        StridePlan::Auto { .. } => 1,
+    };
+    let picks = |auto: &mut Option<AutoStride>, position: u64| match auto {
+        Some(auto) => auto.picks(position),
+        None => position.is_multiple_of(every),
+    };
     loop {
         // Block for the first frame of a batch, then take what is already decoded.
         let first = match rx.recv() {
@@ -824,14 +866,15 @@ fn detect_loop(
             }
             Err(_) => break,
         };
+        let first_time_s = first.time_s;
         // (frame, whether the detector looks at it)
-        let mut batch = vec![(first, position.is_multiple_of(detect_every))];
+        let mut batch = vec![(first, picks(&mut auto, position))];
         position += 1;
         let mut to_detect = usize::from(batch[0].1);
         while to_detect < batch_size {
             match rx.try_recv() {
                 Ok(Decoded::Frame(f)) => {
-                    let detect = position.is_multiple_of(detect_every);
+                    let detect = picks(&mut auto, position);
                     position += 1;
                     to_detect += usize::from(detect);
                     batch.push((f, detect));
@@ -855,6 +898,15 @@ fn detect_loop(
             detector.detect_batch(&frames)
         };
         let took = t0.elapsed();
+        if let Some(auto) = &mut auto {
+            // The detector's whole load, where other cameras share it, once per window.
+            let shared = if auto.window_ends(first_time_s) {
+                detector.shared_load()
+            } else {
+                None
+            };
+            auto.observe(first_time_s, t0, took, shared, position);
+        }
         match result {
             Ok(dets) if dets.len() == frames.len() => {
                 let mut dets = dets.into_iter();
@@ -866,7 +918,7 @@ fn detect_loop(
                     })
                     .collect();
                 if tx.send(Detected::Frames(out, took)).is_err() {
-                    return;
+                    break;
                 }
             }
             Ok(dets) => {
@@ -874,11 +926,11 @@ fn detect_loop(
                     results: dets.len(),
                     frames: frames.len(),
                 }));
-                return;
+                break;
             }
             Err(e) => {
                 let _ = tx.send(Detected::DetectorFailed(e));
-                return;
+                break;
             }
         }
         if pending_error.is_some() {
@@ -888,6 +940,166 @@ fn detect_loop(
     if let Some(e) = pending_error {
         let _ = tx.send(Detected::VideoFailed(e));
     }
+    auto.map(|a| a.changes).unwrap_or_default()
+}
+
+/// How the detect loop picks the frames the detector looks at.
+#[derive(Debug, Clone, Copy)]
+enum StridePlan {
+    /// Every `n`-th frame of the source.
+    Fixed(u64),
+    /// A stride from 1 to `max`, chosen as the run goes ([`AutoStride`]).
+    Auto { max: u64 },
+}
+
+/// A change of the automatic stride: from this frame position on, every `stride`-th frame,
+/// because the frames reached the detector `lag_s` after their time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct StrideChange {
+    position: u64,
+    stride: u64,
+    lag_s: f64,
+}
+
+/// Seconds of video between two looks at the delay and the detector's load: long enough for
+/// a stride change to show (a backlog drains or grows over a few seconds), short enough that
+/// a camera is not behind for long.
+const STRIDE_WINDOW_S: f64 = 2.0;
+/// Frames reaching the detector this much later than their time are behind real time.
+const STRIDE_BEHIND_S: f64 = 0.5;
+/// The stride goes down only if the detector then needs at most this share of the video's
+/// time: room for the tracker, the BEV stage and the frames' own jitter, and far enough below
+/// 1 that a stride just lowered is not raised again at once.
+const STRIDE_LOWER_LOAD: f64 = 0.7;
+/// ... and only after this many windows in a row with that room: cameras sharing a detector
+/// each judge its room on their own, and all lowering at once would overload it again.
+const STRIDE_LOWER_AFTER_WINDOWS: u32 = 3;
+
+/// The automatic stride: up when the frames come later and later, down when the detector has
+/// room for the shorter stride. The delay is the wall time since the first frame less the
+/// video time since it, so a source read faster than real time is never behind.
+struct AutoStride {
+    max: u64,
+    stride: u64,
+    /// Position of the next frame to detect.
+    next: u64,
+    /// The first frame's arrival and video time.
+    first: Option<(Instant, f64)>,
+    /// Video time the current window started at, and the delay then.
+    window: Option<(f64, f64)>,
+    /// Detector time in the current window.
+    busy: Duration,
+    /// Windows in a row on time with room for a shorter stride.
+    room: u32,
+    changes: Vec<StrideChange>,
+}
+
+impl AutoStride {
+    fn new(max: u64, start_position: u64) -> Self {
+        Self {
+            max: max.max(1),
+            stride: 1,
+            next: start_position,
+            first: None,
+            window: None,
+            busy: Duration::ZERO,
+            room: 0,
+            changes: Vec::new(),
+        }
+    }
+
+    /// Whether the frame at `position` is one to detect.
+    fn picks(&mut self, position: u64) -> bool {
+        let pick = position >= self.next;
+        if pick {
+            self.next = position + self.stride;
+        }
+        pick
+    }
+
+    /// Whether a batch whose first frame has video time `time_s` ends the current window.
+    fn window_ends(&self, time_s: f64) -> bool {
+        self.window
+            .is_some_and(|(start, _)| time_s - start >= STRIDE_WINDOW_S)
+    }
+
+    /// A batch whose first frame has video time `time_s` went to the detector at `sent` and
+    /// took `took`; `shared`: the detector's whole load over the window when other pipelines
+    /// use it too; `position` is the next frame's.
+    fn observe(
+        &mut self,
+        time_s: f64,
+        sent: Instant,
+        took: Duration,
+        shared: Option<f64>,
+        position: u64,
+    ) {
+        if !time_s.is_finite() {
+            return;
+        }
+        let (t0, v0) = *self.first.get_or_insert((sent, time_s));
+        let lag = sent.saturating_duration_since(t0).as_secs_f64() - (time_s - v0);
+        self.busy += took;
+        let (start, lag_before) = *self.window.get_or_insert((time_s, lag));
+        let span = time_s - start;
+        if span < STRIDE_WINDOW_S {
+            return;
+        }
+        // Detector seconds per second of video at this stride (this camera's calls, waits for
+        // the others' included).
+        let load = self.busy.as_secs_f64() / span;
+        let s = self.stride as f64;
+        // The detector's load at the shorter stride: this camera's part grows by s / (s − 1);
+        // a shared detector's other cameras keep theirs.
+        let load_then = match shared {
+            Some(all) => all.max(load) + load * (s / (s - 1.0) - 1.0),
+            None => load * s / (s - 1.0),
+        };
+        let room = self.stride > 1 && lag < STRIDE_BEHIND_S / 2.0 && load_then <= STRIDE_LOWER_LOAD;
+        self.room = if room { self.room + 1 } else { 0 };
+        let new = if lag > STRIDE_BEHIND_S && lag > lag_before && self.stride < self.max {
+            self.stride + 1
+        } else if self.room >= STRIDE_LOWER_AFTER_WINDOWS {
+            self.stride - 1
+        } else {
+            self.stride
+        };
+        if new != self.stride {
+            log::info!(
+                "detection stride {} -> {new} at frame {position}: frames {lag:.2} s behind their time, detector load {load:.2}",
+                self.stride
+            );
+            self.stride = new;
+            self.room = 0;
+            self.next = self.next.min(position + new);
+            self.changes.push(StrideChange {
+                position,
+                stride: new,
+                lag_s: lag,
+            });
+        }
+        self.window = Some((time_s, lag));
+        self.busy = Duration::ZERO;
+    }
+}
+
+/// The summary's line on an automatic stride's changes.
+fn stride_note(changes: &[StrideChange]) -> Option<String> {
+    let last = changes.last()?;
+    let steps: Vec<String> = changes
+        .iter()
+        .map(|c| {
+            format!(
+                "{} from frame {} ({:.1} s behind)",
+                c.stride, c.position, c.lag_s
+            )
+        })
+        .collect();
+    Some(format!(
+        "detection stride chosen to keep real time: {}; {} at the end",
+        steps.join(", "),
+        last.stride
+    ))
 }
 
 struct ProgressReporter {
@@ -961,5 +1173,113 @@ impl ProgressReporter {
                 })
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Feeds `frames` frames at 25 fps to `auto`, frame `k` arriving at `arrive(k)` seconds
+    /// after the first and taking `took` in the detector when picked, the detector's load
+    /// being `shared` where other cameras use it; returns the stride after each frame.
+    fn drive_shared(
+        auto: &mut AutoStride,
+        start: Instant,
+        frames: std::ops::Range<u64>,
+        arrive: impl Fn(u64) -> f64,
+        took: Duration,
+        shared: Option<f64>,
+    ) -> Vec<u64> {
+        frames
+            .map(|k| {
+                if auto.picks(k) {
+                    let sent = start + Duration::from_secs_f64(arrive(k));
+                    let t = k as f64 / 25.0;
+                    let shared = shared.filter(|_| auto.window_ends(t));
+                    auto.observe(t, sent, took, shared, k + 1);
+                }
+                auto.stride
+            })
+            .collect()
+    }
+
+    fn drive(
+        auto: &mut AutoStride,
+        start: Instant,
+        frames: std::ops::Range<u64>,
+        arrive: impl Fn(u64) -> f64,
+        took: Duration,
+    ) -> Vec<u64> {
+        drive_shared(auto, start, frames, arrive, took, None)
+    }
+
+    #[test]
+    fn the_automatic_stride_rises_while_frames_come_later_and_falls_when_there_is_room() {
+        let start = Instant::now();
+        let mut auto = AutoStride::new(4, 0);
+        // A detector that needs 60 ms a frame behind a 25 fps camera: each detected frame
+        // comes 20 ms later than the one before, so after 2 s of video it is 1 s behind.
+        let behind = |k: u64| k as f64 * 0.06;
+        let strides = drive(&mut auto, start, 0..60, behind, Duration::from_millis(60));
+        assert_eq!(
+            strides[..50],
+            [1; 50],
+            "no change within the first 2 s window"
+        );
+        assert_eq!(auto.stride, 2, "{:?}", auto.changes);
+        assert_eq!(auto.changes.len(), 1);
+        assert!(auto.changes[0].lag_s > 0.9, "{:?}", auto.changes);
+        // From now on every second frame is detected.
+        let picked: Vec<u64> = (60..70).filter(|&k| auto.picks(k)).collect();
+        assert_eq!(picked.len(), 5, "{picked:?}");
+
+        // Caught up (frames on time) with a detector needing 10 ms a frame: at stride 2 it
+        // uses an eighth of the video's time, a quarter at stride 1: the stride comes down,
+        // a step after three 2 s windows with room each.
+        let mut auto = AutoStride::new(4, 0);
+        auto.stride = 3;
+        let on_time = |k: u64| k as f64 / 25.0;
+        let strides = drive(&mut auto, start, 0..400, on_time, Duration::from_millis(10));
+        assert_eq!(auto.stride, 1, "{:?}", auto.changes);
+        assert_eq!(
+            auto.changes.iter().map(|c| c.stride).collect::<Vec<_>>(),
+            [2, 1]
+        );
+        assert_eq!(
+            strides[140], 3,
+            "not lowered before 6 s: {:?}",
+            auto.changes
+        );
+
+        // A detector needing 35 ms a frame keeps up at stride 2 (0.44 of the time) but would
+        // need 0.875 at stride 1: the stride stays at 2.
+        let mut auto = AutoStride::new(4, 0);
+        auto.stride = 2;
+        drive(&mut auto, start, 0..400, on_time, Duration::from_millis(35));
+        assert_eq!(auto.stride, 2, "{:?}", auto.changes);
+        assert!(auto.changes.is_empty());
+
+        // The same camera on a detector that other cameras keep busy 60 % of the time: at
+        // stride 1 its part would take the whole to 0.725, so it stays at 2; with the others
+        // at 30 % it comes down.
+        for (others, stride) in [(0.6, 2), (0.3, 1)] {
+            let mut auto = AutoStride::new(4, 0);
+            auto.stride = 2;
+            let ms10 = Duration::from_millis(10);
+            drive_shared(&mut auto, start, 0..400, on_time, ms10, Some(others));
+            assert_eq!(auto.stride, stride, "others {others}: {:?}", auto.changes);
+        }
+
+        // Read faster than real time (a file unpaced): never behind, never above 1.
+        let mut auto = AutoStride::new(4, 0);
+        let fast = |k: u64| k as f64 * 0.001;
+        drive(&mut auto, start, 0..400, fast, Duration::from_millis(60));
+        assert_eq!(auto.stride, 1);
+
+        // Further and further behind: up to the maximum, not beyond.
+        let mut auto = AutoStride::new(2, 0);
+        drive(&mut auto, start, 0..400, behind, Duration::from_millis(60));
+        assert_eq!(auto.stride, 2, "the maximum holds: {:?}", auto.changes);
     }
 }

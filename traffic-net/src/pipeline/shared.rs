@@ -6,7 +6,10 @@
 
 use super::{DetectorError, FrameDetector};
 use crate::video::Frame;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::time::Instant;
 use traffic_detect::Detection;
 
 /// One camera's frames waiting for detection, and where the answer goes.
@@ -50,6 +53,8 @@ impl SharedDetectorStats {
 /// ```
 pub struct SharedDetector {
     requests: SyncSender<Request>,
+    /// Nanoseconds the detector thread has spent in inference calls.
+    busy_ns: Arc<AtomicU64>,
     name: String,
     camera_batch: usize,
     thread: Option<std::thread::JoinHandle<SharedDetectorStats>>,
@@ -72,12 +77,15 @@ impl SharedDetector {
         // anyway, so the queue never holds more than one request per camera.
         let (requests, rx) = sync_channel::<Request>(64);
         let max_batch_frames = max_batch_frames.max(1);
+        let busy_ns = Arc::new(AtomicU64::new(0));
+        let busy = Arc::clone(&busy_ns);
         let thread = std::thread::Builder::new()
             .name("shared-detect".into())
-            .spawn(move || serve(detector, &rx, max_batch_frames))
+            .spawn(move || serve(detector, &rx, max_batch_frames, &busy))
             .map_err(DetectorError::other)?;
         Ok(Self {
             requests,
+            busy_ns,
             name,
             camera_batch,
             thread: Some(thread),
@@ -90,6 +98,8 @@ impl SharedDetector {
             requests: self.requests.clone(),
             name: format!("{} (shared)", self.name),
             batch_size: self.camera_batch,
+            busy_ns: Arc::clone(&self.busy_ns),
+            load_since: (Instant::now(), self.busy_ns.load(Ordering::Relaxed)),
         }
     }
 
@@ -112,6 +122,7 @@ fn serve(
     mut detector: Box<dyn FrameDetector>,
     rx: &Receiver<Request>,
     max_batch_frames: usize,
+    busy_ns: &AtomicU64,
 ) -> SharedDetectorStats {
     let mut stats = SharedDetectorStats::default();
     let mut carried: Option<Request> = None;
@@ -145,7 +156,13 @@ fn serve(
         stats.calls += 1;
         stats.frames += all.len() as u64;
         stats.requests += batch.len() as u64;
-        match detector.detect_batch(&all) {
+        let t0 = Instant::now();
+        let result = detector.detect_batch(&all);
+        busy_ns.fetch_add(
+            u64::try_from(t0.elapsed().as_nanos()).unwrap_or(u64::MAX),
+            Ordering::Relaxed,
+        );
+        match result {
             Ok(dets) if dets.len() == all.len() => {
                 let mut dets = dets.into_iter();
                 for r in batch {
@@ -183,6 +200,9 @@ pub struct SharedDetectorHandle {
     requests: SyncSender<Request>,
     name: String,
     batch_size: usize,
+    busy_ns: Arc<AtomicU64>,
+    /// When [`FrameDetector::shared_load`] was last asked, and the busy time then.
+    load_since: (Instant, u64),
 }
 
 impl Clone for SharedDetectorHandle {
@@ -191,6 +211,8 @@ impl Clone for SharedDetectorHandle {
             requests: self.requests.clone(),
             name: self.name.clone(),
             batch_size: self.batch_size,
+            busy_ns: Arc::clone(&self.busy_ns),
+            load_since: (Instant::now(), self.busy_ns.load(Ordering::Relaxed)),
         }
     }
 }
@@ -217,6 +239,14 @@ impl FrameDetector for SharedDetectorHandle {
 
     fn name(&self) -> String {
         self.name.clone()
+    }
+
+    fn shared_load(&mut self) -> Option<f64> {
+        let (then, busy_then) = self.load_since;
+        let now = (Instant::now(), self.busy_ns.load(Ordering::Relaxed));
+        self.load_since = now;
+        let wall = now.0.saturating_duration_since(then).as_secs_f64();
+        (wall > 0.0).then(|| now.1.saturating_sub(busy_then) as f64 * 1e-9 / wall)
     }
 }
 
@@ -286,7 +316,7 @@ mod tests {
             })
             .collect();
         drop(tx);
-        let stats = serve(Box::new(detector), &rx, 8);
+        let stats = serve(Box::new(detector), &rx, 8, &AtomicU64::new(0));
         assert_eq!(*calls.lock().unwrap(), vec![8, 4]);
         assert_eq!(
             stats,
@@ -355,5 +385,29 @@ mod tests {
         assert_eq!(h.name(), "fails on frame 13 (shared)");
         drop(h);
         assert_eq!(shared.finish().calls, 2);
+    }
+
+    #[test]
+    fn every_handle_sees_the_whole_sessions_load() -> Result<(), DetectorError> {
+        // A detector busy 20 ms a call; one camera keeps it busy, the other only asks.
+        let slow = FnDetector::new("slow", |_f: &Frame| {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            Ok(Vec::new())
+        });
+        let shared = SharedDetector::new(Box::new(slow), 1)?;
+        let (mut busy, mut watching) = (shared.handle(), shared.handle());
+        watching.shared_load();
+        for k in 0..10 {
+            busy.detect_batch(&[frame(0, k)])?;
+        }
+        let while_busy = watching.shared_load().unwrap_or(0.0);
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        let idle = watching.shared_load().unwrap_or(1.0);
+        assert!(while_busy > 0.5, "{while_busy}");
+        assert!(idle < 0.1, "{idle}");
+        // A detector used by one pipeline alone has no shared load.
+        let mut alone = FnDetector::new("alone", |_f: &Frame| Ok(Vec::new()));
+        assert_eq!(alone.shared_load(), None);
+        Ok(())
     }
 }

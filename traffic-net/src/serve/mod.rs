@@ -305,6 +305,10 @@ impl FrameDetector for TimedDetector {
     fn name(&self) -> String {
         self.inner.name()
     }
+
+    fn shared_load(&mut self) -> Option<f64> {
+        self.inner.shared_load()
+    }
 }
 
 #[cfg(test)]
