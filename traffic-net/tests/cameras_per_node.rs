@@ -243,10 +243,10 @@ fn an_automatic_stride_keeps_a_camera_on_a_slow_detector_in_real_time() -> TestR
         .iter()
         .find(|n| n.contains("detection stride chosen to keep real time"))
         .ok_or_else(|| format!("no stride note in {:?}", slow.notes))?;
-    // Raised after the first 2 s window at the latest: frames 0–50 detected, then every second
-    // of the 59 left (30) at most.
+    // Raised once 0.5 s behind, which takes 26 frames (20 ms later each): frames 0–26 or so
+    // detected, then every second of the rest (42) at most.
     assert!(
-        slow.detected_frames <= 51 + 30 && slow.detected_frames >= 110 / 4,
+        slow.detected_frames <= 28 + 42 && slow.detected_frames >= 110 / 4,
         "{} frames detected; {note}",
         slow.detected_frames
     );

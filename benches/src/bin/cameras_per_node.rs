@@ -53,6 +53,9 @@ struct Args {
     /// (`PipelineBuilder::auto_stride`).
     #[arg(long)]
     auto_stride: Option<u64>,
+    /// Only the shared-detector setups (the per-process ones take most of a run).
+    #[arg(long)]
+    shared_only: bool,
     /// Most frames per inference call of the shared detector (and per camera). 1 by default:
     /// on the 2-core build machine a batch costs more per frame than single frames, and a
     /// detector that has fallen behind then slows down as its batches grow.
@@ -289,6 +292,9 @@ fn main() -> Result<()> {
     }
     if let Some(max) = args.auto_stride {
         setups.push(Setup::SharedAuto(max));
+    }
+    if args.shared_only {
+        setups.retain(|s| !matches!(s, Setup::PerProcess(_)));
     }
     println!(
         "{} frames per camera at {} fps; a camera keeps real time at >= {need:.2} fps; {} cores",

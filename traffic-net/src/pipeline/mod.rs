@@ -228,7 +228,7 @@ impl PipelineBuilder {
     /// Chooses the detection stride as the run goes, from 1 up to `max` frames, to keep a live
     /// source (a camera stream, or a file paced at its frame rate) in real time: the stride
     /// goes up by one when the frames reach the detector more than 0.5 s later than their time
-    /// and that delay still grows, and down by one when the detector would need at most 70 %
+    /// and that delay still grows (looked at every second), and down by one when the detector would need at most 70 %
     /// of the video's time at the shorter stride (three 2 s windows in a row). A source read as fast as the machine allows
     /// is never behind its own time, so it keeps stride 1. Replaces
     /// [`PipelineBuilder::detect_every`]; `None` (the default) or `Some(1)` is a fixed stride.
@@ -1020,7 +1020,7 @@ impl AutoStride {
     /// Whether a batch whose first frame has video time `time_s` ends the current window.
     fn window_ends(&self, time_s: f64) -> bool {
         self.window
-            .is_some_and(|(start, _)| time_s - start >= STRIDE_WINDOW_S)
+            .is_some_and(|(start, _)| time_s - start >= STRIDE_WINDOW_S / 2.0)
     }
 
     /// A batch whose first frame has video time `time_s` went to the detector at `sent` and
@@ -1042,7 +1042,11 @@ impl AutoStride {
         self.busy += took;
         let (start, lag_before) = *self.window.get_or_insert((time_s, lag));
         let span = time_s - start;
-        if span < STRIDE_WINDOW_S {
+        let behind = lag > STRIDE_BEHIND_S && lag > lag_before && self.stride < self.max;
+        // Falling behind is acted on after half a window (a camera starting on a busy node
+        // would otherwise be a second late before its first step), room only after a whole one.
+        let full = span >= STRIDE_WINDOW_S;
+        if !(full || behind && span >= STRIDE_WINDOW_S / 2.0) {
             return;
         }
         // Detector seconds per second of video at this stride (this camera's calls, waits for
@@ -1055,9 +1059,12 @@ impl AutoStride {
             Some(all) => all.max(load) + load * (s / (s - 1.0) - 1.0),
             None => load * s / (s - 1.0),
         };
-        let room = self.stride > 1 && lag < STRIDE_BEHIND_S / 2.0 && load_then <= STRIDE_LOWER_LOAD;
+        let room = full
+            && self.stride > 1
+            && lag < STRIDE_BEHIND_S / 2.0
+            && load_then <= STRIDE_LOWER_LOAD;
         self.room = if room { self.room + 1 } else { 0 };
-        let new = if lag > STRIDE_BEHIND_S && lag > lag_before && self.stride < self.max {
+        let new = if behind {
             self.stride + 1
         } else if self.room >= STRIDE_LOWER_AFTER_WINDOWS {
             self.stride - 1
@@ -1219,19 +1226,18 @@ mod tests {
         let start = Instant::now();
         let mut auto = AutoStride::new(4, 0);
         // A detector that needs 60 ms a frame behind a 25 fps camera: each detected frame
-        // comes 20 ms later than the one before, so after 2 s of video it is 1 s behind.
+        // comes 20 ms later than the one before, so after 1 s of video (half a window) it is
+        // more than 0.5 s behind.
         let behind = |k: u64| k as f64 * 0.06;
-        let strides = drive(&mut auto, start, 0..60, behind, Duration::from_millis(60));
-        assert_eq!(
-            strides[..50],
-            [1; 50],
-            "no change within the first 2 s window"
-        );
+        // (The arrivals stay this late whatever the stride: a later window would raise again.)
+        let strides = drive(&mut auto, start, 0..40, behind, Duration::from_millis(60));
+        assert_eq!(strides[..26], [1; 26], "no change before 0.5 s behind");
         assert_eq!(auto.stride, 2, "{:?}", auto.changes);
         assert_eq!(auto.changes.len(), 1);
-        assert!(auto.changes[0].lag_s > 0.9, "{:?}", auto.changes);
+        assert!(auto.changes[0].lag_s > 0.5, "{:?}", auto.changes);
+        assert_eq!(auto.changes[0].position, 27, "{:?}", auto.changes);
         // From now on every second frame is detected.
-        let picked: Vec<u64> = (60..70).filter(|&k| auto.picks(k)).collect();
+        let picked: Vec<u64> = (40..50).filter(|&k| auto.picks(k)).collect();
         assert_eq!(picked.len(), 5, "{picked:?}");
 
         // Caught up (frames on time) with a detector needing 10 ms a frame: at stride 2 it
