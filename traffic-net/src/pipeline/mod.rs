@@ -228,9 +228,10 @@ impl PipelineBuilder {
     /// Chooses the detection stride as the run goes, from 1 up to `max` frames, to keep a live
     /// source (a camera stream, or a file paced at its frame rate) in real time: the stride
     /// goes up by one when the frames reach the detector more than 0.5 s later than their time
-    /// and that delay still grows (looked at every second), and down by one when the detector would need at most 70 %
-    /// of the video's time at the shorter stride (three 2 s windows in a row). A source read as fast as the machine allows
-    /// is never behind its own time, so it keeps stride 1. Replaces
+    /// and that delay still grows (looked at every second), and down by one when the detector
+    /// would need at most 70 % of the video's time at the shorter stride (three 2 s windows in
+    /// a row). A source read as fast as the machine allows is never behind its own time, so it
+    /// keeps stride 1. Replaces
     /// [`PipelineBuilder::detect_every`]; `None` (the default) or `Some(1)` is a fixed stride.
     /// The changes are logged and listed in [`RunSummary::notes`]; the default tracker's
     /// `max_age` is that of the longest stride.
@@ -844,17 +845,9 @@ fn detect_loop(
     let batch_size = detector.batch_size().max(1);
     let mut pending_error: Option<VideoError> = None;
     let mut position = start_position;
-    let mut auto = match plan {
-        StridePlan::Auto { max } => Some(AutoStride::new(max, start_position)),
-        StridePlan::Fixed(_) => None,
-    };
-    let every = match plan {
-        StridePlan::Fixed(n) => n.max(1),
-        StridePlan::Auto { .. } => 1,
-    };
-    let picks = |auto: &mut Option<AutoStride>, position: u64| match auto {
-        Some(auto) => auto.picks(position),
-        None => position.is_multiple_of(every),
+    let mut picker = match plan {
+        StridePlan::Fixed(n) => Picker::Every(n.max(1)),
+        StridePlan::Auto { max } => Picker::Auto(AutoStride::new(max, start_position)),
     };
     loop {
         // Block for the first frame of a batch, then take what is already decoded.
@@ -868,13 +861,13 @@ fn detect_loop(
         };
         let first_time_s = first.time_s;
         // (frame, whether the detector looks at it)
-        let mut batch = vec![(first, picks(&mut auto, position))];
+        let mut batch = vec![(first, picker.picks(position))];
         position += 1;
         let mut to_detect = usize::from(batch[0].1);
         while to_detect < batch_size {
             match rx.try_recv() {
                 Ok(Decoded::Frame(f)) => {
-                    let detect = picks(&mut auto, position);
+                    let detect = picker.picks(position);
                     position += 1;
                     to_detect += usize::from(detect);
                     batch.push((f, detect));
@@ -898,14 +891,8 @@ fn detect_loop(
             detector.detect_batch(&frames)
         };
         let took = t0.elapsed();
-        if let Some(auto) = &mut auto {
-            // The detector's whole load, where other cameras share it, once per window.
-            let shared = if auto.window_ends(first_time_s) {
-                detector.shared_load()
-            } else {
-                None
-            };
-            auto.observe(first_time_s, t0, took, shared, position);
+        if let Picker::Auto(auto) = &mut picker {
+            auto.observe(first_time_s, t0, took, || detector.shared_load(), position);
         }
         match result {
             Ok(dets) if dets.len() == frames.len() => {
@@ -940,7 +927,27 @@ fn detect_loop(
     if let Some(e) = pending_error {
         let _ = tx.send(Detected::VideoFailed(e));
     }
-    auto.map(|a| a.changes).unwrap_or_default()
+    match picker {
+        Picker::Auto(auto) => auto.changes,
+        Picker::Every(_) => Vec::new(),
+    }
+}
+
+/// The detect loop's choice of frames, as it goes.
+enum Picker {
+    /// The `n`-th frames of the source.
+    Every(u64),
+    Auto(AutoStride),
+}
+
+impl Picker {
+    /// Whether the frame at `position` is one to detect.
+    fn picks(&mut self, position: u64) -> bool {
+        match self {
+            Picker::Every(n) => position.is_multiple_of(*n),
+            Picker::Auto(auto) => auto.picks(position),
+        }
+    }
 }
 
 /// How the detect loop picks the frames the detector looks at.
@@ -1017,21 +1024,16 @@ impl AutoStride {
         pick
     }
 
-    /// Whether a batch whose first frame has video time `time_s` ends the current window.
-    fn window_ends(&self, time_s: f64) -> bool {
-        self.window
-            .is_some_and(|(start, _)| time_s - start >= STRIDE_WINDOW_S / 2.0)
-    }
-
     /// A batch whose first frame has video time `time_s` went to the detector at `sent` and
-    /// took `took`; `shared`: the detector's whole load over the window when other pipelines
-    /// use it too; `position` is the next frame's.
+    /// took `took`; `shared_load` gives the detector's whole load since it was last asked
+    /// when other pipelines use it too (asked once per window judged, so it covers the
+    /// window); `position` is the next frame's.
     fn observe(
         &mut self,
         time_s: f64,
         sent: Instant,
         took: Duration,
-        shared: Option<f64>,
+        shared_load: impl FnOnce() -> Option<f64>,
         position: u64,
     ) {
         if !time_s.is_finite() {
@@ -1055,7 +1057,7 @@ impl AutoStride {
         let s = self.stride as f64;
         // The detector's load at the shorter stride: this camera's part grows by s / (s − 1);
         // a shared detector's other cameras keep theirs.
-        let load_then = match shared {
+        let load_then = match shared_load() {
             Some(all) => all.max(load) + load * (s / (s - 1.0) - 1.0),
             None => load * s / (s - 1.0),
         };
@@ -1190,7 +1192,7 @@ mod tests {
     /// Feeds `frames` frames at 25 fps to `auto`, frame `k` arriving at `arrive(k)` seconds
     /// after the first and taking `took` in the detector when picked, the detector's load
     /// being `shared` where other cameras use it; returns the stride after each frame.
-    fn drive_shared(
+    fn drive(
         auto: &mut AutoStride,
         start: Instant,
         frames: std::ops::Range<u64>,
@@ -1202,23 +1204,11 @@ mod tests {
             .map(|k| {
                 if auto.picks(k) {
                     let sent = start + Duration::from_secs_f64(arrive(k));
-                    let t = k as f64 / 25.0;
-                    let shared = shared.filter(|_| auto.window_ends(t));
-                    auto.observe(t, sent, took, shared, k + 1);
+                    auto.observe(k as f64 / 25.0, sent, took, || shared, k + 1);
                 }
                 auto.stride
             })
             .collect()
-    }
-
-    fn drive(
-        auto: &mut AutoStride,
-        start: Instant,
-        frames: std::ops::Range<u64>,
-        arrive: impl Fn(u64) -> f64,
-        took: Duration,
-    ) -> Vec<u64> {
-        drive_shared(auto, start, frames, arrive, took, None)
     }
 
     #[test]
@@ -1230,7 +1220,14 @@ mod tests {
         // more than 0.5 s behind.
         let behind = |k: u64| k as f64 * 0.06;
         // (The arrivals stay this late whatever the stride: a later window would raise again.)
-        let strides = drive(&mut auto, start, 0..40, behind, Duration::from_millis(60));
+        let strides = drive(
+            &mut auto,
+            start,
+            0..40,
+            behind,
+            Duration::from_millis(60),
+            None,
+        );
         assert_eq!(strides[..26], [1; 26], "no change before 0.5 s behind");
         assert_eq!(auto.stride, 2, "{:?}", auto.changes);
         assert_eq!(auto.changes.len(), 1);
@@ -1246,7 +1243,14 @@ mod tests {
         let mut auto = AutoStride::new(4, 0);
         auto.stride = 3;
         let on_time = |k: u64| k as f64 / 25.0;
-        let strides = drive(&mut auto, start, 0..400, on_time, Duration::from_millis(10));
+        let strides = drive(
+            &mut auto,
+            start,
+            0..400,
+            on_time,
+            Duration::from_millis(10),
+            None,
+        );
         assert_eq!(auto.stride, 1, "{:?}", auto.changes);
         assert_eq!(
             auto.changes.iter().map(|c| c.stride).collect::<Vec<_>>(),
@@ -1262,7 +1266,14 @@ mod tests {
         // need 0.875 at stride 1: the stride stays at 2.
         let mut auto = AutoStride::new(4, 0);
         auto.stride = 2;
-        drive(&mut auto, start, 0..400, on_time, Duration::from_millis(35));
+        drive(
+            &mut auto,
+            start,
+            0..400,
+            on_time,
+            Duration::from_millis(35),
+            None,
+        );
         assert_eq!(auto.stride, 2, "{:?}", auto.changes);
         assert!(auto.changes.is_empty());
 
@@ -1273,19 +1284,33 @@ mod tests {
             let mut auto = AutoStride::new(4, 0);
             auto.stride = 2;
             let ms10 = Duration::from_millis(10);
-            drive_shared(&mut auto, start, 0..400, on_time, ms10, Some(others));
+            drive(&mut auto, start, 0..400, on_time, ms10, Some(others));
             assert_eq!(auto.stride, stride, "others {others}: {:?}", auto.changes);
         }
 
         // Read faster than real time (a file unpaced): never behind, never above 1.
         let mut auto = AutoStride::new(4, 0);
         let fast = |k: u64| k as f64 * 0.001;
-        drive(&mut auto, start, 0..400, fast, Duration::from_millis(60));
+        drive(
+            &mut auto,
+            start,
+            0..400,
+            fast,
+            Duration::from_millis(60),
+            None,
+        );
         assert_eq!(auto.stride, 1);
 
         // Further and further behind: up to the maximum, not beyond.
         let mut auto = AutoStride::new(2, 0);
-        drive(&mut auto, start, 0..400, behind, Duration::from_millis(60));
+        drive(
+            &mut auto,
+            start,
+            0..400,
+            behind,
+            Duration::from_millis(60),
+            None,
+        );
         assert_eq!(auto.stride, 2, "the maximum holds: {:?}", auto.changes);
     }
 }
